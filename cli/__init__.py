@@ -1,0 +1,1 @@
+"""Command-line interface of drvid: click commands that parse, call the library, print."""

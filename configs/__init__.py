@@ -1,0 +1,1 @@
+"""Vehicle configurations and column maps shipped with drvid."""
