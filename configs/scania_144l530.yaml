@@ -30,10 +30,10 @@ ratios:
 
 physical:
   # inertias; transmission split per (6.1)-(6.2): J_t = i_t^2 J_t1 + J_t2 (6.11)
-  J_m: 3.598         # kg m^2, engine and flywheel
+  J_m: 3.5957        # kg m^2, engine and flywheel
   J_t1: 0.35         # kg m^2, transmission input side (clutch disc, input shaft)
   J_t2: 40.0         # kg m^2, transmission output side (output shaft, retarder)
-  J_f: 2.0           # kg m^2, final drive, referred to its output (2.18)
+  J_f: 10.0          # kg m^2, final drive and differential, referred to its output (2.18)
   J_w: 773.2         # kg m^2, wheels and drive shafts; J2 = J_w + m r_w^2 (4.5)
   # viscous frictions; b_t = i_t^2 b_t1 + b_t2 (6.12)
   b_t1: 0.30         # Nm s/rad
@@ -44,8 +44,8 @@ physical:
   k_d: 70640.0       # Nm/rad
   c_d: 7332.0        # Nm s/rad
   # propeller shaft, transmission-output side (2.27)
-  k_p: 400000.0      # Nm/rad
-  c_p: 2000.0        # Nm s/rad
+  k_p: 40000.0       # Nm/rad
+  c_p: 100.0         # Nm s/rad
   # clutch, linear (2.39) and piecewise-linear damper springs (2.47)-(2.48)
   k_c: 15000.0       # Nm/rad
   c_c: 30.0          # Nm s/rad

@@ -264,11 +264,13 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     unknown = sorted(set(doc) - known_top)
     if unknown:
         raise ConfigError(
-            f"vehicle config {source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known_top))})"
+            f"vehicle config {source}: unknown key {unknown[0]!r} "
+            f"(known: {', '.join(sorted(known_top))})"
         )
     if doc.get("schema") != "drvid.vehicle/1":
         raise ConfigError(
-            f"vehicle config {source}: key 'schema' must be 'drvid.vehicle/1', got {doc.get('schema')!r}"
+            f"vehicle config {source}: key 'schema' must be 'drvid.vehicle/1', "
+            f"got {doc.get('schema')!r}"
         )
     name = doc.get("name")
     if not isinstance(name, str) or not name:
