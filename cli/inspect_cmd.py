@@ -1,0 +1,387 @@
+"""``drvid inspect``: check a log before fitting it."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from cli.common import columns_option, gear_option, handle_errors, vehicle_option
+from driveline_id.errors import InputError
+from driveline_id.logs import SPEEDS, TORQUES, Log, read_column_map, read_log
+from driveline_id.preprocess import Prepared, preprocess, resample
+from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
+
+#: sampling intervals of the thesis logs [s] (section 3.2)
+THESIS_DT = (0.05, 0.11)
+#: tolerated mismatch between logged speed ratios and the vehicle's gear ratios
+RATIO_TOLERANCE = 0.05
+#: length of the zoomed panels of the plot [s]
+ZOOM_SECONDS = 3.0
+
+_LABELS = {
+    "engine_speed": "engine speed",
+    "transmission_speed": "transmission speed",
+    "wheel_speed": "wheel speed",
+    "u": "u = M_m - M_fr:m",
+}
+
+
+# --------------------------------------------------------------------------------------
+# summary
+# --------------------------------------------------------------------------------------
+def _median_ratio(num: np.ndarray, den: np.ndarray, min_den: float) -> float | None:
+    """Median of num/den where den is clearly moving; None if it never is."""
+    moving = den > min_den
+    if moving.sum() < 10:
+        return None
+    return float(np.median(num[moving] / den[moving]))
+
+
+def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, ColumnSpec],
+              gear_source: str) -> dict[str, Any]:
+    """What a user checks before fitting, as plain data (also written by ``--out``).
+
+    Parameters
+    ----------
+    log, prep
+        The log as read and as preprocessed.
+    vehicle
+        The vehicle the log was read for.
+    columns
+        The column map used.
+    gear_source
+        Where the gear came from ("--gear" or the gear column).
+    """
+    dt = np.diff(log.time)
+    outside = float(np.mean((dt < THESIS_DT[0] - 1e-9) | (dt > THESIS_DT[1] + 1e-9)))
+    notes: list[str] = list(log.warnings)
+
+    signals: dict[str, Any] = {}
+    for sig in (*SPEEDS, *TORQUES):
+        x = getattr(log, sig)
+        spec = columns[sig]
+        signals[sig] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
+                        "unit": "rad/s" if sig in SPEEDS else "Nm",
+                        "column": spec.column, "logged_unit": spec.unit}
+    u = log.u
+    signals["u"] = {"min": float(u.min()), "max": float(u.max()), "mean": float(u.mean()),
+                    "unit": "Nm", "column": "engine_torque - friction_torque",
+                    "logged_unit": "Nm"}
+    if u.min() < vehicle.limits["u_min"] or u.max() > vehicle.limits["u_max"]:
+        notes.append(
+            f"u leaves the vehicle's control range {vehicle.limits['u_min']:g} to "
+            f"{vehicle.limits['u_max']:g} Nm ({u.min():.0f} to {u.max():.0f} Nm)"
+        )
+
+    i_t, i_f = vehicle.transmission_ratio(log.gear), vehicle.i_f
+    # the logged speeds should be in the ratio of the engaged gear (stiff driveline)
+    r_t = _median_ratio(log.engine_speed, log.transmission_speed, 1.0)
+    r_f = _median_ratio(log.transmission_speed, log.wheel_speed, 0.5)
+    if r_t is not None and abs(r_t / i_t - 1) > RATIO_TOLERANCE:
+        near = int(np.argmin(np.abs(np.log(np.asarray(vehicle.i_t) / r_t)))) + 1
+        notes.append(
+            f"engine/transmission speed ratio {r_t:.2f} does not match gear {log.gear} "
+            f"(i_t = {i_t:g}); the nearest gear is {near} (i_t = {vehicle.i_t[near - 1]:g}): "
+            f"check the gear and the speed columns"
+        )
+    if r_f is not None and abs(r_f / i_f - 1) > RATIO_TOLERANCE:
+        notes.append(
+            f"transmission/wheel speed ratio {r_f:.2f} does not match the final drive "
+            f"i_f = {i_f:g}: check the vehicle config and the speed columns"
+        )
+
+    median_dt = float(np.median(dt))
+    # half the highest sampling rate that is common in the log (5 % of the intervals)
+    top_nyquist = 0.5 / float(np.percentile(dt, 5))
+    if prep.filter_hz is None:
+        notes.append("no low-pass filter: the interpolation's kinks stay in the data")
+    elif prep.filter_hz > top_nyquist:
+        notes.append(
+            f"the filter cutoff {prep.filter_hz:g} Hz is above half the log's sampling rate "
+            f"({top_nyquist:.1f} Hz), so interpolation artefacts pass the filter; the thesis "
+            f"filters at about half the sampling rate (6 Hz for 9-20 Hz logs)"
+        )
+    if outside > 0:
+        notes.append(
+            f"{100 * outside:.1f} % of the sampling intervals are outside "
+            f"{THESIS_DT[0]:g}-{THESIS_DT[1]:g} s"
+        )
+
+    return {
+        "schema": "drvid.inspect/1",
+        "file": log.path,
+        "sha256": log.sha256,
+        "rows": len(log),
+        "time": {"start": float(log.time[0]), "end": float(log.time[-1]),
+                 "duration": log.duration},
+        "sampling_interval_s": {
+            "min": float(dt.min()), "median": median_dt, "max": float(dt.max()),
+            "fraction_outside": outside, "thesis_range": list(THESIS_DT),
+        },
+        "gear": {"value": log.gear, "source": gear_source, "vehicle": vehicle.name,
+                 "i_t": i_t, "i_f": i_f, "lumped_ratio": vehicle.lumped_ratio(log.gear),
+                 "logged_ratio_engine_transmission": r_t,
+                 "logged_ratio_transmission_wheel": r_f},
+        "signals": signals,
+        "warnings": notes,
+        "preprocessing": {
+            "rate_hz": prep.rate_hz, "dt_s": prep.dt, "samples": len(prep),
+            "grid_start": float(prep.t[0]), "grid_end": float(prep.t[-1]),
+            "filter_hz": prep.filter_hz,
+            "filter": (None if prep.filter_hz is None else
+                       "zero-phase Butterworth low-pass, order 4 run forwards and backwards "
+                       "(scipy.signal.sosfiltfilt), on the speeds and on u"),
+        },
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The summary as text for the terminal."""
+    si, g, pp = s["sampling_interval_s"], s["gear"], s["preprocessing"]
+    lines = [
+        f"File          {s['file']}",
+        f"sha256        {s['sha256']}",
+        f"Rows          {s['rows']}",
+        f"Duration      {s['time']['duration']:.2f} s  "
+        f"(time {s['time']['start']:.3f} to {s['time']['end']:.3f} s)",
+        f"Sampling      interval min {si['min']:.3f} s, median {si['median']:.3f} s, "
+        f"max {si['max']:.3f} s; {100 * si['fraction_outside']:.1f} % outside "
+        f"{si['thesis_range'][0]:g}-{si['thesis_range'][1]:g} s",
+        f"Gear          {g['value']} (from {g['source']}); vehicle {g['vehicle']}: "
+        f"i_t = {g['i_t']:g}, i_f = {g['i_f']:g}, lumped ratio i = i_t i_f = "
+        f"{g['lumped_ratio']:.2f}",
+    ]
+    logged = []
+    if g["logged_ratio_engine_transmission"] is not None:
+        logged.append(f"engine/transmission {g['logged_ratio_engine_transmission']:.2f}")
+    if g["logged_ratio_transmission_wheel"] is not None:
+        logged.append(f"transmission/wheel {g['logged_ratio_transmission_wheel']:.2f}")
+    if logged:
+        lines.append(f"              logged speed ratios (median): {', '.join(logged)}")
+    lines.append("Signals                    min         max        mean  unit    "
+                 "from column (unit)")
+    for sig, v in s["signals"].items():
+        label = _LABELS.get(sig, sig.replace("_", " "))
+        src = (v["column"] if sig == "u" else f"{v['column']!r} ({v['logged_unit']})")
+        lines.append(f"  {label:<20} {v['min']:>10.3f}  {v['max']:>10.3f}  {v['mean']:>10.3f}  "
+                     f"{v['unit']:<6}  {src}")
+    if s["warnings"]:
+        lines.append("Warnings")
+        lines.extend(f"  - {w}" for w in s["warnings"])
+    else:
+        lines.append("Warnings      none")
+    lines.append("Preprocessing")
+    lines.append(f"  resample    linear interpolation onto a {pp['rate_hz']:g} Hz grid "
+                 f"(dt {pp['dt_s']:g} s): {pp['samples']} uniform samples, "
+                 f"{pp['grid_start']:.3f} to {pp['grid_end']:.3f} s")
+    if pp["filter_hz"] is None:
+        lines.append("  filter      none")
+    else:
+        lines.append(f"  filter      {pp['filter_hz']:g} Hz {pp['filter']}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------
+# outputs, written atomically
+# --------------------------------------------------------------------------------------
+def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file next to ``path``, then rename it to ``path``.
+
+    A failure leaves neither a partial ``path`` nor the temporary file.
+    """
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"cannot write {target}: directory {parent} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise InputError(f"cannot write {target}: {exc.strerror}") from None
+    os.close(fd)
+    try:
+        write(tmp)
+        # mkstemp makes the file private; give it the permissions a plain open() would
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, target)
+    except OSError as exc:
+        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_parquet(path: str | os.PathLike[str], prep: Prepared) -> None:
+    """Save preprocessed data: columns time, engine_speed, transmission_speed, wheel_speed, u.
+
+    Units are s, rad/s and Nm; the file's metadata records the source log, its
+    SHA-256, the gear, the grid rate and the filter cutoff.
+    """
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({
+        "time": prep.t, "engine_speed": prep.y[:, 0], "transmission_speed": prep.y[:, 1],
+        "wheel_speed": prep.y[:, 2], "u": prep.u,
+    })
+    meta = {"source": prep.source, "sha256": prep.sha256, "gear": prep.gear,
+            "rate_hz": prep.rate_hz, "filter_hz": prep.filter_hz,
+            "units": {"time": "s", "engine_speed": "rad/s", "transmission_speed": "rad/s",
+                      "wheel_speed": "rad/s", "u": "Nm"}}
+    table = table.replace_schema_metadata({b"drvid": json.dumps(meta).encode()})
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+
+
+def write_yaml(path: str | os.PathLike[str], data: dict[str, Any]) -> None:
+    """Write ``data`` as YAML, atomically."""
+    import yaml
+
+    text = yaml.safe_dump(data, sort_keys=False)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def _zoom_window(prep: Prepared) -> tuple[float, float]:
+    """A few seconds around the fastest change of the filtered engine speed."""
+    t = prep.t
+    if t[-1] - t[0] <= ZOOM_SECONDS:
+        return float(t[0]), float(t[-1])
+    rate = np.abs(np.gradient(prep.y[:, 0], t))
+    edge = min(len(t) // 4, int(prep.rate_hz))  # filter edge effects are not interesting
+    centre = t[edge + int(np.argmax(rate[edge:len(t) - edge]))] if len(t) > 2 * edge else t[0]
+    t0 = min(max(t[0], centre - ZOOM_SECONDS / 2), t[-1] - ZOOM_SECONDS)
+    return float(t0), float(t0 + ZOOM_SECONDS)
+
+
+def write_plot(path: str | os.PathLike[str], log: Log, prep: Prepared) -> None:
+    """PNG like thesis fig. 3.4: raw samples, linear interpolation, filtered; per signal.
+
+    Left column: the whole log; right column: a few seconds around the fastest
+    change of the engine speed, where the three curves can be told apart.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    raw = np.column_stack([log.engine_speed, log.transmission_speed, log.wheel_speed, log.u])
+    t_lin, lin = resample(log.time, raw, prep.rate_hz)
+    filt = np.column_stack([prep.y, prep.u])
+    names = [*SPEEDS, "u"]
+    units = ["rad/s"] * 3 + ["Nm"]
+    z0, z1 = _zoom_window(prep)
+    # the overview need not draw every sample of a long log
+    stride = max(1, len(prep) // 20000)
+    raw_stride = max(1, len(log) // 20000)
+
+    fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex="col",
+                             gridspec_kw={"width_ratios": [2, 1]})
+    for k, (name, unit) in enumerate(zip(names, units, strict=True)):
+        ax, axz = axes[k]
+        ax.plot(log.time[::raw_stride], raw[::raw_stride, k], ".", ms=2, color="0.5",
+                label="samples")
+        ax.plot(prep.t[::stride], filt[::stride, k], "-", lw=1, color="C0",
+                label=_filter_label(prep))
+        ax.axvspan(z0, z1, color="C1", alpha=0.15, lw=0)
+        ax.set_ylabel(f"{_LABELS[name]} [{unit}]")
+        zs = (log.time >= z0) & (log.time <= z1)
+        zl = (t_lin >= z0) & (t_lin <= z1)
+        zf = (prep.t >= z0) & (prep.t <= z1)
+        axz.plot(log.time[zs], raw[zs, k], "o", ms=3, color="0.3", label="samples")
+        axz.plot(t_lin[zl], lin[zl, k], ":", lw=1.2, color="k", label="linear interpolation")
+        axz.plot(prep.t[zf], filt[zf, k], "-", lw=1.5, color="C0", label=_filter_label(prep))
+        axz.grid(alpha=0.3)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(f"{Path(log.path).name}: gear {log.gear}, whole log")
+    axes[0, 1].set_title(f"zoom {z0:.1f}-{z1:.1f} s")
+    axes[0, 1].legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.tight_layout()
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    finally:
+        plt.close(fig)
+
+
+def _filter_label(prep: Prepared) -> str:
+    return "resampled" if prep.filter_hz is None else f"filtered {prep.filter_hz:g} Hz"
+
+
+# --------------------------------------------------------------------------------------
+# command
+# --------------------------------------------------------------------------------------
+_EPILOG = """\b
+Example:
+  drvid inspect trial1.csv
+  drvid inspect trial1.csv --gear 1 --plot trial1.png --write trial1_prepared.parquet
+  drvid inspect log_rpm.csv --columns columns.yaml   # columns.yaml:
+                                                     #   engine_speed: {column: n_eng, unit: rpm}
+"""
+
+
+@click.command("inspect", epilog=_EPILOG)
+@click.argument("log_file", metavar="LOG", type=click.Path())
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=100.0,
+              show_default=True, help="Rate of the uniform grid [Hz].")
+@click.option("--filter-hz", type=click.FloatRange(min=0), default=6.0, show_default=True,
+              help="Cutoff of the zero-phase low-pass filter [Hz]; 0 = no filter.")
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE.png",
+              help="Write a PNG: raw samples, linear interpolation and filtered signal.")
+@click.option("--write", "write_file", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE.parquet",
+              help="Write the preprocessed data (time, engine_speed, transmission_speed, "
+                   "wheel_speed, u; s, rad/s, Nm) as Parquet.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE.yaml", help="Write the summary as YAML (machine-readable).")
+@handle_errors
+def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
+            rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
+            out_file: str | None) -> None:
+    """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
+
+    Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
+    does, and prints what was found and what preprocessing will do. Bad input
+    stops with one message naming the file, column and row.
+    """
+    veh = load_vehicle(vehicle)
+    columns = read_column_map(columns_file) if columns_file else veh.columns
+    log = read_log(log_file, vehicle=veh, columns=columns, gear=gear)
+    prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None)
+    gear_source = "--gear" if gear is not None else f"column {columns['gear'].column!r}"
+    summary = summarize(log, prep, veh, columns, gear_source)
+    click.echo(format_summary(summary))
+    # every check has passed: only now write files
+    if write_file:
+        write_parquet(write_file, prep)
+        click.echo(f"Wrote {write_file} ({len(prep)} samples at {prep.rate_hz:g} Hz)")
+    if plot_file:
+        write_plot(plot_file, log, prep)
+        click.echo(f"Wrote {plot_file}")
+    if out_file:
+        write_yaml(out_file, _plain(summary))
+        click.echo(f"Wrote {out_file}")
+
+
+def _plain(obj: Any) -> Any:
+    """Round floats to 10 significant digits so the YAML stays readable."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, float) and math.isfinite(obj):
+        return float(f"{obj:.10g}")
+    return obj
