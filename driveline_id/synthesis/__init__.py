@@ -1,0 +1,10 @@
+"""Controller synthesis from fitted driveline models (chapters 5 and 6).
+
+* :mod:`.lqg` -- LQ with cross term, reference augmentation, LTR Kalman gain,
+  loop transfer ``F_y G``, margins, closed-loop poles;
+* :mod:`.speed` -- speed controller with active damping and RQV feel (ch. 5);
+* :mod:`.gearshift` -- gear-shift controller driving the transmission torque to
+  zero (ch. 6);
+* :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation;
+* :mod:`.report` -- the ``drvid.controller/1`` document, summaries and plots.
+"""
