@@ -5,6 +5,8 @@
 * :mod:`.speed` -- speed controller with active damping and RQV feel (ch. 5);
 * :mod:`.gearshift` -- gear-shift controller driving the transmission torque to
   zero (ch. 6);
-* :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation;
-* :mod:`.report` -- the ``drvid.controller/1`` document, summaries and plots.
+* :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation.
+
+:func:`.speed.synthesise_speed` and :func:`.gearshift.synthesise_gearshift` run a whole
+design and return the ``drvid.controller/1`` document (DESIGN section 4).
 """

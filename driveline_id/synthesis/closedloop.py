@@ -527,3 +527,79 @@ def stationary_state(plant: Plant, observer, law: Law, design: DesignModel, w: n
     f, _ = _closed_loop(plant, observer, law, design, l_obs, limits)
     return equilibrium(f, np.asarray(w, dtype=float), np.asarray(guess, dtype=float),
                        f" for {law.name} on {plant.label}")
+
+
+# --- params, gears, output helpers -------------------------------------------------------
+
+def params_for_gear(pf, gear: int | None, vehicle: Vehicle) -> tuple[int, dict, float, float]:
+    """Parameters and ratios of a params file for a gear.
+
+    The gear the file was fitted for gives its own parameters and ratios (they take
+    precedence over the vehicle config). Another gear works only through a physical
+    parameter set (the file's ``physical`` section over the vehicle's): then the
+    lumped parameters are computed for that gear's ratio of the vehicle (4.5)/(4.8).
+
+    Returns
+    -------
+    gear, values, i_t, i_f
+
+    Raises
+    ------
+    ConfigError
+        If the gear is neither the file's nor derivable from a physical set in the file.
+    """
+    if gear is None or gear == pf.gear:
+        return pf.gear, dict(pf.values), float(pf.ratios["i_t"]), float(pf.ratios["i_f"])
+    if not pf.physical:
+        raise ConfigError(
+            f"params file {pf.path} describes gear {pf.gear}, not gear {gear}; fit a log of "
+            f"gear {gear}, or give a params file with a 'physical' section, or use --gear "
+            f"{pf.gear}")
+    gear = vehicle.check_gear(gear)
+    i_t = vehicle.transmission_ratio(gear)
+    i_f = float(pf.ratios["i_f"])
+    m = build_model(pf.model_name, i_t=i_t, i_f=i_f, vehicle=vehicle)
+    physical = {**vehicle.physical, **pf.physical}
+    values = {k: float(v) for k, v in m.lumped_from_physical(physical).items()}
+    if "l" in pf.values:
+        values["l"] = float(pf.values["l"])
+    return gear, values, i_t, i_f
+
+
+def gear_design_models(vehicle: Vehicle, gears: list[int], physical: dict | None = None,
+                       i_f: float | None = None) -> dict[int, DesignModel]:
+    """Model 1 design models of several gears from the vehicle's physical set (fig. 5.8)."""
+    out: dict[int, DesignModel] = {}
+    ph = {**vehicle.physical, **(physical or {})}
+    for g in gears:
+        if g not in vehicle.gears:
+            continue
+        i_t = vehicle.transmission_ratio(g)
+        f = vehicle.i_f if i_f is None else i_f
+        m = build_model("model1", i_t=i_t, i_f=f, vehicle=vehicle)
+        out[g] = design_model(m.lumped_from_physical(ph), i_t, f, vehicle)
+    return out
+
+
+def complex_values(p) -> list:
+    """Complex numbers as YAML values: float if real, else ``[re, im]``."""
+    out = []
+    for z in np.asarray(p, dtype=complex).ravel():
+        out.append(float(z.real) if z.imag == 0 else [float(z.real), float(z.imag)])
+    return out
+
+
+def round_sig(v, digits: int = 6):
+    """Round floats (also inside lists/dicts) to ``digits`` significant digits."""
+    if isinstance(v, dict):
+        return {k: round_sig(x, digits) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [round_sig(x, digits) for x in v]
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if v == 0 or not math.isfinite(v):
+            return v
+        return float(f"{v:.{digits}g}")
+    if isinstance(v, np.ndarray):
+        return round_sig(v.tolist(), digits)
+    return v
