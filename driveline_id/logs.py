@@ -179,21 +179,10 @@ def read_column_map(path: str | os.PathLike[str]) -> dict[str, ColumnSpec]:
 
 
 def _complete_columns(columns: dict[str, Any], source: str) -> dict[str, ColumnSpec]:
-    """Accept a map of ColumnSpec or of raw YAML-style entries; fill in the defaults."""
-    if all(isinstance(v, ColumnSpec) for v in columns.values()):
-        out = dict(columns)
-        for sig, spec in out.items():
-            if sig not in SIGNALS:
-                raise ConfigError(f"{source}: unknown signal {sig!r} (known: {', '.join(SIGNALS)})")
-            if spec.unit not in UNITS[sig]:
-                raise ConfigError(
-                    f"{source}: unit {spec.unit!r} is not a unit for {sig} "
-                    f"(use one of: {', '.join(UNITS[sig])})"
-                )
-        for sig in SIGNALS:
-            out.setdefault(sig, ColumnSpec(sig, next(iter(UNITS[sig]))))
-        return out
-    return parse_columns(columns, source)
+    """Accept a map of ColumnSpec and/or raw YAML-style entries; fill in the defaults."""
+    raw = {sig: ({"column": v.column, "unit": v.unit} if isinstance(v, ColumnSpec) else v)
+           for sig, v in columns.items()}
+    return parse_columns(raw, source)
 
 
 # --------------------------------------------------------------------------------------
@@ -351,7 +340,8 @@ def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str
     return df
 
 
-def _numeric(series: pd.Series, name: str, column: str, where: _Where) -> np.ndarray:
+def _numeric(series: pd.Series, name: str, column: str, where: _Where,
+             hint: str = "Fix or delete that cell") -> np.ndarray:
     """Column as float64 with NaN for empty cells; non-numeric cells are an error."""
     if pd.api.types.is_bool_dtype(series.dtype):
         raise InputError(f"{name}, column {column!r}: holds true/false values, expected numbers")
@@ -365,7 +355,6 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where) -> np.nda
         if bad.size:
             i = int(bad[0])
             value = str(series.iloc[i])
-            hint = "Fix or delete that cell"
             if re.fullmatch(r"\s*-?\d+,\d+\s*", value):
                 hint = "The log seems to use a decimal comma; export it with a decimal point"
             more = f" ({bad.size - 1} more such cells)" if bad.size > 1 else ""
@@ -657,10 +646,14 @@ def read_log(
 
     where = _Where(name, is_csv)
     tspec = cmap["time"]
-    t = _numeric(df[tspec.column], name, tspec.column, where)
+    t = _numeric(df[tspec.column], name, tspec.column, where,
+                 hint=f"Time stamps must be numbers in {' or '.join(UNITS['time'])} "
+                      f"(declare the unit in a column map, --columns FILE)")
     where.time = t * tspec.factor
     raw = {s: _numeric(df[cmap[s].column], name, cmap[s].column, where) for s in BRIDGED}
-    gear_raw = (_numeric(df[gear_col], name, gear_col, where) if gear is None else None)
+    gear_raw = (_numeric(df[gear_col], name, gear_col, where,
+                         hint="Fix the cell, or pass --gear G to ignore the gear column")
+                if gear is None else None)
 
     t = t * tspec.factor
     _check_time(t, tspec.column, tspec.unit, name, where)
