@@ -428,3 +428,182 @@ def example_6_1(design: ShiftDesign, plant1: Plant, plant3: Plant | None,
 
 def _with_case(sc: ShiftScenario, case: str) -> ShiftScenario:
     return replace(sc, case=case)
+
+
+# --- the whole synthesis -----------------------------------------------------------------
+
+#: thresholds [Nm] at which the shift time is also reported
+REPORT_THRESHOLDS = (5.0, 10.0, 20.0, 50.0)
+
+
+def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = DEFAULT_ETA,
+                         alpha: float = DEFAULT_ALPHA, sensor: str = "engine",
+                         rho: float | None = None, wheel_speed: float = 3.0,
+                         load: float | None = None, threshold: float = DEFAULT_THRESHOLD,
+                         split_method: str = "assumption", load_estimator: bool = False,
+                         load_noise: float = DEFAULT_LOAD_NOISE, run_simulations: bool = True,
+                         plot_dir=None, dt: float = 1e-3) -> tuple[dict, ShiftDesign, dict]:
+    """Design, analyse and simulate the gear-shift controller for a params file.
+
+    Parameters
+    ----------
+    pf, vehicle, gear
+        Params file, vehicle config, gear (see :func:`.speed.synthesise_speed`).
+    eta, alpha, sensor, rho, load_estimator, load_noise
+        See :func:`design_gearshift`.
+    wheel_speed, load
+        Operating point at the shift command (Example 6.1: 3 rad/s, 3000 Nm; the load
+        defaults to the params' load, else 3000 Nm).
+    threshold
+        ``|z|`` [Nm] below which the shift condition counts as reached.
+    split_method
+        ``assumption`` (Assumption 6.1, (6.19)-(6.20)) or ``physical`` (vehicle config).
+    run_simulations, plot_dir, dt
+        As for the speed controller.
+
+    Returns
+    -------
+    doc, design, runs
+    """
+    from pathlib import Path
+
+    from driveline_id.models import parse_model_name
+
+    from .closedloop import (
+        complex_values,
+        design_model,
+        model1_plant,
+        model3_plant,
+        params_for_gear,
+        plot_loops,
+        plot_poles,
+        plot_runs,
+        round_sig,
+        transmission_split,
+    )
+
+    if sensor not in lqg.SENSORS:
+        raise ValueError(f"sensor must be engine or wheel, got {sensor!r}")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be > 0 Nm, got {threshold}")
+    gear, values, i_t, i_f = params_for_gear(pf, gear, vehicle)
+    if pf.physical:
+        vehicle = replace(vehicle, physical={**vehicle.physical, **pf.physical})
+    base = parse_model_name(pf.model_name).base
+    dm = design_model(values, i_t, i_f, vehicle, base)
+    if load is None:
+        load = float(values.get("l", 3000.0))
+    split = transmission_split("model1", dm.values, i_t, split_method, vehicle)
+    kw = dict(eta=eta, alpha=alpha, wheel_speed=wheel_speed, load=load,
+              load_estimator=load_estimator, load_noise=load_noise)
+    design = design_gearshift(dm, split, sensor=sensor, rho=rho, **kw)
+    other_sensor = "wheel" if sensor == "engine" else "engine"
+    other = design_gearshift(dm, split, sensor=other_sensor, **kw)
+    limits = (vehicle.limits["u_min"], vehicle.limits["u_max"])
+    runs: dict = {}
+    plant3 = None
+    sc = ShiftScenario(w0=wheel_speed, load=load, dt=dt)
+    if run_simulations:
+        plant1 = model1_plant(pf.model_name, values, dm, vehicle, split_method)
+        plant3 = model3_plant(pf.model_name, values, dm, vehicle, split_method)
+        runs = example_6_1(design, plant1, plant3, limits, threshold, other, sc)
+    x0, u0 = design.operating_point()
+    plots: list[str] = []
+    if plot_dir is not None:
+        d = Path(plot_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        plots.append(plot_poles(
+            d / "gearshift_poles.png", f"Gear-shift controller, gear {gear}, {sensor} sensor",
+            design.closed_loop_poles, design.open_loop_poles,
+            {"G_um (engine speed)": design.zeros_um, "G_uz (transmission torque)":
+             design.zeros_uz}))
+        plots.append(plot_loops(
+            d / "gearshift_loop.png", "Loop transfers F_y G (5.39) of the gear-shift controller",
+            {f"F_y G, {sensor} sensor": design.loop, f"F_y G, {other_sensor} sensor": other.loop,
+             "full state": lqg.state_feedback_loop(dm.A, dm.B, design.gains.Kx)},
+            {f"F_y G, {sensor} sensor": design.margins,
+             f"F_y G, {other_sensor} sensor": other.margins,
+             "full state": design.state_feedback_margins}))
+        if runs:
+            r1 = {k: v.trajectory for k, v in runs["model1"].items()}
+            pan = [("z", "z [Nm]"), ("u", "u [Nm]"), ("wheel_speed", "wheel [rad/s]"),
+                   ("engine_speed", "engine [rad/s]")]
+            plots.append(plot_runs(
+                d / "gearshift_example_6_1.png",
+                f"Example 6.1 on Model 1, shift at t = {sc.t_shift:g} s (figs. 6.4-6.6)",
+                {k: r1[k] for k in ("lqg_plain", "undamped_plain")}, pan,
+                {"lqg_plain": "k-", "undamped_plain": "--"}))
+            plots.append(plot_runs(
+                d / "gearshift_cases.png",
+                "LQG (solid) vs undamped (dashed): plain, initial oscillations, load impulse",
+                {k: v for k, v in r1.items() if not k.startswith("unconstrained")},
+                [("z", "z [Nm]"), ("u", "u [Nm]")],
+                {k: ("-" if k.startswith("lqg") else "--") for k in r1}))
+            if "model3" in runs:
+                r3 = {k: v.trajectory for k, v in runs["model3"].items()}
+                plots.append(plot_runs(
+                    d / "gearshift_model3.png",
+                    "Controller from Model 1 on Model 3 (figs. 6.11-6.13)", r3,
+                    [("z", "z [Nm]"), ("u", "u [Nm]"), ("clutch_torsion", "clutch [rad]")],
+                    {k: ("-" if "_wheel_" in k else "--") for k in r3}))
+    sims: dict = {}
+    for pl, rr in runs.items():
+        sims[pl] = {}
+        for n, r in rr.items():
+            by_th = {f"{th:g}": shift_figures(r.trajectory, sc.t_shift, th)["shift_time_s"]
+                     for th in REPORT_THRESHOLDS}
+            sims[pl][n] = {"description": r.description, **round_sig(r.figures),
+                           "shift_time_s_by_threshold_Nm": round_sig(by_th)}
+    g = design.gains
+    obs = design.observer
+    zo = design.torque
+    doc = {
+        "schema": "drvid.controller/1",
+        "kind": "gearshift",
+        "params_file": str(pf.path),
+        "model": pf.model_name,
+        "design_model": "model1",
+        "vehicle": vehicle.name,
+        "gear": gear,
+        "ratios": {"i_t": i_t, "i_f": i_f, "i": dm.i},
+        "design_parameters": round_sig(dict(dm.values)),
+        "design": {"eta": eta, "alpha": alpha, "transmission_split": split.method},
+        "operating_point": {"wheel_speed": wheel_speed, "load": load,
+                            "state_names": list(dm.model.state_names),
+                            "x0": round_sig(x0.tolist()), "u0": round_sig(u0)},
+        "transmission_torque": {"equation": "z = M x + D u  (6.8)",
+                                "M": round_sig(zo.M.ravel().tolist()), "D": round_sig(zo.D),
+                                "J_m_plus_J_t1": round_sig(split.J_in),
+                                "b_t1": round_sig(split.b_t1), "split": split.method},
+        "shift_condition": {"equation": "u_shift = mu_x theta_w' + mu_l l  (6.39)",
+                            "mu_x": round_sig(design.condition.mu_x),
+                            "mu_l": round_sig(design.condition.mu_l)},
+        "control_law": "u = K0 x30 + Kl l - Kx x_hat  (6.47), (6.51)"
+                       + ("; l = l_hat from the load estimator (5.53)" if obs.with_load else ""),
+        "gains": round_sig(g.as_dict()),
+        "observer": {"sensor": obs.sensor, "rho": obs.rho,
+                     "Kf": round_sig(obs.Kf.ravel().tolist()),
+                     "poles": round_sig(complex_values(obs.poles)),
+                     "load_estimator": obs.with_load,
+                     **({"load_noise": obs.load_noise} if obs.with_load else {})},
+        "margins": round_sig(design.margins.as_dict()),
+        "margins_other_sensor": {"sensor": other.sensor, "rho": other.rho,
+                                 **round_sig(other.margins.as_dict())},
+        "state_feedback_margins": round_sig(design.state_feedback_margins.as_dict()),
+        "closed_loop_poles": round_sig(complex_values(design.closed_loop_poles)),
+        "open_loop_poles": round_sig(complex_values(design.open_loop_poles)),
+        "open_loop_zeros": {"G_um": round_sig(complex_values(design.zeros_um)),
+                            "G_uz": round_sig(complex_values(design.zeros_uz))},
+        "limits": {"u_min": limits[0], "u_max": limits[1]},
+        "figures": {
+            "threshold_Nm": threshold,
+            "scenario": {"w0": sc.w0, "load": sc.load, "t_shift": sc.t_shift,
+                         "t_end": sc.t_end, "dt": sc.dt, "osc_amplitude": sc.osc_amplitude,
+                         "t_impulse": sc.t_impulse, "impulse_width": sc.impulse_width,
+                         "impulse_height": sc.impulse_height},
+            "simulations": sims,
+            "model3_plant": (None if plant3 is None else round_sig(dict(plant3.values))),
+            "plots": plots,
+        },
+    }
+    return doc, design, runs

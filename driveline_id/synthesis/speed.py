@@ -417,3 +417,214 @@ def example_5_1(design: SpeedDesign, plant1: Plant, plant3: Plant | None,
                 f"beta_l = {d.beta_l:g} (figs. 5.11-5.13)",
                 float(d.feedforward(sc.r, sc.load)))
     return out
+
+
+# --- the whole synthesis -----------------------------------------------------------------
+
+def output_ratio_figures(dm: DesignModel) -> dict[str, float]:
+    """Static gain, resonance peak and its frequency of ``G_w/m`` (5.44)."""
+    G = dynamic_output_ratio(dm)
+    w = np.logspace(-2, 3, 2000)
+    mag = np.abs(np.asarray(control.frequency_response(G, w).complex).ravel())
+    k = int(np.argmax(mag))
+    dc = float(np.real(G(0)))
+    return {"static_gain": dc, "static_gain_times_i": dc * dm.i,
+            "peak_over_static": float(mag[k] / abs(dc)), "peak_frequency_rad_s": float(w[k])}
+
+
+def plot_output_ratio(path, models: dict[int, DesignModel], params_gear: int) -> str:
+    """Bode plot of the dynamic output ratio ``G_w/m`` for several gears (figure 5.8)."""
+    from .closedloop import _pyplot
+
+    plt = _pyplot()
+    w = np.logspace(-1, 2.5, 800)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for g, dm in sorted(models.items()):
+        G = dynamic_output_ratio(dm)
+        resp = np.asarray(control.frequency_response(G, w).complex).ravel()
+        lab = f"gear {g} (i = {dm.i:.2f})" + (" - params" if g == params_gear else "")
+        a1.loglog(w, np.abs(resp), label=lab)
+        a2.semilogx(w, np.unwrap(np.angle(resp)) * 180 / np.pi, label=lab)
+    a1.set_ylabel("|G_w/m|")
+    a2.set_ylabel("phase [deg]")
+    a2.set_xlabel("frequency [rad/s]")
+    a1.set_title("Dynamic output ratio G_w/m = G_uw / G_um (5.44)")
+    a1.legend(fontsize=8)
+    for a in (a1, a2):
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAULT_ETA,
+                     alpha: float = DEFAULT_ALPHA, beta_l: float = DEFAULT_BETA,
+                     sensor: str = "engine", rho: float | None = None,
+                     wheel_speed: float = 2.0, load: float | None = None,
+                     reference: float | None = None, load_estimator: bool = False,
+                     load_noise: float = DEFAULT_LOAD_NOISE, run_simulations: bool = True,
+                     plot_dir=None, dt: float = 1e-3) -> tuple[dict, SpeedDesign, dict]:
+    """Design, analyse and simulate the speed controller for a params file.
+
+    Parameters
+    ----------
+    pf
+        A :class:`driveline_id.params.ParamsFile`.
+    vehicle
+        The vehicle config (its physical set serves other gears and the Model 3 plant).
+    gear
+        Gear to design for; the params' own gear by default.
+    eta, alpha, beta_l, sensor, rho, load_estimator, load_noise
+        See :func:`design_speed`.
+    wheel_speed, load
+        Operating point x30 [rad/s] and load [Nm] (Example 5.1: 2 rad/s, 3000 Nm; the load
+        defaults to the params' load, else 3000 Nm).
+    reference
+        Speed after the step [rad/s] (default ``wheel_speed + 0.3``, Example 5.1's 2.3).
+    run_simulations
+        Simulate Example 5.1 on Model 1 (and Model 3 where possible).
+    plot_dir
+        Folder for the PNG plots, or None for no plots.
+    dt
+        RK4 step of the simulations [s].
+
+    Returns
+    -------
+    doc, design, runs
+        The ``drvid.controller/1`` document, the design and the simulated runs.
+    """
+    from dataclasses import replace
+    from pathlib import Path
+
+    from driveline_id.models import parse_model_name
+
+    from .closedloop import (
+        complex_values,
+        design_model,
+        gear_design_models,
+        model1_plant,
+        model3_plant,
+        params_for_gear,
+        plot_loops,
+        plot_poles,
+        plot_runs,
+        round_sig,
+    )
+
+    if sensor not in lqg.SENSORS:
+        raise ValueError(f"sensor must be engine or wheel, got {sensor!r}")
+    gear, values, i_t, i_f = params_for_gear(pf, gear, vehicle)
+    if pf.physical:
+        vehicle = replace(vehicle, physical={**vehicle.physical, **pf.physical})
+    base = parse_model_name(pf.model_name).base
+    dm = design_model(values, i_t, i_f, vehicle, base)
+    if load is None:
+        load = float(values.get("l", 3000.0))
+    design = design_speed(dm, eta=eta, alpha=alpha, beta_l=beta_l, sensor=sensor, rho=rho,
+                          wheel_speed=wheel_speed, load=load, load_estimator=load_estimator,
+                          load_noise=load_noise)
+    other_sensor = "wheel" if sensor == "engine" else "engine"
+    other = design_speed(dm, eta=eta, alpha=alpha, beta_l=beta_l, sensor=other_sensor,
+                         wheel_speed=wheel_speed, load=load, load_estimator=load_estimator,
+                         load_noise=load_noise)
+    limits = (vehicle.limits["u_min"], vehicle.limits["u_max"])
+    runs: dict = {}
+    sc = SpeedScenario(w0=wheel_speed, r=wheel_speed + 0.3 if reference is None else reference,
+                       load=load, dt=dt)
+    plant3 = None
+    if run_simulations:
+        plant1 = model1_plant(pf.model_name, values, dm, vehicle)
+        plant3 = model3_plant(pf.model_name, values, dm, vehicle)
+        runs = example_5_1(design, plant1, plant3, limits, sc, other_sensor=other)
+    gears = sorted({g for g in (1, 7, 14, gear) if g in vehicle.gears} | {gear})
+    gm_models = gear_design_models(vehicle, [g for g in gears if g != gear], i_f=i_f)
+    gm_models[gear] = dm
+    x0, u0 = design.operating_point()
+    plots: list[str] = []
+    if plot_dir is not None:
+        d = Path(plot_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        plots.append(plot_poles(
+            d / "speed_poles.png", f"Speed controller, gear {gear}, {sensor} sensor",
+            design.closed_loop_poles, design.open_loop_poles,
+            {"G_um (engine speed)": design.zeros_um, "G_uw (wheel speed)": design.zeros_uw}))
+        plots.append(plot_loops(
+            d / "speed_loop.png", "Loop transfers: F_y G (5.39) and K_c (sI - A)^-1 B (5.38)",
+            {f"F_y G, {sensor} sensor": design.loop, f"F_y G, {other_sensor} sensor": other.loop,
+             "full state": lqg.state_feedback_loop(dm.A, dm.B, design.gains.Kx)},
+            {f"F_y G, {sensor} sensor": design.margins,
+             f"F_y G, {other_sensor} sensor": other.margins,
+             "full state": design.state_feedback_margins}))
+        plots.append(plot_output_ratio(d / "speed_output_ratio.png", gm_models, gear))
+        if runs:
+            r1 = {k: v.trajectory for k, v in runs["model1"].items()}
+            pan = [("wheel_speed", "wheel speed [rad/s]"), ("engine_speed", "engine [rad/s]"),
+                   ("u", "u [Nm]")]
+            plots.append(plot_runs(
+                d / "speed_example_5_1.png",
+                "Example 5.1 on Model 1: RQV (5.1) vs LQG (5.25) (figs. 5.1, 5.4)",
+                {k: r1[k] for k in ("rqv_kp8", "rqv_kp25", "rqv_kp85", "lqg")}, pan,
+                {"rqv_kp8": "-", "rqv_kp25": "--", "rqv_kp85": "-.", "lqg": "k-"}))
+            feel = {k: v for k, v in r1.items() if k.startswith("lqg_beta")}
+            feel["rqv_kp25_load_unknown"] = r1["rqv_kp25_load_unknown"]
+            plots.append(plot_runs(
+                d / "speed_rqv_feel.png", "RQV feel by beta_l (5.26) (fig. 5.5)", feel,
+                [("wheel_speed", "wheel speed [rad/s]"), ("u", "u [Nm]")],
+                {"rqv_kp25_load_unknown": "k--"}))
+            if "model3" in runs:
+                r3 = {k: v.trajectory for k, v in runs["model3"].items()}
+                plots.append(plot_runs(
+                    d / "speed_model3.png",
+                    "Controller from Model 1 on Model 3 (figs. 5.11-5.13)", r3,
+                    [("wheel_speed", "wheel speed [rad/s]"), ("u", "u [Nm]"),
+                     ("clutch_torsion", "clutch angle [rad]")]))
+    g = design.gains
+    obs = design.observer
+    doc = {
+        "schema": "drvid.controller/1",
+        "kind": "speed",
+        "params_file": str(pf.path),
+        "model": pf.model_name,
+        "design_model": "model1",
+        "vehicle": vehicle.name,
+        "gear": gear,
+        "ratios": {"i_t": i_t, "i_f": i_f, "i": dm.i},
+        "design_parameters": round_sig(dict(dm.values)),
+        "design": {"eta": eta, "alpha": alpha, "beta_l": beta_l},
+        "operating_point": {"wheel_speed": wheel_speed, "load": load,
+                            "state_names": list(dm.model.state_names),
+                            "x0": round_sig(x0.tolist()), "u0": round_sig(u0)},
+        "stationary_map": round_sig({
+            "delta_x": dm.stationary.delta_x.tolist(), "delta_l": dm.stationary.delta_l.tolist(),
+            "lambda_x": dm.stationary.lambda_x, "lambda_l": dm.stationary.lambda_l}),
+        "control_law": "u = K0 x30 + Kr r + Kl beta_l l - Kx x_hat  (5.26)-(5.27)"
+                       + ("; l = l_hat from the load estimator (5.53)" if obs.with_load else ""),
+        "gains": round_sig(g.as_dict()),
+        "observer": {"sensor": obs.sensor, "rho": obs.rho,
+                     "Kf": round_sig(obs.Kf.ravel().tolist()),
+                     "poles": round_sig(complex_values(obs.poles)),
+                     "load_estimator": obs.with_load,
+                     **({"load_noise": obs.load_noise} if obs.with_load else {})},
+        "margins": round_sig(design.margins.as_dict()),
+        "margins_other_sensor": {"sensor": other.sensor, "rho": other.rho,
+                                 **round_sig(other.margins.as_dict())},
+        "state_feedback_margins": round_sig(design.state_feedback_margins.as_dict()),
+        "closed_loop_poles": round_sig(complex_values(design.closed_loop_poles)),
+        "open_loop_poles": round_sig(complex_values(design.open_loop_poles)),
+        "open_loop_zeros": {"G_um": round_sig(complex_values(design.zeros_um)),
+                            "G_uw": round_sig(complex_values(design.zeros_uw))},
+        "output_ratio": {f"gear_{k}": round_sig(output_ratio_figures(m))
+                         for k, m in sorted(gm_models.items())},
+        "limits": {"u_min": limits[0], "u_max": limits[1]},
+        "figures": {
+            "scenario": {"w0": sc.w0, "r": sc.r, "load": sc.load, "t_step": sc.t_step,
+                         "t_impulse": sc.t_impulse, "impulse_width": sc.impulse_width,
+                         "impulse_height": sc.impulse_height, "t_end": sc.t_end, "dt": sc.dt},
+            "simulations": {pl: {n: {"description": r.description, **round_sig(r.figures)}
+                                 for n, r in rr.items()} for pl, rr in runs.items()},
+            "model3_plant": (None if plant3 is None else round_sig(dict(plant3.values))),
+            "plots": plots,
+        },
+    }
+    return doc, design, runs
