@@ -1,0 +1,121 @@
+"""``drvid fit``: estimate driveline parameters from logs."""
+
+from __future__ import annotations
+
+import click
+
+from driveline_id.estimate import stderr_progress
+from driveline_id.models import describe_models
+from driveline_id.params import read_params, write_yaml_atomic
+from driveline_id.pipeline import Settings, params_document, parse_assignments, run_fit
+
+from .common import columns_option, gear_option, handle_errors, vehicle_option
+
+
+def format_table(doc: dict) -> str:
+    """A readable parameter table: name, value +- std, unit, relative std, flag."""
+    lines = [f"{'parameter':<10} {'value':>14} {'std':>12} {'rel':>7}  {'unit':<10} note",
+             "-" * 68]
+    for name, e in doc["parameters"].items():
+        v, s = e["value"], e.get("std", 0.0)
+        rel = f"{100 * s / abs(v):6.1f}%" if v and not e.get("fixed") else "      "
+        note = "fixed" if e.get("fixed") else e.get("flag", "")
+        sd = f"{s:12.4g}" if not e.get("fixed") else " " * 12
+        lines.append(f"{name:<10} {v:14.6g} {sd} {rel}  {e['unit']:<10} {note}")
+    for name, e in (doc.get("physical") or {}).items():
+        v, s = e["value"], e["std"]
+        lines.append(f"{name:<10} {v:14.6g} {s:12.4g} {100 * s / abs(v):6.1f}%  "
+                     f"{e['unit']:<10} gear-independent")
+    trials = doc.get("trials") or [{"file": doc["data"]["files"][0], "load": doc["load"],
+                                    "road_slope_percent": doc["road_slope_percent"],
+                                    "fit": doc["fit"], "gear": doc["gear"]}]
+    lines.append("")
+    for tr in trials:
+        ld = tr["load"]
+        lines.append(f"{tr['file']} (gear {tr['gear']}): load {ld['value']:.1f} +- "
+                     f"{ld['std']:.1f} Nm, road slope {tr['road_slope_percent']:.2f} %")
+        for part in ("estimation", "validation"):
+            f = tr["fit"].get(part)
+            if f:
+                fp = f["nrmse_fit_percent"]
+                lines.append(f"  {part:<10} fit %: engine {fp['engine_speed']:5.1f}  "
+                             f"transmission {fp['transmission_speed']:5.1f}  wheel "
+                             f"{fp['wheel_speed']:5.1f}   cost/sample {f['cost_per_sample']:.4g}")
+    s = doc["solver"]
+    lines.append(f"solver: {s['status']}, {s['iterations']} iterations, "
+                 f"{s['wall_s']:.2f} s ({s['discretisation']}, {s['substeps']} sub-steps)")
+    if doc.get("flagged"):
+        lines.append("flagged (relative std > 20 %, weakly identifiable, thesis 3.4.5): "
+                     + ", ".join(doc["flagged"]))
+    return "\n".join(lines)
+
+
+@click.command("fit")
+@click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--model", "model", default="model1+transmission_sensor_lag", show_default=True,
+              help="Model and effects, e.g. model1, model2, model1+drive_shaft_backlash. "
+                   + describe_models())
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
+              show_default=True, help="Integration scheme of the shooting intervals.")
+@click.option("--substeps", type=click.IntRange(1, 1000), default=None,
+              help="Integration sub-steps per grid interval [default: enough for stability].")
+@click.option("--split", type=click.FloatRange(0.05, 1.0), default=0.5, show_default=True,
+              help="Fraction of each log used for estimation; the rest validates (1 = all).")
+@click.option("--split-time", type=float, default=None,
+              help="Split at this time [s] instead of a fraction.")
+@click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
+              show_default=True, help="Uniform grid rate [Hz] (the thesis used 1000 with Euler).")
+@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
+              show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter.")
+@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
+              help="Fix a parameter (repeatable), e.g. --fix b1=0.43.")
+@click.option("--free", "free", multiple=True, metavar="NAME",
+              help="Estimate a parameter that is fixed by default (e.g. k_c for model2).")
+@click.option("--init", "init", type=click.Path(dir_okay=False), default=None,
+              help="Start from the values in a params file (e.g. a simpler model's fit).")
+@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
+@click.option("--out", "out", type=click.Path(dir_okay=False), default="params.yaml",
+              show_default=True, help="Params file to write.")
+@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@handle_errors
+def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
+        rate_hz, filter_hz, fix, free, init, max_iter, out, quiet):
+    """Estimate the parameters of a driveline model from one or more LOGS.
+
+    Multiple shooting on the thesis's cost (3.2) with CasADi and IPOPT. Several
+    logs are fitted together: same-gear logs share all parameters, logs of
+    different gears share the gear-independent physical ones; each log keeps its
+    own initial state and load (road slope).
+
+    \b
+    Examples:
+      drvid fit data/trial1.csv
+      drvid fit trial1.csv --model model2 --out model2.yaml
+      drvid fit trial2.csv trial3.csv --gear 5
+      drvid fit t1.csv --model model1+transmission_sensor_lag --init params.yaml
+    """
+    init_values = {}
+    if init:
+        pf = read_params(init)
+        init_values = {k: v for k, v in pf.values.items() if k != "l"}
+    settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
+                        substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
+                        filter_hz=filter_hz or None, fix=parse_assignments(fix, "--fix"),
+                        free=tuple(free), init=init_values, columns=columns_file,
+                        max_iter=max_iter)
+    progress = None if quiet else stderr_progress(2.0)
+    if not quiet:
+        click.echo(f"fitting {model} to {len(logs)} log(s) ...", err=True)
+    res, prepared, vals, veh = run_fit(list(logs), settings, progress)
+    doc = params_document(res, prepared, vals, veh, settings)
+    write_yaml_atomic(out, doc, header=f"drvid fit: {res.model_name} on "
+                                       f"{', '.join(str(p) for p in logs)}")
+    if not quiet:
+        for lg in prepared:
+            for w in lg.warnings:
+                click.echo(f"warning: {w}", err=True)
+        click.echo(format_table(doc))
+        click.echo(f"wrote {out}")

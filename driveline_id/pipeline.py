@@ -1,0 +1,269 @@
+"""The fit pipeline: ingest -> resample -> filter -> split -> fit -> params document.
+
+Shared by ``drvid fit``, ``drvid fit-batch``, ``drvid validate`` and
+``drvid diagnose`` so that every command prepares data and writes parameters
+the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+from .estimate import (
+    Dataset,
+    FitOptions,
+    FitResult,
+    cost_32,
+    fit,
+    fit_percent,
+    split_parameter_info,
+)
+from .logs import read_column_map, read_log
+from .models import OUTPUT_NAMES, build_model
+from .params import SCHEMA
+from .preprocess import Prepared, preprocess, split
+from .vehicle import Vehicle, load_vehicle
+
+
+@dataclass
+class Settings:
+    """What a fit needs besides the logs (DESIGN section 5 options)."""
+
+    model: str = "model1+transmission_sensor_lag"
+    gear: int | None = None
+    vehicle: str | None = None
+    discretisation: str = "rk4"
+    substeps: int | None = None
+    split: float = 0.5
+    split_time: float | None = None
+    rate_hz: float = 100.0
+    filter_hz: float | None = 6.0
+    fix: dict[str, float] = field(default_factory=dict)
+    free: Sequence[str] = ()
+    init: dict[str, float] = field(default_factory=dict)
+    columns: str | None = None
+    max_iter: int = 200
+
+
+@dataclass
+class PreparedLog:
+    """One log, ingested and split."""
+
+    path: str
+    sha256: str
+    gear: int
+    full: Prepared
+    estimation: Prepared
+    validation: Prepared | None
+    warnings: list[str]
+
+
+def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
+                 with_validation: bool = True) -> list[PreparedLog]:
+    """Read, validate, resample, filter and split each log."""
+    columns = read_column_map(settings.columns) if settings.columns else None
+    out = []
+    for path in paths:
+        log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
+        prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz)
+        if with_validation and (settings.split_time is not None or settings.split < 1.0):
+            est, val = split(prep, fraction=settings.split, split_time=settings.split_time)
+        else:
+            est, val = prep, None
+        out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
+                               list(log.warnings)))
+    return out
+
+
+def dataset(prep: Prepared) -> Dataset:
+    return Dataset.from_prepared(prep)
+
+
+@dataclass
+class Evaluation:
+    """A model simulated on data with its parameters fixed (output error)."""
+
+    t: np.ndarray
+    y: np.ndarray
+    y_hat: np.ndarray
+    states: np.ndarray
+    state_names: list[str]
+    u: np.ndarray
+    cost: float
+    x0: np.ndarray
+    load: float
+    i_t: float
+    i_f: float
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+    @property
+    def cost_per_sample(self) -> float:
+        return self.cost / max(1, self.n)
+
+    @property
+    def fit_percent(self) -> dict[str, float]:
+        return dict(zip(OUTPUT_NAMES, map(float, fit_percent(self.y, self.y_hat)), strict=True))
+
+    @property
+    def rms(self) -> dict[str, float]:
+        e = self.y - self.y_hat
+        return dict(zip(OUTPUT_NAMES, map(float, np.sqrt(np.mean(e * e, axis=0))), strict=True))
+
+
+def evaluate(model_name: str, values: dict[str, float], ds: Dataset, *, vehicle: Vehicle,
+             ratios: dict[str, float] | None = None, estimate_load: bool = False,
+             discretisation: str = "rk4") -> Evaluation:
+    """Simulate a model with fixed parameters on ``ds``: the initial state (and,
+    if ``estimate_load``, the load) re-estimated there, everything else fixed."""
+    m = build_model(model_name, gear=ds.gear, vehicle=vehicle,
+                    i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
+    fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
+    load = float(values.get("l", vehicle.load_from_slope(0.0)))
+    opts = FitOptions(discretisation=discretisation, fix=fix, estimate_load=estimate_load,
+                      fixed_loads=None if estimate_load else [load])
+    res = fit(model_name, [ds], vehicle=vehicle, options=opts,
+              ratios=[ratios] if ratios else None)
+    d = res.datasets[0]
+    return Evaluation(d.t, d.y, res.y_hat[0], res.states[0], m.state_names, d.u,
+                      res.cost_per_log[0], res.states[0][0], res.loads[0], m.i_t, m.i_f)
+
+
+def run_fit(paths: Sequence[str], settings: Settings,
+            progress: Callable[[int, float, float], None] | None = None
+            ) -> tuple[FitResult, list[PreparedLog], list[Evaluation | None], Vehicle]:
+    """Ingest and fit ``paths`` jointly, then evaluate on each log's validation part."""
+    veh = load_vehicle(settings.vehicle)
+    logs = prepare_logs(paths, settings, veh)
+    init = dict(settings.init)
+    opts = FitOptions(discretisation=settings.discretisation, substeps=settings.substeps,
+                      fix=dict(settings.fix), free=tuple(settings.free), init=init,
+                      max_iter=settings.max_iter, progress=progress)
+    res = fit(settings.model, [dataset(lg.estimation) for lg in logs], vehicle=veh,
+              options=opts)
+    vals: list[Evaluation | None] = []
+    for d, lg in enumerate(logs):
+        if lg.validation is None:
+            vals.append(None)
+            continue
+        vals.append(evaluate(res.model_name, res.values[d], dataset(lg.validation),
+                             vehicle=veh, ratios=res.models[d].ratios,
+                             discretisation=settings.discretisation))
+    return res, logs, vals, veh
+
+
+def _figures(y, y_hat, i_t, i_f) -> dict:
+    c = cost_32(y, y_hat, i_t, i_f)
+    fp = fit_percent(y, y_hat)
+    return {"cost": c, "cost_per_sample": c / max(1, len(y)),
+            "nrmse_fit_percent": dict(zip(OUTPUT_NAMES, map(float, fp), strict=True))}
+
+
+def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[Evaluation | None],
+                    vehicle: Vehicle, settings: Settings) -> dict:
+    """The params YAML (DESIGN section 4) as a dict."""
+    import casadi
+
+    m0 = res.models[0]
+    flagged = set(res.flagged())
+
+    def pentry(d: int, name: str) -> dict:
+        spec = m0.spec(name)
+        v = res.values[d][name]
+        s = res.std[d].get(name, 0.0)
+        e = {"value": float(v), "std": float(s), "unit": spec.unit,
+             "fixed": name in res.fixed_names}
+        src = name if name in res.theta else next(
+            (k for k, parts in res.split_names.items() if k == name), None)
+        if (src in flagged) or (name in res.split_names and
+                                any(p in flagged for p in res.split_names[name])):
+            e["flag"] = "poorly determined (relative std > 20 %)"
+        elif not e["fixed"] and abs(v) > 0 and s > 0.2 * abs(v):
+            e["flag"] = "poorly determined (relative std > 20 %)"
+        return e
+
+    def trial(d: int) -> dict:
+        m = res.models[d]
+        lg = logs[d]
+        load = res.loads[d]
+        tr = {
+            "file": lg.path, "gear": lg.gear, "ratios": m.ratios,
+            "load": {"value": load, "std": res.load_std[d], "unit": "Nm"},
+            "road_slope_percent": vehicle.slope_from_load(load),
+            "road_slope_std_percent": vehicle.slope_std_from_load_std(load, res.load_std[d]),
+            "initial_state": {"names": m.state_names, "values": res.states[d][0]},
+            "fit": {"estimation": _figures(res.datasets[d].y, res.y_hat[d], m.i_t, m.i_f)},
+        }
+        if vals[d] is not None:
+            v = vals[d]
+            tr["fit"]["validation"] = _figures(v.y, v.y_hat, v.i_t, v.i_f)
+            tr["validation_initial_state"] = v.x0
+        return tr
+
+    trials = [trial(d) for d in range(len(logs))]
+    names = [n for n in m0.param_names if n != "l"]
+    doc = {
+        "schema": SCHEMA,
+        "model": m0.base,
+        "effects": list(m0.effects),
+        "vehicle": vehicle.source if Path(vehicle.source).suffix else vehicle.name,
+        "gear": logs[0].gear,
+        "ratios": m0.ratios,
+        "parameters": {n: pentry(0, n) for n in names},
+        "load": trials[0]["load"],
+        "road_slope_percent": trials[0]["road_slope_percent"],
+        "initial_state": trials[0]["initial_state"],
+        "fit": trials[0]["fit"],
+    }
+    if res.split_names:
+        phys = {}
+        for n in res.free_names:
+            if any(n in parts for parts in res.split_names.values()):
+                unit, desc = split_parameter_info(n)
+                phys[n] = {"value": res.theta[n], "std": res.theta_std[n], "unit": unit,
+                           "description": desc}
+        doc["physical"] = phys
+    if len(logs) > 1:
+        doc["trials"] = trials
+        est = [t["fit"]["estimation"]["cost"] for t in trials]
+        doc["fit_total"] = {"estimation_cost": float(sum(est))}
+    free = [n for n in res.free_names]
+    doc["correlation"] = {"names": free, "matrix": np.round(res.correlation, 4)}
+    doc["flagged"] = sorted(res.flagged())
+    doc["data"] = {
+        "files": [lg.path for lg in logs], "sha256": [lg.sha256 for lg in logs],
+        "split": settings.split, "split_time": settings.split_time,
+        "resample_hz": settings.rate_hz, "filter_hz": settings.filter_hz,
+        "columns": settings.columns,
+    }
+    doc["solver"] = {
+        "method": "multiple_shooting", "discretisation": res.discretisation,
+        "substeps": res.substeps, "status": res.status, "iterations": res.iterations,
+        "build_s": round(res.build_s, 3), "solve_s": round(res.solve_s, 3),
+        "wall_s": round(res.wall_s, 3), "uncertainty": "gauss_newton",
+        "autocorrelation_factor": round(res.autocorrelation_factor, 2),
+    }
+    doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
+    return doc
+
+
+def parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:
+    """``NAME=VALUE`` strings -> dict, with a clear error naming the bad item."""
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise InputError(f"{option} {it!r}: expected NAME=VALUE, e.g. {option} k_c=15000")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise InputError(f"{option} {it!r}: {v!r} is not a number") from None
+    return out
