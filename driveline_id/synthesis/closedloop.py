@@ -33,6 +33,12 @@ CLUTCH_KEYS = ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c")
 SPLITS = ("assumption", "physical")
 
 
+class GearError(ConfigError):
+    """The requested gear is not one the params file describes (a usage error)."""
+
+    exit_code = 2
+
+
 # --- design model ---------------------------------------------------------------------
 
 def reduce_to_model1(base: str, values: dict, i_t: float, i_f: float) -> dict[str, float]:
@@ -551,7 +557,7 @@ def params_for_gear(pf, gear: int | None, vehicle: Vehicle) -> tuple[int, dict, 
     if gear is None or gear == pf.gear:
         return pf.gear, dict(pf.values), float(pf.ratios["i_t"]), float(pf.ratios["i_f"])
     if not pf.physical:
-        raise ConfigError(
+        raise GearError(
             f"params file {pf.path} describes gear {pf.gear}, not gear {gear}; fit a log of "
             f"gear {gear}, or give a params file with a 'physical' section, or use --gear "
             f"{pf.gear}")

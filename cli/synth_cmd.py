@@ -1,0 +1,314 @@
+"""``drvid synth``: speed and gear-shift controllers from a params file (chapters 5-6)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+
+from cli.common import handle_errors, vehicle_option
+from driveline_id.errors import ConfigError
+
+_SENSOR = click.Choice(["engine", "wheel"])
+_POS = click.FloatRange(min=0.0, min_open=True)
+
+
+def _load(params_path: str, vehicle: str | None):
+    from driveline_id.params import read_params
+    from driveline_id.vehicle import load_vehicle
+
+    pf = read_params(params_path)
+    veh = load_vehicle(vehicle if vehicle is not None else pf.vehicle)
+    return pf, veh
+
+
+def _plot_dir(out: str, plot_dir: str | None, no_plots: bool) -> Path | None:
+    if no_plots:
+        return None
+    if plot_dir is not None:
+        return Path(plot_dir)
+    p = Path(out)
+    return p.with_name(p.stem + "_plots")
+
+
+def _write(out: str, doc: dict) -> None:
+    from driveline_id.params import write_yaml_atomic
+
+    write_yaml_atomic(out, doc, header="drvid controller (DESIGN section 4); u in Nm, "
+                                       "speeds in rad/s")
+
+
+def _num(v, fmt: str = ".4g") -> str:
+    if isinstance(v, (list, tuple)) and len(v) == 2:
+        re, im = v
+        return f"{re:{fmt}} {'+-'} {abs(im):{fmt}}i"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf"
+    return f"{v:{fmt}}"
+
+
+def _poles(values, fmt: str = ".4g") -> str:
+    out, seen = [], set()
+    for v in values:
+        if isinstance(v, list):
+            key = (v[0], abs(v[1]))
+            if key in seen:
+                continue
+            seen.add(key)
+        out.append(_num(v, fmt))
+    return ", ".join(out)
+
+
+def _vec(v, fmt: str = ".5g") -> str:
+    return "(" + ", ".join(f"{x:{fmt}}" for x in v) + ")"
+
+
+def _margins(m: dict) -> str:
+    gm = m["gain_margin"]
+    gms = "inf" if math.isinf(gm) else f"{gm:.3g}"
+    at0 = " (at omega = 0)" if m.get("gain_margin_frequency_rad_s") == 0.0 else ""
+    return f"phase {m['phase_margin_deg']:.1f} deg, gain {gms}{at0}"
+
+
+def _header(doc: dict, title: str) -> list[str]:
+    op = doc["operating_point"]
+    r = doc["ratios"]
+    return [
+        f"{title}, gear {doc['gear']}, from {doc['params_file']} ({doc['model']}; design on "
+        f"Model 1, i = i_t i_f = {r['i_t']:g} * {r['i_f']:g} = {r['i']:.5g})",
+        f"  operating point: wheel speed {op['wheel_speed']:g} rad/s, load {op['load']:g} Nm "
+        f"-> x0 = {_vec(op['x0'], '.4g')}, u0 = {op['u0']:.4g} Nm",
+    ]
+
+
+def _common_tail(doc: dict, out: str) -> list[str]:
+    obs = doc["observer"]
+    mo = doc["margins_other_sensor"]
+    lines = [
+        f"  observer (LTR, {obs['sensor']} speed sensor, rho = {obs['rho']:g}"
+        f"{', with load estimator' if obs['load_estimator'] else ''}): "
+        f"poles {_poles(obs['poles'])}",
+        f"  margins of F_y G: {_margins(doc['margins'])}   "
+        f"[{mo['sensor']} sensor, rho = {mo['rho']:g}: {_margins(mo)}]",
+        f"  closed-loop poles: {_poles(doc['closed_loop_poles'])}",
+        f"  open-loop poles: {_poles(doc['open_loop_poles'])};  zeros of G_um: "
+        f"{_poles(doc['open_loop_zeros']['G_um'])}",
+    ]
+    return lines
+
+
+def _footer(doc: dict, out: str) -> list[str]:
+    lines = []
+    m3 = doc["figures"].get("model3_plant")
+    if doc["figures"]["simulations"] and m3 is None:
+        lines.append("  (no Model 3 simulation: the params are not Model 3 and the vehicle's "
+                     "physical set has no clutch data)")
+    plots = doc["figures"]["plots"]
+    if plots:
+        lines.append(f"  plots: {len(plots)} PNG in {Path(plots[0]).parent}")
+    lines.append(f"  wrote {out}")
+    return lines
+
+
+def _speed_summary(doc: dict, out: str) -> str:
+    g = doc["gains"]
+    d = doc["design"]
+    lines = _header(doc, "Speed controller (chapter 5)")
+    lines += [
+        f"  design: eta = {d['eta']:g}, alpha = {d['alpha']:g}, beta_l = {d['beta_l']:g}",
+        "  control law: u = K0 x30 + Kr r + Kl beta_l l - Kx x_hat",
+        f"    Kx = {_vec(g['Kx'])}   K0 = {g['K0']:.5g}   Kr = {g['Kr']:.5g}   "
+        f"Kl = {g['Kl']:.5g}",
+    ]
+    lines += _common_tail(doc, out)
+    for k, v in doc["output_ratio"].items():
+        lines.append(f"  G_w/m {k.replace('_', ' ')}: static {v['static_gain']:.4g} (= 1/i), "
+                     f"peak x{v['peak_over_static']:.3g} at {v['peak_frequency_rad_s']:.3g} rad/s")
+    sims = doc["figures"]["simulations"]
+    if sims:
+        sc = doc["figures"]["scenario"]
+        lines.append(
+            f"  Example 5.1: {sc['w0']:g} -> {sc['r']:g} rad/s at t = {sc['t_step']:g} s, "
+            f"l = {sc['load']:g} Nm, load impulse {sc['impulse_height']:g} Nm for "
+            f"{sc['impulse_width']:g} s at t = {sc['t_impulse']:g} s, u in "
+            f"[{doc['limits']['u_min']:g}, {doc['limits']['u_max']:g}] Nm")
+        lines.append(f"    {'plant':7} {'run':22} {'rise s':>7} {'overshoot %':>11} "
+                     f"{'stat.err':>9} {'oscill.':>8} {'impulse':>8}")
+        for pl, rr in sims.items():
+            for n, f in rr.items():
+                lines.append(
+                    f"    {pl:7} {n:22} {f['rise_time_s']:7.3f} {f['overshoot_percent']:11.1f} "
+                    f"{f['stationary_error_rad_s']:9.4f} {f['oscillation_amplitude_rad_s']:8.4f} "
+                    f"{f.get('impulse_peak_deviation_rad_s', math.nan):8.4f}")
+        lines.append("    (speeds in rad/s: stationary error r - w, wheel-speed oscillation "
+                     "amplitude after the step, peak deviation after the impulse)")
+    lines += _footer(doc, out)
+    return "\n".join(lines)
+
+
+def _shift_summary(doc: dict, out: str) -> str:
+    g = doc["gains"]
+    d = doc["design"]
+    tz = doc["transmission_torque"]
+    sc_ = doc["shift_condition"]
+    lines = _header(doc, "Gear-shift controller (chapter 6)")
+    lines += [
+        f"  design: eta = {d['eta']:g}, alpha = {d['alpha']:g}, transmission split "
+        f"{d['transmission_split']} (J_m + J_t1 = {tz['J_m_plus_J_t1']:.5g} kg m^2, "
+        f"b_t1 = {tz['b_t1']:.4g} Nm s/rad)",
+        f"  transmission torque z = M x + D u (6.8): M = {_vec(tz['M'])}, D = {tz['D']:.5g}",
+        f"  undamped condition (6.39): u_shift = {sc_['mu_x']:.5g} theta_w' + "
+        f"({sc_['mu_l']:.5g}) l",
+        "  control law: u = K0 x30 + Kl l - Kx x_hat",
+        f"    Kx = {_vec(g['Kx'])}   K0 = {g['K0']:.5g}   Kl = {g['Kl']:.5g}",
+    ]
+    lines += _common_tail(doc, out)
+    sims = doc["figures"]["simulations"]
+    if sims:
+        sc = doc["figures"]["scenario"]
+        th = doc["figures"]["threshold_Nm"]
+        lines.append(
+            f"  Example 6.1: {sc['w0']:g} rad/s, l = {sc['load']:g} Nm, shift commanded at "
+            f"t = {sc['t_shift']:g} s; time until |z| stays below {th:g} Nm and wheel speed "
+            f"lost meanwhile")
+        lines.append(f"    {'plant':7} {'run':28} {'shift s':>8} {'lost rad/s':>10} "
+                     f"{'z(cmd) Nm':>9} {'u range Nm':>16}")
+        for pl, rr in sims.items():
+            for n, f in rr.items():
+                lines.append(
+                    f"    {pl:7} {n:28} {f['shift_time_s']:8.3f} {f['speed_lost_rad_s']:10.4f} "
+                    f"{f['z_at_command_Nm']:9.1f} "
+                    f"{f['min_torque_Nm']:7.0f}..{f['max_torque_Nm']:<7.0f}")
+    lines += _footer(doc, out)
+    return "\n".join(lines)
+
+
+def _common_options(func):
+    opts = [
+        click.argument("params", required=False, default="params.yaml",
+                       type=click.Path(dir_okay=False)),
+        click.option("--gear", type=click.IntRange(1, 99), default=None,
+                     help="Gear to design for; must be the params' gear unless the params "
+                          "have a physical set [default: the params' gear]."),
+        click.option("--sensor", type=_SENSOR, default="engine", show_default=True,
+                     help="Observer sensor: engine speed (4.11) or wheel speed (4.12)."),
+        click.option("--rho", type=_POS, default=None,
+                     help="LTR parameter of W = rho B B^T (5.31) [default: the thesis's "
+                          "value for the sensor]."),
+        click.option("--alpha", type=_POS, default=1e-4, show_default=True,
+                     help="Pole -alpha of the reference models r1, r2 (5.13)-(5.14), 1/s."),
+        click.option("--load", "load", type=float, default=None,
+                     help="Load l of the operating point, Nm [default: the params' load, "
+                          "else 3000]."),
+        click.option("--load-estimator", is_flag=True,
+                     help="Estimate the load in the observer (5.48)-(5.53)."),
+        click.option("--load-noise", type=_POS, default=1e9, show_default=True,
+                     help="Load random-walk intensity for the load estimator, Nm^2/s."),
+        vehicle_option,
+        click.option("--out", default="controller.yaml", show_default=True,
+                     type=click.Path(dir_okay=False), help="Controller YAML to write."),
+        click.option("--plot-dir", default=None, type=click.Path(file_okay=False),
+                     help="Folder for the PNG plots [default: <out>_plots next to --out]."),
+        click.option("--no-plots", is_flag=True, help="Write no plots."),
+        click.option("--no-sim", is_flag=True, help="Skip the simulations (design only)."),
+        click.option("--dt", type=_POS, default=1e-3, show_default=True,
+                     help="RK4 step of the closed-loop simulations, s."),
+    ]
+    for o in reversed(opts):
+        func = o(func)
+    return func
+
+
+@click.group()
+def synth() -> None:
+    """Design controllers from a params file: speed control with active damping and RQV
+    feel (chapter 5), gear-shift control driving the transmission torque to zero
+    (chapter 6). Both write a drvid.controller/1 YAML and PNG plots."""
+
+
+@synth.command("speed")
+@_common_options
+@click.option("--eta", type=_POS, default=5e-8, show_default=True,
+              help="Control weight eta of the criterion (5.6).")
+@click.option("--beta", "beta_l", type=click.FloatRange(0.0, 1.0), default=0.0,
+              show_default=True,
+              help="RQV feel beta_l (5.26): 0 leaves the load uncompensated (RQV-like "
+                   "stationary error), 1 compensates it fully.")
+@click.option("--wheel-speed", type=_POS, default=2.0, show_default=True,
+              help="Wheel speed x30 of the operating point, rad/s (Example 5.1).")
+@click.option("--reference", type=_POS, default=None,
+              help="Reference after the step, rad/s [default: wheel speed + 0.3].")
+@handle_errors
+def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
+          plot_dir, no_plots, no_sim, dt, eta, beta_l, wheel_speed, reference) -> None:
+    """LQG/LTR speed controller with active damping and RQV feel (chapter 5).
+
+    Reads PARAMS (default params.yaml), designs the LQ gains of (5.6) with the
+    observer, reports margins, poles and zeros, simulates Example 5.1 (RQV with
+    K_p = 8, 25, 85 against LQG, on Model 1 and Model 3) and writes --out.
+
+    \b
+    Examples:
+      drvid synth speed --gear 1
+      drvid synth speed configs/thesis_example.params.yaml --sensor wheel
+      drvid synth speed params.yaml --beta 0.5 --out speed.yaml --no-plots
+    """
+    from driveline_id.synthesis.speed import synthesise_speed
+
+    pf, veh = _load(params, vehicle)
+    try:
+        doc, _, _ = synthesise_speed(
+            pf, veh, gear=gear, eta=eta, alpha=alpha, beta_l=beta_l, sensor=sensor, rho=rho,
+            wheel_speed=wheel_speed, load=load, reference=reference,
+            load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
+            plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    _write(out, doc)
+    click.echo(_speed_summary(doc, out))
+
+
+@synth.command("gearshift")
+@_common_options
+@click.option("--eta", type=_POS, default=0.03, show_default=True,
+              help="Control weight eta of the gear-shift criterion (6.40).")
+@click.option("--wheel-speed", type=_POS, default=3.0, show_default=True,
+              help="Wheel speed at the shift command, rad/s (Example 6.1).")
+@click.option("--threshold", type=_POS, default=50.0, show_default=True,
+              help="|z| in Nm below which the shift condition counts as reached.")
+@click.option("--split", "split_method", type=click.Choice(["assumption", "physical"]),
+              default="assumption", show_default=True,
+              help="J_m + J_t1 and b_t1 for (6.8): Assumption 6.1 with (6.19)-(6.20), or "
+                   "the vehicle's physical set.")
+@handle_errors
+def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
+              plot_dir, no_plots, no_sim, dt, eta, wheel_speed, threshold,
+              split_method) -> None:
+    """Gear-shift controller: transmission torque to zero with active damping (chapter 6).
+
+    Reads PARAMS (default params.yaml), models the transmission torque (6.8),
+    designs the LQ gains of the gear-shift criterion (6.40) with the observer,
+    simulates Example 6.1 (plain, with initial oscillations, with a load impulse)
+    against the undamped condition (6.39) and unconstrained damping (6.34), and
+    writes --out.
+
+    \b
+    Examples:
+      drvid synth gearshift --gear 1
+      drvid synth gearshift configs/thesis_example.params.yaml --threshold 10
+      drvid synth gearshift params.yaml --sensor wheel --out shift.yaml
+    """
+    from driveline_id.synthesis.gearshift import synthesise_gearshift
+
+    pf, veh = _load(params, vehicle)
+    try:
+        doc, _, _ = synthesise_gearshift(
+            pf, veh, gear=gear, eta=eta, alpha=alpha, sensor=sensor, rho=rho,
+            wheel_speed=wheel_speed, load=load, threshold=threshold, split_method=split_method,
+            load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
+            plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    _write(out, doc)
+    click.echo(_shift_summary(doc, out))
