@@ -1,0 +1,755 @@
+"""Synthetic drives and a synthetic logger: seeded logs that look like the thesis trials.
+
+:func:`synthesize` drives a model from the library with an accelerator profile of
+repeated press/release steps (the step-input experiments of thesis section 3.3),
+measures the speeds with simulated inductive cog-wheel sensors and samples the
+signals at non-equidistant logging instants (section 3.2). Everything random
+comes from one seed, so a log can be regenerated exactly; :func:`write_truth`
+writes the true parameters in the ``drvid.params/1`` form (DESIGN section 4)
+with a ``synthetic:`` section that records the seed and every setting.
+
+Drive
+-----
+* **Accelerator profile.** The fuel torque M_m [Nm] starts at the stationary
+  value of the initial wheel speed and holds it for ``initial_hold`` s. Then the
+  driver alternately presses and releases the pedal; each level lasts a time
+  drawn uniformly from ``step_interval`` (1.5-4 s). The driver keeps the wheel
+  speed inside a band ``speed_band`` (factors on the initial speed, 0.7-1.4):
+  for a press a target speed is drawn uniformly between the initial speed and
+  the top of the band, for a release between the bottom of the band and the
+  initial speed, and the level is the torque that takes a rigid model of the
+  truck (all inertias lumped, the stationary torque balance of the model) to
+  the target at the end of the step. Each level differs from the previous one
+  by at least ``min_step`` Nm in the direction of the step and stays within
+  0 (pedal released, no fuel) and the vehicle's ``limits.u_max``. On a steep
+  road the release levels therefore stay high enough to hold the truck
+  uphill: the band, not the pedal, decides.
+* **Step instants and ramps.** A step happens at an instant drawn in
+  continuous time, so it falls between logging instants (which lie on a 1 ms
+  clock). After a step M_m ramps linearly to the new level in a ramp time drawn
+  uniformly from ``ramp_time`` (0.2-0.4 s): the rate limit of the fuel
+  injection control.
+* **Friction.** The engine friction torque is a smooth function of the engine
+  speed, the polynomial ``M_fr:m = f0 + f1 omega_m + f2 omega_m^2 + ...`` with
+  ``friction = (f0, f1, ...)``, by default ``(60.0, 0.25)``: 60 Nm plus
+  0.25 Nm s/rad times the engine speed [rad/s] (90 Nm at 120 rad/s, 1150 rpm).
+* **Simulation.** The model is driven by ``u = M_m - M_fr:m``. Because M_fr:m
+  depends on the simulated engine speed, the input is found as the fixed point
+  of ``u = M_m - M_fr:m(omega_m(u))``, each evaluation a
+  :func:`~driveline_id.simulate.simulate` run (RK4 on a ``fine_rate`` grid,
+  1 kHz), accelerated by Anderson mixing and started from the rigid model's
+  speed; it stops when the input changes by less than ``FIXED_POINT_TOL`` Nm.
+  The simulation starts at the model's stationary point for the initial wheel
+  speed and the load ``Vehicle.load_from_slope(slope_percent)`` (a load ``l`` in
+  ``values`` overrides the slope).
+
+Sensors
+-------
+Each speed is measured by an inductive sensor on a cog wheel with ``cogs``
+cogs per revolution (engine flywheel 120, transmission output shaft 40 - fewer
+cogs, so a lower bandwidth, thesis section 3.2 -, driven wheel 100). The shaft
+angle is the trapezoidal integral of the simulated speed on the fine grid,
+interpolated in between by a cubic Hermite polynomial (angle and speed at the
+grid points), so a constant speed and a constant acceleration are reproduced
+exactly. A cog passes when the angle crosses ``phase + n 2 pi / cogs`` (the
+phase drawn at random per sensor); the passage times are found for all cogs
+at once (``np.searchsorted`` on the angle and Newton steps on the Hermite
+cubic). The measured speed at an instant t is the mean speed over the last
+complete cog interval before t::
+
+    omega_meas(t) = (2 pi / cogs) / (T_n - T_{n-1}),   T_n = last passage <= t
+
+It is exact for a constant speed, and for a ramp it equals the true speed at
+the middle of the last interval: it lags the last passage by half a cog
+interval, and the logging instant, on average, by one interval. Before the
+start the shafts are taken to have turned at their initial (stationary) speed.
+Shaft speeds must stay positive (a cog sensor sees no direction); a drive that
+stops is an error.
+
+The transmission sensor measures the transmission output shaft: theta_m / i_t
+in Model 1 (stiff clutch), theta_t in Models 2 and 3. If the model has the
+effect ``transmission_sensor_lag``, the transmission signal also passes the
+first-order filter 1 / (1 + alpha s) of (3.6). The filter state is simulated
+as part of the model (its output y_t is the filtered *true* shaft speed), but
+the logged signal is made the way a sensor would make it: the cog measurement
+of the *unfiltered* shaft, evaluated at every point of the fine grid, is
+filtered there by the exact discretisation of 1 / (1 + alpha s) for a signal
+held over each fine step (``y_{n+1} = a y_n + (1 - a) c_n``, ``a =
+exp(-h / alpha)``), starting at the stationary speed.
+
+After that each logged speed gets Gaussian noise of ``noise_std`` rad/s and is
+rounded to a multiple of ``quantum`` rad/s (no rounding if 0).
+
+Logger
+------
+Logging instants start at 0 s; the intervals are drawn uniformly from whole
+milliseconds in ``log_interval`` (0.05-0.11 s, the "Truck-view" sampling of
+section 3.2), the last instant is at most ``duration``. Each row carries the
+values current at its instant: the last cog measurement of each speed, the
+fuel torque M_m and the friction torque M_fr:m at that instant, and the gear.
+Times are written to 1 ms, speeds to 1e-4 rad/s, torques to 0.01 Nm.
+
+Random streams
+--------------
+``numpy.random.SeedSequence(seed)`` is split into independent streams for the
+logging instants, the accelerator profile, the cog phases and the noise, so
+for example a longer drive keeps the first part of the profile of a shorter
+one.
+
+Examples
+--------
+>>> log, truth = synthesize(DriveSpec(gear=1, duration=10.0, seed=3))  # doctest: +SKIP
+>>> list(log.columns)                                                 # doctest: +SKIP
+['time', 'engine_speed', 'transmission_speed', 'wheel_speed', 'engine_torque',
+ 'friction_torque', 'gear']
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+from scipy.signal import lfilter
+
+from . import __version__
+from .errors import InputError, SolverError
+from .models import DrivelineModel, build_model
+from .simulate import simulate
+from .vehicle import Vehicle, load_vehicle
+
+#: engine speed [rad/s] that sets the default initial wheel speed of a gear (~1150 rpm)
+DEFAULT_ENGINE_SPEED = 120.0
+#: the fixed-point iteration for u = M_m - M_fr:m stops below this change [Nm]
+FIXED_POINT_TOL = 1e-7
+#: at most this many simulations in the fixed-point iteration
+FIXED_POINT_MAXIT = 40
+#: columns of a synthetic log (DESIGN section 2)
+LOG_COLUMNS = ("time", "engine_speed", "transmission_speed", "wheel_speed",
+               "engine_torque", "friction_torque", "gear")
+#: resolution of the written values: time [s], speeds [rad/s], torques [Nm]
+TIME_DECIMALS, SPEED_DECIMALS, TORQUE_DECIMALS = 3, 4, 2
+
+
+@dataclass
+class SensorSpec:
+    """An inductive cog-wheel speed sensor and its logging channel.
+
+    Attributes
+    ----------
+    cogs
+        Cogs per revolution of the cog wheel.
+    noise_std
+        Standard deviation of the additive Gaussian noise [rad/s].
+    quantum
+        Resolution of the logged value [rad/s]; 0 for none.
+    """
+
+    cogs: int
+    noise_std: float = 0.0
+    quantum: float = 0.0
+
+
+def _engine_sensor() -> SensorSpec:
+    return SensorSpec(cogs=120, noise_std=0.3, quantum=0.01)
+
+
+def _transmission_sensor() -> SensorSpec:
+    return SensorSpec(cogs=40, noise_std=0.04, quantum=0.01)
+
+
+def _wheel_sensor() -> SensorSpec:
+    return SensorSpec(cogs=100, noise_std=0.005, quantum=0.001)
+
+
+@dataclass
+class DriveSpec:
+    """A synthetic drive: model, gear, road, accelerator profile, sensors, logger.
+
+    Attributes
+    ----------
+    model
+        Model name, ``base+effect+...`` (DESIGN section 3).
+    gear
+        Engaged gear of the vehicle.
+    slope_percent
+        Road slope [%]; the load is ``Vehicle.load_from_slope(slope_percent)``.
+    duration
+        Length of the log [s].
+    seed
+        Seed of every random choice.
+    values
+        True lumped parameter values that differ from the vehicle's defaults,
+        e.g. ``{"alpha": 0.12}``; a value for ``l`` [Nm] overrides the slope.
+    initial_wheel_speed
+        Wheel speed at the start [rad/s]; default ``DEFAULT_ENGINE_SPEED / i``.
+    engine_sensor, transmission_sensor, wheel_sensor
+        The three speed sensors (defaults 120, 40 and 100 cogs).
+    log_interval
+        Range of the logging intervals [s], drawn in whole milliseconds.
+    step_interval
+        Range of the time between accelerator steps [s].
+    ramp_time
+        Range of the time M_m takes to ramp to a new level [s].
+    initial_hold
+        Range of the time the initial stationary torque is held [s].
+    speed_band
+        Band of wheel speeds the driver keeps, as factors on the initial speed.
+    min_step
+        Smallest change of M_m at a step [Nm].
+    friction
+        Coefficients (f0, f1, ...) of M_fr:m = f0 + f1 omega_m + ... [Nm, Nm s/rad, ...].
+    fine_rate
+        Rate of the simulation grid [Hz].
+    """
+
+    model: str = "model1"
+    gear: int = 1
+    slope_percent: float = 0.0
+    duration: float = 60.0
+    seed: int = 0
+    values: dict | None = None
+    initial_wheel_speed: float | None = None
+    engine_sensor: SensorSpec = field(default_factory=_engine_sensor)
+    transmission_sensor: SensorSpec = field(default_factory=_transmission_sensor)
+    wheel_sensor: SensorSpec = field(default_factory=_wheel_sensor)
+    log_interval: tuple[float, float] = (0.05, 0.11)
+    step_interval: tuple[float, float] = (1.5, 4.0)
+    ramp_time: tuple[float, float] = (0.2, 0.4)
+    initial_hold: tuple[float, float] = (1.0, 2.0)
+    speed_band: tuple[float, float] = (0.7, 1.4)
+    min_step: float = 100.0
+    friction: tuple[float, ...] = (60.0, 0.25)
+    fine_rate: float = 1000.0
+
+
+# --------------------------------------------------------------------------------------
+# cog-wheel sensor
+# --------------------------------------------------------------------------------------
+def shaft_angle(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Shaft angle [rad] on the grid ``t`` [s]: trapezoidal integral of ``omega`` [rad/s].
+
+    The angle is 0 at ``t[0]``.
+    """
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    inc = 0.5 * np.diff(t) * (omega[:-1] + omega[1:])
+    return np.concatenate(([0.0], np.cumsum(inc)))
+
+
+def cog_passage_times(t: np.ndarray, omega: np.ndarray, cogs: int,
+                      phase: float = 0.0) -> np.ndarray:
+    """Times [s] at which the cogs of a cog wheel pass the sensor.
+
+    Parameters
+    ----------
+    t
+        Time grid [s], increasing.
+    omega
+        Shaft speed on the grid [rad/s], positive.
+    cogs
+        Cogs per revolution.
+    phase
+        Angle of the first cog [rad] relative to the shaft angle at ``t[0]``.
+
+    The angle between grid points is the cubic Hermite polynomial through the
+    angles (:func:`shaft_angle`) and speeds at the grid points; the passages
+    ``theta = phase + n 2 pi / cogs`` are located with ``np.searchsorted`` and
+    refined by Newton steps, all cogs at once.
+    """
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    if np.min(omega) <= 0.0:
+        raise InputError("cog sensor: the shaft speed must stay positive")
+    theta = shaft_angle(t, omega)
+    pitch = 2.0 * math.pi / cogs
+    n0 = math.ceil((theta[0] - phase) / pitch)
+    n1 = math.floor((theta[-1] - phase) / pitch)
+    if n1 < n0:
+        return np.empty(0)
+    levels = phase + pitch * np.arange(n0, n1 + 1)
+    seg = np.clip(np.searchsorted(theta, levels, side="right") - 1, 0, len(t) - 2)
+    h = t[seg + 1] - t[seg]
+    a0, a1 = theta[seg], theta[seg + 1]
+    d0, d1 = h * omega[seg], h * omega[seg + 1]
+    s = np.clip((levels - a0) / (a1 - a0), 0.0, 1.0)
+    for _ in range(6):
+        s2, s3 = s * s, s * s * s
+        val = ((2 * s3 - 3 * s2 + 1) * a0 + (s3 - 2 * s2 + s) * d0
+               + (-2 * s3 + 3 * s2) * a1 + (s3 - s2) * d1) - levels
+        der = ((6 * s2 - 6 * s) * a0 + (3 * s2 - 4 * s + 1) * d0
+               + (-6 * s2 + 6 * s) * a1 + (3 * s2 - 2 * s) * d1)
+        s = np.clip(s - val / der, 0.0, 1.0)
+    return t[seg] + s * h
+
+
+def cog_speed(t: np.ndarray, omega: np.ndarray, cogs: int, t_query: np.ndarray,
+              phase: float = 0.0) -> np.ndarray:
+    """Speed [rad/s] an inductive cog-wheel sensor reports at the instants ``t_query``.
+
+    The mean speed over the last complete cog interval before each instant,
+    ``(2 pi / cogs) / (T_n - T_{n-1})`` with T_n the last passage at or before
+    the instant (:func:`cog_passage_times`); NaN where fewer than two cogs have
+    passed yet. Exact for a constant speed; for a ramp it is the true speed at
+    the middle of the last cog interval.
+    """
+    passages = cog_passage_times(t, omega, cogs, phase)
+    tq = np.asarray(t_query, dtype=float)
+    idx = np.searchsorted(passages, tq, side="right") - 1
+    ok = idx >= 1
+    out = np.full(tq.shape, np.nan)
+    k = idx[ok]
+    out[ok] = (2.0 * math.pi / cogs) / (passages[k] - passages[k - 1])
+    return out
+
+
+def first_order_filter(c: np.ndarray, h: float, alpha: float, y0: float) -> np.ndarray:
+    """1 / (1 + alpha s) applied to a signal held over each step of a uniform grid.
+
+    ``y_{n+1} = a y_n + (1 - a) c_n`` with ``a = exp(-h / alpha)``, ``y_0 = y0``;
+    ``h`` and ``alpha`` in s.
+    """
+    c = np.asarray(c, dtype=float)
+    a = math.exp(-h / alpha)
+    if len(c) < 2:
+        return np.full(len(c), float(y0))
+    rest, _ = lfilter([1.0 - a], [1.0, -a], c[:-1], zi=[a * y0])
+    return np.concatenate(([y0], rest))
+
+
+def _measure(model_t: np.ndarray, omega: np.ndarray, cogs: int, phase: float,
+             t_query: np.ndarray, h: float) -> np.ndarray:
+    """Cog measurement with a stationary pre-history before t = 0."""
+    pitch = 2.0 * math.pi / cogs
+    n_pre = int(math.ceil(max(1.0, 3.0 * pitch / omega[0]) / h))
+    t_ext = np.concatenate((model_t[0] - h * np.arange(n_pre, 0, -1), model_t))
+    w_ext = np.concatenate((np.full(n_pre, omega[0]), omega))
+    return cog_speed(t_ext, w_ext, cogs, t_query, phase)
+
+
+# --------------------------------------------------------------------------------------
+# accelerator profile
+# --------------------------------------------------------------------------------------
+@dataclass
+class _Rigid:
+    """Rigid truck: J ẇ = r (M_m - m0 - m1 w), w the wheel speed, r = omega_m / w."""
+
+    J: float        # kg m^2, all inertias referred to the wheel
+    r: float        # engine speed / wheel speed
+    m0: float       # Nm, stationary fuel torque at w = 0 (affine fit)
+    m1: float       # Nm s/rad, its slope in the wheel speed
+
+    @property
+    def rate(self) -> float:
+        return self.r * self.m1 / self.J
+
+    def speed_after(self, w: float, level: float, T: float) -> float:
+        w_ss = (level - self.m0) / self.m1
+        return w_ss + (w - w_ss) * math.exp(-self.rate * T)
+
+    def level_for(self, w: float, target: float, T: float) -> float:
+        e = math.exp(-self.rate * T)
+        w_ss = (target - w * e) / (1.0 - e)
+        return self.m0 + self.m1 * w_ss
+
+
+def _friction(coeffs: tuple[float, ...], omega_m):
+    return np.polynomial.polynomial.polyval(omega_m, np.asarray(coeffs, dtype=float))
+
+
+def _rigid_model(model: DrivelineModel, p: np.ndarray, w0: float, load: float,
+                 friction: tuple[float, ...]) -> tuple[_Rigid, np.ndarray, float]:
+    names = model.state_names
+    x0, u0 = model.stationary_point(p, w0, load)
+    x1, u1 = model.stationary_point(p, 1.05 * w0, load)
+    values = model.values_from_vector(p)
+    J = 0.0
+    for j in model.chain.inertias:
+        ratio = x0[names.index(j.speed_state)] / w0
+        J += values[j.J] * j.scale * ratio**2
+    r = x0[names.index("theta_m_dot")] / w0
+    M0 = u0 + float(_friction(friction, x0[names.index("theta_m_dot")]))
+    M1 = u1 + float(_friction(friction, x1[names.index("theta_m_dot")]))
+    m1 = (M1 - M0) / (0.05 * w0)
+    if not m1 > 0:
+        raise InputError(f"synthetic drive: the stationary torque of {model.name} does not "
+                         f"grow with the speed near {w0:.3g} rad/s; check the parameters")
+    return _Rigid(J=J, r=r, m0=M0 - m1 * w0, m1=m1), x0, M0
+
+
+def _profile(spec: DriveSpec, rigid: _Rigid, w0: float, M0: float, u_max: float,
+             duration: float, rng: np.random.Generator) -> dict[str, list[float]]:
+    """Step instants [s], new levels [Nm] and ramp times [s] of the accelerator."""
+    lo, hi = spec.speed_band[0] * w0, spec.speed_band[1] * w0
+    times, levels, ramps = [], [], []
+    t = float(rng.uniform(*spec.initial_hold))
+    w, level, press = w0, M0, True
+    while t < duration:
+        T = float(rng.uniform(*spec.step_interval))
+        if press:
+            target = float(rng.uniform(max(min(w, hi), w0), hi))
+        else:
+            target = float(rng.uniform(lo, min(max(w, lo), w0)))
+        new = rigid.level_for(w, target, T)
+        if press:
+            new = max(new, level + spec.min_step)
+        else:
+            new = min(new, level - spec.min_step)
+        new = min(max(new, 0.0), u_max)
+        times.append(t)
+        levels.append(new)
+        ramps.append(float(rng.uniform(*spec.ramp_time)))
+        w = rigid.speed_after(w, new, T)
+        level, press = new, not press
+        t += T
+    return {"time": times, "level": levels, "ramp": ramps}
+
+
+def fuel_torque(profile: dict[str, list[float]], M0: float, t: np.ndarray) -> np.ndarray:
+    """Fuel torque M_m [Nm] at times ``t`` [s]: held levels joined by linear ramps."""
+    bt, bv = [0.0], [M0]
+    prev = M0
+    for ts, lv, rp in zip(profile["time"], profile["level"], profile["ramp"], strict=True):
+        bt += [ts, ts + rp]
+        bv += [prev, lv]
+        prev = lv
+    return np.interp(np.asarray(t, dtype=float), bt, bv)
+
+
+# --------------------------------------------------------------------------------------
+# simulation with speed-dependent friction
+# --------------------------------------------------------------------------------------
+def _solve_input(model: DrivelineModel, p: np.ndarray, t: np.ndarray, M: np.ndarray,
+                 x0: np.ndarray, friction: tuple[float, ...], u_guess: np.ndarray):
+    """Fixed point u = M_m - M_fr:m(omega_m(u)) by Anderson-accelerated iteration."""
+    im = model.state_names.index("theta_m_dot")
+
+    def G(u):
+        tr = simulate(model, p, t, u, x0, method="rk4")
+        return M - _friction(friction, tr.x[:, im]), tr
+
+    depth = 5
+    u = u_guess
+    g, tr = G(u)
+    dG: list[np.ndarray] = []
+    dF: list[np.ndarray] = []
+    f_old = g_old = None
+    for _ in range(FIXED_POINT_MAXIT):
+        f = g - u
+        if np.max(np.abs(f)) < FIXED_POINT_TOL:
+            return u, tr
+        if f_old is not None:
+            dF.append(f - f_old)
+            dG.append(g - g_old)
+            if len(dF) > depth:
+                dF.pop(0)
+                dG.pop(0)
+        f_old, g_old = f, g
+        if dF:
+            Fm = np.column_stack(dF)
+            gamma = np.linalg.lstsq(Fm, f, rcond=None)[0]
+            u = g - np.column_stack(dG) @ gamma
+        else:
+            u = g
+        g, tr = G(u)
+    raise SolverError(f"synthetic drive: the engine friction feedback did not converge in "
+                      f"{FIXED_POINT_MAXIT} simulations of {model.name}")
+
+
+# --------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------
+def _check_spec(spec: DriveSpec) -> None:
+    def rng_ok(name: str, r: tuple[float, float], positive: bool = True) -> None:
+        if len(r) != 2 or not (r[0] <= r[1]) or (positive and r[0] <= 0):
+            raise InputError(f"synthetic drive: {name} must be a range (low, high) with "
+                             f"0 < low <= high, got {r!r}")
+
+    if not (spec.duration > 0 and math.isfinite(spec.duration)):
+        raise InputError(f"synthetic drive: duration must be > 0 s, got {spec.duration!r}")
+    for name in ("log_interval", "step_interval", "ramp_time", "initial_hold", "speed_band"):
+        rng_ok(name, tuple(getattr(spec, name)))
+    lo_ms, hi_ms = (round(1000 * v, 9) for v in spec.log_interval)
+    if math.floor(hi_ms) < math.ceil(lo_ms):
+        raise InputError("synthetic drive: log_interval must contain a whole millisecond")
+    if spec.ramp_time[1] >= spec.step_interval[0]:
+        raise InputError("synthetic drive: ramp_time must be shorter than step_interval")
+    if not spec.speed_band[0] < 1.0 < spec.speed_band[1]:
+        raise InputError("synthetic drive: speed_band must contain 1 (the initial speed)")
+    for name in ("engine_sensor", "transmission_sensor", "wheel_sensor"):
+        s = getattr(spec, name)
+        if int(s.cogs) != s.cogs or s.cogs < 1 or s.noise_std < 0 or s.quantum < 0:
+            raise InputError(f"synthetic drive: {name} needs cogs >= 1, noise_std >= 0 and "
+                             f"quantum >= 0, got {s!r}")
+    if spec.fine_rate < 100:
+        raise InputError(f"synthetic drive: fine_rate must be >= 100 Hz, got {spec.fine_rate}")
+    if not spec.friction:
+        raise InputError("synthetic drive: friction needs at least one coefficient")
+
+
+def _log_times(spec: DriveSpec, rng: np.random.Generator) -> np.ndarray:
+    lo = math.ceil(round(1000 * spec.log_interval[0], 9))
+    hi = math.floor(round(1000 * spec.log_interval[1], 9))
+    n = int(spec.duration * 1000 / lo) + 2
+    ms = np.concatenate(([0], np.cumsum(rng.integers(lo, hi + 1, size=n))))
+    ms = ms[ms <= round(spec.duration * 1000)]
+    return ms / 1000.0
+
+
+def _logged(x: np.ndarray, sensor: SensorSpec, rng: np.random.Generator) -> np.ndarray:
+    y = x + rng.normal(0.0, 1.0, size=x.shape) * sensor.noise_std
+    if sensor.quantum > 0:
+        y = np.round(y / sensor.quantum) * sensor.quantum
+    return np.round(y, SPEED_DECIMALS)
+
+
+def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
+               ) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Simulate a drive and log it like the thesis trials.
+
+    Parameters
+    ----------
+    spec
+        The drive (model, gear, road, profile, sensors, logger, seed).
+    vehicle
+        Vehicle config, its name or path (default vehicle if None).
+
+    Returns
+    -------
+    log : pandas.DataFrame
+        Columns ``time`` [s], ``engine_speed``, ``transmission_speed``,
+        ``wheel_speed`` [rad/s], ``engine_torque``, ``friction_torque`` [Nm],
+        ``gear`` (DESIGN section 2).
+    truth : dict
+        The true model in ``drvid.params/1`` form plus a ``synthetic`` section
+        (see :func:`write_truth`).
+
+    Raises
+    ------
+    ModelError
+        Unknown model, effect or parameter name.
+    InputError
+        A setting out of range, or a drive that stops.
+    SolverError
+        The simulation diverged or the friction feedback did not converge.
+    """
+    _check_spec(spec)
+    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    gear = veh.check_gear(spec.gear)
+    model = build_model(spec.model, gear=gear, vehicle=veh)
+    values = dict(spec.values or {})
+    p = model.parameter_vector(values)
+    for name, v in zip(model.param_names, p, strict=True):
+        if not math.isfinite(v):
+            raise InputError(f"synthetic drive: parameter {name} must be finite, got {v}")
+        if model.spec(name).positive and v <= 0 and name not in ("alpha_b",):
+            raise InputError(f"synthetic drive: parameter {name} must be > 0, got {v}")
+    if "l" in values:
+        load = float(values["l"])
+        slope = veh.slope_from_load(load)
+    else:
+        slope = float(spec.slope_percent)
+        load = veh.load_from_slope(slope)
+    p[-1] = load
+    ratio = model.i_t * model.i_f
+    w0 = (float(spec.initial_wheel_speed) if spec.initial_wheel_speed is not None
+          else DEFAULT_ENGINE_SPEED / ratio)
+    if not w0 > 0:
+        raise InputError(f"synthetic drive: initial_wheel_speed must be > 0, got {w0}")
+
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(spec.seed)).spawn(4)]
+    rng_log, rng_profile, rng_phase, rng_noise = streams
+
+    t_log = _log_times(spec, rng_log)
+    duration = float(t_log[-1])
+    rigid, x0, M0 = _rigid_model(model, p, w0, load, spec.friction)
+    profile = _profile(spec, rigid, w0, M0, veh.limits["u_max"], duration, rng_profile)
+
+    h = 1.0 / spec.fine_rate
+    n = int(math.ceil(duration / h - 1e-9))
+    t = np.arange(n + 1) * h
+    M = fuel_torque(profile, M0, t)
+    # start the iteration from the rigid model's engine speed
+    w_rigid = first_order_filter((M - rigid.m0) / rigid.m1, h, 1.0 / rigid.rate, w0)
+    u_guess = M - _friction(spec.friction, rigid.r * w_rigid)
+    u, tr = _solve_input(model, p, t, M, x0, spec.friction, u_guess)
+
+    names = model.state_names
+    ch = model.chain
+    index = {j.key: names.index(j.speed_state) for j in ch.inertias}
+    shafts = {o.name: tr.x[:, index[o.inertia]] * o.factor for o in ch.outputs}
+    for name, w in shafts.items():
+        if np.min(w) <= 0:
+            k = int(np.argmax(w <= 0))
+            raise InputError(f"synthetic drive: the {name.replace('_', ' ')} reaches zero at "
+                             f"t = {t[k]:.2f} s; raise the initial speed or narrow the speed band")
+
+    sensors = {"engine_speed": spec.engine_sensor,
+               "transmission_speed": spec.transmission_sensor,
+               "wheel_speed": spec.wheel_sensor}
+    phases = {k: float(rng_phase.uniform(0.0, 2.0 * math.pi / s.cogs))
+              for k, s in sensors.items()}
+    lagged = any(f.output == "transmission_speed" for f in ch.sensors)
+    measured: dict[str, np.ndarray] = {}
+    for name, s in sensors.items():
+        w = shafts[name]
+        if name == "transmission_speed" and lagged:
+            alpha = float(p[model.param_names.index(ch.sensors[0].alpha)])
+            c = _measure(t, w, s.cogs, phases[name], t, h)
+            y = first_order_filter(c, h, alpha, w[0])
+            measured[name] = np.interp(t_log, t, y)
+        else:
+            measured[name] = _measure(t, w, s.cogs, phases[name], t_log, h)
+    omega_m_log = np.interp(t_log, t, shafts["engine_speed"])
+    log = pd.DataFrame({
+        "time": np.round(t_log, TIME_DECIMALS),
+        "engine_speed": _logged(measured["engine_speed"], spec.engine_sensor, rng_noise),
+        "transmission_speed": _logged(measured["transmission_speed"],
+                                      spec.transmission_sensor, rng_noise),
+        "wheel_speed": _logged(measured["wheel_speed"], spec.wheel_sensor, rng_noise),
+        "engine_torque": np.round(fuel_torque(profile, M0, t_log), TORQUE_DECIMALS),
+        "friction_torque": np.round(_friction(spec.friction, omega_m_log), TORQUE_DECIMALS),
+        "gear": np.full(len(t_log), gear, dtype=np.int64),
+    })
+
+    truth = _truth(spec, veh, model, p, load, slope, x0, w0, M0, profile, lagged)
+    return log, truth
+
+
+def _truth(spec: DriveSpec, veh: Vehicle, model: DrivelineModel, p: np.ndarray, load: float,
+           slope: float, x0: np.ndarray, w0: float, M0: float, profile: dict,
+           lagged: bool) -> dict[str, Any]:
+    params = {}
+    for name, v in zip(model.param_names, p, strict=True):
+        if name == "l":
+            continue
+        s = model.spec(name)
+        params[name] = {"value": float(v), "unit": s.unit, "fixed": bool(s.fixed_by_default)}
+
+    def sensor(s: SensorSpec, what: str) -> dict[str, Any]:
+        d = {k: (int(v) if k == "cogs" else float(v)) for k, v in asdict(s).items()}
+        d["measures"] = what
+        return d
+
+    trans_shaft = ("theta_m / i_t (transmission output shaft)" if model.base == "model1"
+                   else "theta_t (transmission output shaft)")
+    return {
+        "schema": "drvid.params/1",
+        "model": model.base,
+        "effects": list(model.effects),
+        "vehicle": veh.source,
+        "gear": int(spec.gear),
+        "ratios": {"i_t": float(model.i_t), "i_f": float(model.i_f)},
+        "parameters": params,
+        "load": {"value": float(load), "unit": "Nm"},
+        "road_slope_percent": float(slope),
+        "initial_state": {"names": list(model.state_names), "values": [float(v) for v in x0]},
+        "software": {"drvid": __version__},
+        "synthetic": {
+            "seed": int(spec.seed),
+            "duration_s": float(spec.duration),
+            "initial_wheel_speed": float(w0),
+            "initial_fuel_torque": float(M0),
+            "simulation": {"method": "rk4", "rate_hz": float(spec.fine_rate),
+                           "input": "u = engine_torque - friction_torque, fixed point with "
+                                    "the simulated engine speed",
+                           "start": "stationary point of the initial wheel speed and load"},
+            "friction": {"formula": "M_fr:m = sum_k f_k omega_m^k",
+                         "coefficients": [float(c) for c in spec.friction],
+                         "units": "Nm, Nm s/rad, Nm s^2/rad^2, ..."},
+            "sensors": {
+                "engine": sensor(spec.engine_sensor, "theta_m (flywheel)"),
+                "transmission": sensor(spec.transmission_sensor, trans_shaft),
+                "wheel": sensor(spec.wheel_sensor, "theta_w (driven wheel)"),
+                "cog_measurement": "mean speed over the last complete cog interval",
+                "transmission_filter": ("1/(1 + alpha s) applied to the cog signal at the "
+                                        "simulation rate" if lagged else "none"),
+                "units": "noise_std and quantum in rad/s",
+            },
+            "logger": {"interval_s": [float(v) for v in spec.log_interval], "clock_s": 0.001},
+            "accelerator": {
+                "step_interval_s": [float(v) for v in spec.step_interval],
+                "ramp_time_s": [float(v) for v in spec.ramp_time],
+                "initial_hold_s": [float(v) for v in spec.initial_hold],
+                "speed_band": [float(v) for v in spec.speed_band],
+                "min_step_Nm": float(spec.min_step),
+                "steps": {"time_s": [round(float(v), 6) for v in profile["time"]],
+                          "level_Nm": [round(float(v), 3) for v in profile["level"]],
+                          "ramp_s": [round(float(v), 6) for v in profile["ramp"]]},
+            },
+        },
+    }
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file next to ``path``, then rename it to ``path``.
+
+    A failure leaves neither a partial ``path`` nor the temporary file; an OS
+    error becomes an :class:`~driveline_id.errors.InputError` naming the file.
+    """
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"cannot write {target}: directory {parent} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise InputError(f"cannot write {target}: {exc.strerror}") from None
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)       # mkstemp makes the file private; use open()'s permissions
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, target)
+    except OSError as exc:
+        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def truth_yaml(truth: dict[str, Any]) -> str:
+    """The YAML text :func:`write_truth` writes."""
+    return ("# True parameters of a synthetic drive (drvid simulate); the synthetic: section\n"
+            "# holds the seed and the settings that regenerate the log.\n"
+            + yaml.safe_dump(truth, sort_keys=False, default_flow_style=None, width=100))
+
+
+def write_truth(path: str | os.PathLike[str], truth: dict[str, Any]) -> None:
+    """Write the truth of a synthetic drive as YAML, atomically.
+
+    The file is a ``drvid.params/1`` parameter file (schema, model, effects,
+    vehicle, gear, ratios, parameters ``{name: {value, unit, fixed}}``, load,
+    road_slope_percent, initial_state) that the commands consuming params
+    files accept, plus a ``synthetic:`` section with the seed and the sensor,
+    logger, accelerator and friction settings.
+    """
+    text = truth_yaml(truth)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def write_log(path: str | os.PathLike[str], log: pd.DataFrame) -> None:
+    """Write a log as CSV (``.csv``) or Parquet (``.parquet``), atomically."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".csv":
+        atomic_write(path, lambda tmp: log.to_csv(tmp, index=False, lineterminator="\n"))
+    elif suffix == ".parquet":
+        atomic_write(path, lambda tmp: log.to_parquet(tmp, index=False))
+    else:
+        raise InputError(f"{path}: a log is written as .csv or .parquet, "
+                         f"not {suffix or 'a name without suffix'!r}")
+
+
+__all__ = [
+    "DriveSpec", "SensorSpec", "synthesize", "write_truth", "write_log", "truth_yaml",
+    "atomic_write", "cog_speed", "cog_passage_times", "shaft_angle", "first_order_filter",
+    "fuel_torque", "DEFAULT_ENGINE_SPEED", "LOG_COLUMNS",
+]
