@@ -79,10 +79,13 @@ def format_table(doc: dict) -> str:
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="params.yaml",
               show_default=True, help="Params file to write.")
+@click.option("--no-cog-correction", "no_cog", is_flag=True,
+              help="Take speed time stamps as logged instead of moving each sample back by "
+                   "the cog-wheel sensor's mean delay (vehicle config 'sensors').")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
 def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
-        rate_hz, filter_hz, fix, free, init, max_iter, out, quiet):
+        rate_hz, filter_hz, fix, free, init, max_iter, out, no_cog, quiet):
     """Estimate the parameters of a driveline model from one or more LOGS.
 
     Multiple shooting on the thesis's cost (3.2) with CasADi and IPOPT. Several
@@ -105,7 +108,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
                         filter_hz=filter_hz or None, fix=parse_assignments(fix, "--fix"),
                         free=tuple(free), init=init_values, columns=columns_file,
-                        max_iter=max_iter)
+                        max_iter=max_iter, cog_correction=not no_cog)
     progress = None if quiet else stderr_progress(2.0)
     if not quiet:
         click.echo(f"fitting {model} to {len(logs)} log(s) ...", err=True)

@@ -57,6 +57,15 @@ physical:
   alpha: 0.10        # s, transmission speed sensor filter (3.6)
   alpha_b: 0.01      # rad, drive-shaft backlash half width (2.53)
 
+sensors:
+  # inductive cog-wheel speed sensors: cogs per revolution (the transmission sensor
+  # has fewer cogs, thesis section 3.2). Used to place each speed sample at the
+  # instant it describes (a reading is on average one cog interval old); remove a
+  # sensor's entry (or the section) to take the time stamps as they are.
+  engine_speed: {cogs: 120}
+  transmission_speed: {cogs: 40}
+  wheel_speed: {cogs: 100}
+
 limits:
   u_min: -300.0      # Nm (section 5.2.1)
   u_max: 2300.0      # Nm

@@ -49,6 +49,7 @@ class Settings:
     init: dict[str, float] = field(default_factory=dict)
     columns: str | None = None
     max_iter: int = 200
+    cog_correction: bool = True
 
 
 @dataclass
@@ -71,7 +72,8 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
     out = []
     for path in paths:
         log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
-        prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz)
+        prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
+                          cogs=vehicle.sensor_cogs if settings.cog_correction else None)
         if with_validation and (settings.split_time is not None or settings.split < 1.0):
             est, val = split(prep, fraction=settings.split, split_time=settings.split_time)
         else:

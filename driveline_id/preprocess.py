@@ -191,7 +191,25 @@ class Prepared:
                         source=self.source, sha256=self.sha256)
 
 
-def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0) -> Prepared:
+#: longest cog-sensor delay corrected [s]; below the shortest logging interval, so the
+#: corrected time stamps stay increasing
+MAX_COG_DELAY = 0.045
+
+
+def cog_sensor_delay(speed: np.ndarray, cogs: int) -> np.ndarray:
+    """Mean age [s] of an inductive cog-wheel speed reading at its logging instant.
+
+    The sensor reports the mean speed over the last complete cog interval
+    T = 2 pi / (cogs |omega|); the interval's midpoint lies T/2 before its end,
+    and the end lies on average T/2 before the logging instant: the reading is
+    on average T old. Clipped to ``MAX_COG_DELAY`` (very low speeds).
+    """
+    w = np.maximum(np.abs(np.asarray(speed, dtype=float)), 1e-6)
+    return np.minimum(2.0 * np.pi / (cogs * w), MAX_COG_DELAY)
+
+
+def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0,
+               cogs: dict[str, int] | None = None) -> Prepared:
     """Resample a log onto a uniform grid and low-pass filter it (thesis section 3.2).
 
     Parameters
@@ -203,6 +221,13 @@ def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0) 
     filter_hz : float or None
         Cutoff of the zero-phase 4th-order Butterworth low-pass [Hz], applied
         to the speeds and to u alike; None or 0 for no filter.
+    cogs : dict, optional
+        Cogs per revolution of the speed sensors (``engine_speed``,
+        ``transmission_speed``, ``wheel_speed``), from the vehicle config. Each
+        speed sample is then placed at the mean instant it describes,
+        :func:`cog_sensor_delay` before its time stamp, before the resampling:
+        without it, a 100-cog wheel sensor at 2 rad/s lags by 30 ms and biases
+        the stiffness by several per cent.
 
     Returns
     -------
@@ -221,6 +246,11 @@ def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0) 
         _sos(rate_hz, filt, 4)  # check the cutoff before the work
     raw = np.column_stack([log.engine_speed, log.transmission_speed, log.wheel_speed, log.u])
     t, x = resample(log.time, raw, rate_hz)
+    for c, name in enumerate(("engine_speed", "transmission_speed", "wheel_speed")):
+        n_cogs = (cogs or {}).get(name)
+        if n_cogs:
+            t_c = log.time - cog_sensor_delay(raw[:, c], int(n_cogs))
+            x[:, c] = np.interp(t, t_c, raw[:, c])
     if filt is not None:
         try:
             x = lowpass(x, rate_hz, filt)

@@ -77,6 +77,7 @@ class Vehicle:
     limits: dict[str, float]
     columns: dict[str, ColumnSpec] = field(default_factory=dict)
     description: str = ""
+    sensor_cogs: dict[str, int] = field(default_factory=dict)
 
     @property
     def gears(self) -> range:
@@ -260,7 +261,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     if not isinstance(doc, dict):
         raise ConfigError(f"vehicle config {source}: expected a mapping at the top level")
     known_top = {"schema", "name", "description", "truck", "ratios", "physical", "limits",
-                 "columns"}
+                 "columns", "sensors"}
     unknown = sorted(set(doc) - known_top)
     if unknown:
         raise ConfigError(
@@ -299,5 +300,28 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
         raise ConfigError(f"vehicle config {source}: limits.u_min must be below limits.u_max")
     columns = parse_columns(doc.get("columns", {}), f"vehicle config {source}")
     desc = doc.get("description", "")
+    cogs = _sensor_cogs(doc.get("sensors") or {}, source)
     return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
-                   limits=limits, columns=columns, description=str(desc))
+                   limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs)
+
+
+def _sensor_cogs(sec: Any, source: str) -> dict[str, int]:
+    """``sensors: {engine_speed: {cogs: 120}, ...}`` -> {signal: cogs}."""
+    if not isinstance(sec, dict):
+        raise ConfigError(f"vehicle config {source}: key 'sensors' must be a mapping")
+    known = ("engine_speed", "transmission_speed", "wheel_speed")
+    out = {}
+    for sig, spec in sec.items():
+        if sig not in known:
+            raise ConfigError(f"vehicle config {source}: unknown key sensors.{sig} "
+                              f"(known: {', '.join(known)})")
+        if not isinstance(spec, dict) or set(spec) - {"cogs"}:
+            raise ConfigError(f"vehicle config {source}: sensors.{sig} must be {{cogs: N}}")
+        n = spec.get("cogs")
+        if n is None:
+            continue
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ConfigError(f"vehicle config {source}: key sensors.{sig}.cogs must be a "
+                              f"positive integer, got {n!r}")
+        out[sig] = n
+    return out
