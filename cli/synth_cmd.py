@@ -203,8 +203,9 @@ def _common_options(func):
                           "else 3000]."),
         click.option("--load-estimator", is_flag=True,
                      help="Estimate the load in the observer (5.48)-(5.53)."),
-        click.option("--load-noise", type=_POS, default=1e9, show_default=True,
-                     help="Load random-walk intensity for the load estimator, Nm^2/s."),
+        click.option("--load-noise", type=_POS, default=2000.0, show_default=True,
+                     help="Load random-walk intensity of the load estimator relative to "
+                          "rho (W_ll = load_noise rho), 1/s^2."),
         vehicle_option,
         click.option("--out", default="controller.yaml", show_default=True,
                      type=click.Path(dir_okay=False), help="Controller YAML to write."),

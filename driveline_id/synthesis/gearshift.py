@@ -37,7 +37,7 @@ DEFAULT_ETA = 0.03
 DEFAULT_ALPHA = 1e-4
 DEFAULT_RHO = {"engine": 1e4, "wheel": 1e11}
 DEFAULT_THRESHOLD = 50.0
-DEFAULT_LOAD_NOISE = 1e9
+DEFAULT_LOAD_NOISE = 2000.0
 
 
 @dataclass(frozen=True)

@@ -372,7 +372,8 @@ class Observer:
     with_load : bool
         True for the load estimator (5.48)-(5.53).
     load_noise : float
-        Intensity of the load random walk in W [Nm^2/s] (load estimator only).
+        Load random-walk intensity relative to ``rho``: ``W_ll = load_noise rho``
+        [1/s^2] (load estimator only).
     """
 
     sensor: str
@@ -421,8 +422,11 @@ def ltr_observer(A: np.ndarray, B: np.ndarray, H: np.ndarray, C3: np.ndarray, se
     with_load
         Augment the state with the load ``x_4 = l``, ``x_4' = 0`` (5.48).
     load_noise
-        Random-walk intensity of the load in W [Nm^2/s]; needed (> 0) for the load
-        estimator, since the noise ``rho B B^T`` alone does not reach the load state.
+        Random-walk intensity of the load relative to ``rho``, ``W_ll = load_noise rho``
+        [1/s^2]; needed (> 0) for the load estimator, since the noise ``rho B B^T`` alone
+        does not reach the load state. Tied to ``rho`` so that the estimate converges
+        about equally fast for both sensors (2000 gives a load pole near -0.7 1/s for the
+        thesis's gear-1 example with either sensor).
     """
     C = sensor_row(C3, sensor)
     B = as_col(B)
@@ -438,6 +442,6 @@ def ltr_observer(A: np.ndarray, B: np.ndarray, H: np.ndarray, C3: np.ndarray, se
     B_l = np.vstack([B, [[0.0]]])
     C_l = np.hstack([C, [[0.0]]])
     W_extra = np.zeros((n + 1, n + 1))
-    W_extra[n, n] = load_noise
+    W_extra[n, n] = load_noise * rho
     Kf = ltr_kalman_gain(A_l, B_l, C_l, rho, W_extra=W_extra)
     return Observer(sensor, float(rho), A_l, B_l, C_l, Kf, True, float(load_noise))

@@ -39,8 +39,8 @@ DEFAULT_ETA = 5e-8
 DEFAULT_ALPHA = 1e-4
 DEFAULT_BETA = 0.0
 DEFAULT_RHO = {"engine": 5e5, "wheel": 1e14}
-#: load random-walk intensity of the load estimator, Nm^2/s
-DEFAULT_LOAD_NOISE = 1e9
+#: load random-walk intensity of the load estimator relative to rho, 1/s^2
+DEFAULT_LOAD_NOISE = 2000.0
 #: RQV gains of figure 5.1
 RQV_GAINS = (8.0, 25.0, 85.0)
 
