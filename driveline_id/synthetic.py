@@ -570,7 +570,14 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     t_log = _log_times(spec, rng_log)
     duration = float(t_log[-1])
     rigid, x0, M0 = _rigid_model(model, p, w0, load, spec.friction)
-    profile = _profile(spec, rigid, w0, M0, veh.limits["u_max"], duration, rng_profile)
+    u_max = veh.limits["u_max"]
+    if not 0.0 <= M0 <= u_max:
+        raise InputError(
+            f"synthetic drive: holding {w0:.3g} rad/s wheel speed in gear {gear} on a "
+            f"{slope:g} % slope takes a fuel torque of {M0:.0f} Nm, outside 0-{u_max:g} Nm "
+            f"(pedal released to the vehicle's limits.u_max); choose another initial speed, "
+            f"gear or slope")
+    profile = _profile(spec, rigid, w0, M0, u_max, duration, rng_profile)
 
     h = 1.0 / spec.fine_rate
     n = int(math.ceil(duration / h - 1e-9))

@@ -1,0 +1,127 @@
+"""``drvid simulate``: a synthetic, seeded drive log and its true parameters."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+
+from cli.common import handle_errors, vehicle_option
+from driveline_id.errors import InputError
+
+_EPILOG = """\b
+Example:
+  drvid simulate --model model1+transmission_sensor_lag --gear 1 --duration 120 \\
+      --seed 1 --set alpha=0.12 --out trial1.csv
+  # -> trial1.csv (time, engine_speed, transmission_speed, wheel_speed [rad/s],
+  #    engine_torque, friction_torque [Nm], gear) and trial1.truth.yaml
+  drvid simulate --gear 5 --slope 16 --seed 3 --out uphill.parquet --truth uphill_true.yaml
+"""
+
+
+def parse_set(items: tuple[str, ...]) -> dict[str, float]:
+    """``("alpha=0.12", "k=7e4")`` -> ``{"alpha": 0.12, "k": 70000.0}``.
+
+    A malformed item is a usage error (exit code 2).
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise click.BadParameter(f"{item!r} is not NAME=VALUE (e.g. alpha=0.12)",
+                                     param_hint="--set")
+        try:
+            value = float(text)
+        except ValueError:
+            raise click.BadParameter(f"{item!r}: {text!r} is not a number",
+                                     param_hint="--set") from None
+        if not math.isfinite(value):
+            raise click.BadParameter(f"{item!r}: the value must be finite", param_hint="--set")
+        if name in out:
+            raise click.BadParameter(f"parameter {name!r} set twice", param_hint="--set")
+        out[name] = value
+    return out
+
+
+def default_truth_path(out: str) -> Path:
+    """``trial1.csv`` -> ``trial1.truth.yaml`` (next to the log)."""
+    p = Path(out)
+    return p.with_name(p.stem + ".truth.yaml")
+
+
+@click.command("simulate", epilog=_EPILOG)
+@click.option("--model", default="model1", show_default=True, metavar="MODEL",
+              help="Model that generates the data: model1, model2, model3, optionally with "
+                   "+effect (e.g. model1+transmission_sensor_lag).")
+@click.option("--gear", type=click.IntRange(1, 99), default=1, show_default=True,
+              help="Engaged gear.")
+@click.option("--slope", type=float, default=0.0, show_default=True, metavar="PCT",
+              help="Road slope in percent (sets the load l).")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0,
+              show_default=True, metavar="S", help="Length of the log [s].")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Random seed: the same seed gives the same file.")
+@click.option("--set", "set_items", multiple=True, metavar="NAME=VALUE",
+              help="True value of a lumped model parameter (repeatable), e.g. --set "
+                   "alpha=0.12; l=LOAD [Nm] overrides --slope.")
+@click.option("--initial-speed", type=click.FloatRange(min=0, min_open=True), default=None,
+              metavar="W", help="Initial wheel speed [rad/s] [default: engine at 120 rad/s].")
+@vehicle_option
+@click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
+              metavar="FILE.csv|FILE.parquet", help="Log file to write.")
+@click.option("--truth", "truth_file", type=click.Path(dir_okay=False), default=None,
+              metavar="FILE.yaml",
+              help="Truth file to write [default: the log's name with .truth.yaml].")
+@handle_errors
+def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
+             set_items: tuple[str, ...], initial_speed: float | None, vehicle: str | None,
+             out_file: str, truth_file: str | None) -> None:
+    """Write a synthetic drive log like the thesis trials, and its true parameters.
+
+    The truck is driven with repeated accelerator steps while the driver keeps
+    the speed in a band; the chosen model is simulated at 1 kHz (RK4), the speeds
+    are measured by simulated cog-wheel sensors (engine 120, transmission 40,
+    wheel 100 cogs) with noise, and the logger samples every 0.05-0.11 s. The
+    truth file is a drvid.params/1 file (the model's true parameters, load,
+    initial state) with a synthetic: section holding the seed and settings.
+    """
+    from driveline_id.synthetic import DriveSpec, synthesize, write_log, write_truth
+
+    suffix = Path(out_file).suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise click.BadParameter(f"{out_file!r} must end in .csv or .parquet",
+                                 param_hint="--out")
+    values = parse_set(set_items)
+    truth_path = Path(truth_file) if truth_file else default_truth_path(out_file)
+    if truth_path.resolve() == Path(out_file).resolve():
+        raise click.BadParameter("the truth file must differ from the log file",
+                                 param_hint="--truth")
+    for path in (Path(out_file), truth_path):
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise InputError(f"cannot write {path}: directory {parent} does not exist")
+    spec = DriveSpec(model=model, gear=gear, slope_percent=slope, duration=duration, seed=seed,
+                     values=values or None, initial_wheel_speed=initial_speed)
+    log, truth = synthesize(spec, vehicle=vehicle)
+    if len(log) < 2:
+        raise InputError(f"--duration {duration:g} s gives fewer than two log rows")
+    write_log(out_file, log)
+    write_truth(truth_path, truth)
+    click.echo(_summary(out_file, truth_path, log, truth))
+
+
+def _summary(out_file: str, truth_path: Path, log, truth: dict) -> str:
+    name = "+".join([truth["model"], *truth["effects"]])
+    lines = [
+        f"Wrote {out_file}: {len(log)} rows, {log['time'].iloc[-1]:.2f} s, {name}, "
+        f"gear {truth['gear']}, slope {truth['road_slope_percent']:g} %, "
+        f"seed {truth['synthetic']['seed']}",
+    ]
+    for col, unit in (("engine_speed", "rad/s"), ("transmission_speed", "rad/s"),
+                      ("wheel_speed", "rad/s"), ("engine_torque", "Nm"),
+                      ("friction_torque", "Nm")):
+        lines.append(f"  {col:<19} {log[col].min():10.3f} .. {log[col].max():10.3f} {unit}")
+    lines.append(f"Wrote {truth_path} (true parameters, load {truth['load']['value']:.1f} Nm)")
+    return "\n".join(lines)
