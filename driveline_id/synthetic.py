@@ -384,6 +384,11 @@ def _rigid_model(model: DrivelineModel, p: np.ndarray, w0: float, load: float,
     return _Rigid(J=J, r=r, m0=M0 - m1 * w0, m1=m1), x0, M0
 
 
+def _off_clock(t: float) -> float:
+    """``t`` moved by half a millisecond if it falls on the 1 ms logging clock."""
+    return t + 5e-4 if abs(t * 1000.0 - round(t * 1000.0)) < 1e-6 else t
+
+
 def _profile(spec: DriveSpec, rigid: _Rigid, w0: float, M0: float, u_max: float,
              duration: float, rng: np.random.Generator) -> dict[str, list[float]]:
     """Step instants [s], new levels [Nm] and ramp times [s] of the accelerator."""
@@ -403,9 +408,11 @@ def _profile(spec: DriveSpec, rigid: _Rigid, w0: float, M0: float, u_max: float,
         else:
             new = min(new, level - spec.min_step)
         new = min(max(new, 0.0), u_max)
-        times.append(t)
+        # rounded as the truth file records them, so that the record is exact
+        new = round(new, 3)
+        times.append(_off_clock(round(t, 6)))
         levels.append(new)
-        ramps.append(float(rng.uniform(*spec.ramp_time)))
+        ramps.append(round(float(rng.uniform(*spec.ramp_time)), 6))
         w = rigid.speed_after(w, new, T)
         level, press = new, not press
         t += T
@@ -687,9 +694,9 @@ def _truth(spec: DriveSpec, veh: Vehicle, model: DrivelineModel, p: np.ndarray, 
                 "initial_hold_s": [float(v) for v in spec.initial_hold],
                 "speed_band": [float(v) for v in spec.speed_band],
                 "min_step_Nm": float(spec.min_step),
-                "steps": {"time_s": [round(float(v), 6) for v in profile["time"]],
-                          "level_Nm": [round(float(v), 3) for v in profile["level"]],
-                          "ramp_s": [round(float(v), 6) for v in profile["ramp"]]},
+                "steps": {"time_s": [float(v) for v in profile["time"]],
+                          "level_Nm": [float(v) for v in profile["level"]],
+                          "ramp_s": [float(v) for v in profile["ramp"]]},
             },
         },
     }
