@@ -1,0 +1,185 @@
+"""``drvid fit-batch`` and ``drvid summarize``: fits of a fleet's logs and their spread."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from driveline_id.batch import (
+    SUMMARY_CSV,
+    SUMMARY_PARQUET,
+    Progress,
+    fleet_statistics,
+    format_fleet,
+    plot_fleet,
+    read_summary,
+    run_batch,
+    write_fleet,
+)
+from driveline_id.pipeline import Settings, parse_assignments
+
+from .common import columns_option, gear_option, handle_errors, vehicle_option
+
+BAR_WIDTH = 28
+
+
+class ProgressLine:
+    """A text progress bar over logs on stderr (one updating line on a terminal,
+    one line per finished fit otherwise)."""
+
+    def __init__(self, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.width = 0
+
+    def __call__(self, p: Progress) -> None:
+        if self.tty:
+            self._line(p)
+        elif p.last is not None:
+            r = p.last
+            what = r["name"] if len(r["files"]) > 1 else r["files"][0]
+            tail = "ok" if r["status"] == "ok" else f"FAILED: {r['error']}"
+            wall = f" {r['wall_s']:.1f} s" if r.get("wall_s") is not None else ""
+            self.stream.write(f"[{p.done}/{p.total}] {what}{wall} {tail}\n")
+            self.stream.flush()
+
+    def _line(self, p: Progress) -> None:
+        n = max(1, p.total)
+        ok = round(BAR_WIDTH * (p.ok) / n)
+        bad = round(BAR_WIDTH * (p.done) / n) - ok
+        run = max(0, round(BAR_WIDTH * (p.done + p.running) / n) - ok - bad)
+        bar = "#" * ok + "x" * bad + ">" * run
+        bar += "." * max(0, BAR_WIDTH - len(bar))
+        text = (f"\r[{bar}] {p.done}/{p.total} done: {p.ok} ok, {p.failed} failed "
+                f"({p.cached} unchanged); {p.running} running, {p.queued} queued "
+                f"{p.elapsed_s:5.0f} s")
+        pad = max(0, self.width - len(text))
+        self.width = len(text)
+        self.stream.write(text + " " * pad)
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self.width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@click.command("fit-batch")
+@click.argument("inputs", nargs=-1, required=True, metavar="PATH_OR_GLOB...")
+@click.option("--model", "model", default="model1+transmission_sensor_lag", show_default=True,
+              help="Model and effects, as for drvid fit.")
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
+              show_default=True, help="Integration scheme of the shooting intervals.")
+@click.option("--split", type=click.FloatRange(0.05, 1.0), default=0.5, show_default=True,
+              help="Fraction of each log used for estimation; the rest validates (1 = all).")
+@click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
+              show_default=True, help="Uniform grid rate [Hz].")
+@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
+              show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter.")
+@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
+              help="Fix a parameter in every fit (repeatable).")
+@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
+@click.option("--group-by", "group_by", default=None, metavar="COLUMN|REGEX",
+              help="Fit the logs of one group jointly: a column constant per log (e.g. "
+                   "truck_id) or a file-name regex with one group, e.g. '^(truck\\d+)_'.")
+@click.option("--out-dir", "out_dir", type=click.Path(file_okay=False), default="batch_out",
+              show_default=True, help="Folder of the params files and the summary table.")
+@click.option("--jobs", "-j", type=click.IntRange(1, 1024), default=2, show_default=True,
+              help="Worker processes of the local dask cluster.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Use a running dask scheduler, e.g. tcp://10.0.0.5:8786 (the workers "
+                   "must see the logs and --out-dir under the same paths); --jobs is ignored.")
+@click.option("--force", is_flag=True, help="Refit logs whose params file is up to date.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@handle_errors
+def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split, rate_hz,
+              filter_hz, fix, max_iter, group_by, out_dir, jobs, scheduler, force, quiet):
+    """Fit every log (or every group of logs) of a fleet, in parallel on dask.
+
+    One params file per log or group in --out-dir (named after it), and a table
+    of all fits, summary.parquet and summary.csv, one row per log: parameters
+    and std devs, load, road slope, fit %, solver status, wall time, log and
+    settings hashes. A log that fails is a row with status `failed` and its
+    message; the others go on. A second run skips the logs whose params file
+    records the same log hash and settings; --force refits.
+
+    \b
+    Examples:
+      drvid fit-batch logs/*.csv --model model1 --gear 1
+      drvid fit-batch 'fleet/**/*.parquet' --jobs 8 --out-dir fleet_fit
+      drvid fit-batch fleet/ --group-by truck_id        # joint fit per truck
+      drvid fit-batch fleet/ --group-by '^(truck\\d+)_'  # group by file name
+      drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
+      drvid summarize batch_out
+    """
+    settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
+                        split=split, rate_hz=rate_hz, filter_hz=filter_hz or None,
+                        fix=parse_assignments(fix, "--fix"), columns=columns_file,
+                        max_iter=max_iter)
+    bar = None if quiet else ProgressLine()
+    try:
+        res = run_batch(list(inputs), settings, out_dir, group_by=group_by, force=force,
+                        jobs=jobs, scheduler=scheduler, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    for note in res.notes:
+        click.echo(f"warning: {note}", err=True)
+    df = res.summary
+    failed = df[df["status"] == "failed"]
+    if len(failed):
+        click.echo("failed logs:", err=True)
+        for _, r in failed.iterrows():
+            msg = str(r["error"])
+            click.echo(f"  {msg}" if msg.startswith(str(r["file"])) else
+                       f"  {r['file']}: {msg}", err=True)
+    out = Path(out_dir)
+    click.echo(f"{len(df)} log(s): {res.n_ok} ok, {res.n_failed} failed; {res.fits_run} "
+               f"fit(s) run" + (f" on {res.workers} worker(s)" if res.fits_run else "")
+               + f", {res.n_cached} log(s) unchanged; {res.wall_s:.1f} s; summary in "
+               f"{out / SUMMARY_CSV} and {out / SUMMARY_PARQUET}")
+    if res.n_failed:
+        sys.exit(1)
+
+
+@click.command("summarize")
+@click.argument("source", required=False, default="batch_out",
+                type=click.Path(exists=True), metavar="[DIR]")
+@click.option("--by", "by", multiple=True, metavar="COLUMN",
+              help="Summary columns that form the groups (repeatable) [default: vehicle, "
+                   "gear]; e.g. --by group --by gear for the spread within each truck.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
+              help="PNG of the parameter distributions [default: DIR/summary.png].")
+@click.option("--no-plot", is_flag=True, help="Write no plot.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Write the fleet table as CSV (.csv) or YAML (.yaml).")
+@handle_errors
+def summarize(source, by, plot, no_plot, out):
+    """Parameter spread of a fleet from a fit-batch summary (DIR, default batch_out).
+
+    Per vehicle and gear: median, IQR, min and max of each parameter over the
+    logs that fitted, and the outliers by a robust rule,
+    |x - median| > 3.5 * 1.4826 * MAD (groups of 3 logs or more), with the log
+    named. Writes a plot of the distributions (outliers in red).
+
+    \b
+    Examples:
+      drvid summarize                       # batch_out/
+      drvid summarize fleet_fit --out fleet.yaml
+      drvid summarize fleet_fit --by group --by gear --plot trucks.png
+    """
+    df = read_summary(source)
+    st = fleet_statistics(df, by=list(by) or ("vehicle", "gear"))
+    click.echo(format_fleet(st))
+    if not no_plot:
+        folder = Path(source) if Path(source).is_dir() else Path(source).parent
+        path = plot_fleet(st, plot or folder / "summary.png")
+        click.echo(f"wrote {path}")
+    if out:
+        write_fleet(st, out, str(source))
+        click.echo(f"wrote {out}")
