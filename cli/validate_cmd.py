@@ -1,0 +1,125 @@
+"""``drvid validate``: simulate fitted models on held-out data, figures, residual tests, plots."""
+
+from __future__ import annotations
+
+import click
+
+from driveline_id.params import read_params, write_yaml_atomic
+from driveline_id.report import (
+    ZOOM_SECONDS,
+    plot_files,
+    render_figures,
+    write_html,
+    write_plots,
+)
+from driveline_id.validate import (
+    DEFAULT_LAGS,
+    DEFAULT_TEST_RATE_HZ,
+    classify_paths,
+    format_table,
+    run_validation,
+    validation_document,
+)
+
+from .common import columns_option, gear_option, handle_errors, vehicle_option
+
+
+@click.command("validate")
+@click.argument("paths", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--log", "extra_logs", multiple=True, type=click.Path(dir_okay=False),
+              metavar="LOG", help="A log to validate on (repeatable); same as a positional LOG.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default="validation.yaml",
+              show_default=True, help="Validation document to write (drvid.validation/1).")
+@click.option("--plot-dir", type=click.Path(file_okay=False), default="validation_plots",
+              show_default=True, help="Folder for the PNG plots.")
+@click.option("--no-plots", is_flag=True, help="Write no PNG files.")
+@click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write one self-contained HTML page (figures table and plots).")
+@click.option("--lags", type=click.IntRange(1, 1000), default=DEFAULT_LAGS, show_default=True,
+              help="Largest lag L of the residual tests, in test samples.")
+@click.option("--test-rate", "test_rate", type=click.FloatRange(0.1, 1000.0),
+              default=DEFAULT_TEST_RATE_HZ, show_default=True,
+              help="Rate [Hz] the residual is taken at for the residual tests.")
+@click.option("--zoom", type=click.FloatRange(0.5, 1000.0), default=ZOOM_SECONDS,
+              show_default=True, help="Length [s] of the transmission-speed enlargement.")
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--no-cog-correction", "no_cog", is_flag=True,
+              help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
+@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@handle_errors
+def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_rate, zoom,
+             gear, vehicle, columns_file, no_cog, quiet):
+    """Validate fitted models: simulate each on held-out data (output error: the
+    parameters fixed, the initial state estimated there), print fit %, RMS error,
+    cost (3.2) per sample and residual tests per speed, write plots.
+
+    PATHS are params files and logs, told apart by name: .yaml/.yml is a params
+    file, .csv/.tsv/.parquet/.pq a log; any other name is a params file if it
+    holds a YAML mapping with a schema: key, else a log. Without a params file,
+    params.yaml is used. Without a log, the models are validated on the
+    validation part of the logs and split recorded in the first params file
+    (data: files, split, resample and filter settings), with the fitted load.
+    A log given is validated on as a whole, and its load is estimated too; it
+    may be another trial of the params file's gear, or of any gear if the file
+    holds the gear-independent physical: set of a fit over several gears (the
+    gear-dependent J and b are then rebuilt for the log's ratio).
+
+    Several params files are validated on the same data and compared side by
+    side; validation.yaml then holds a models: list, one entry per file.
+
+    \b
+    Residual tests (like MATLAB resid): autocorrelation of each residual at lags
+    1..L (whiteness) and its cross-correlation with u at lags -L..L
+    (independence), against the 99 % bound 2.58/sqrt(N). They are computed on
+    the residual taken at --test-rate, not on the 100 Hz grid: the resampled,
+    6 Hz filtered data is oversampled and correlated over about 0.1 s, and on
+    that grid the bounds would mean nothing. A test fails if more than 5 % of
+    the lags lie outside the bound or any lag beyond 1.5 x the bound.
+
+    \b
+    Plots in --plot-dir, TAG = params file name without suffix
+    (TAG_LOGSTEM with several logs):
+      TAG_speeds.png             drive-shaft torsion; engine, transmission,
+                                 wheel speed measured vs simulated (fig. 3.9/3.11)
+      TAG_transmission_zoom.png  --zoom seconds of the transmission speed (3.12)
+      TAG_torsion.png            drive-shaft and (Models 2/3) clutch torsion
+                                 (fig. 3.13/3.14)
+      TAG_residuals.png          residuals over time
+      TAG_correlation.png        auto- and cross-correlations with the bounds
+      comparison_transmission_zoom.png   several params files: all models
+
+    \b
+    Examples:
+      drvid validate                              # params.yaml, its validation part
+      drvid validate params.yaml trial2.csv       # another trial, all of it
+      drvid validate m1.yaml m1_lag.yaml m2.yaml  # compare models side by side
+      drvid validate m1.yaml m2.yaml --log trial2.csv --html report.html
+    """
+    params_paths, logs = classify_paths(list(paths))
+    logs = logs + list(extra_logs)
+    if not params_paths:
+        params_paths = ["params.yaml"]
+    params = [read_params(p) for p in params_paths]
+    result = run_validation(params, logs, vehicle=vehicle, gear=gear, columns=columns_file,
+                            cog_correction=False if no_cog else None, lags=lags,
+                            test_rate_hz=test_rate)
+    figures = render_figures(result, zoom) if (html_file or not no_plots) else {}
+    per_model, comparison = plot_files(result, plot_dir) if not no_plots else ({}, {})
+    doc = validation_document(result, per_model, comparison)
+    written = [] if no_plots else write_plots(plot_dir, figures)
+    if html_file:
+        write_html(html_file, result, figures)
+    write_yaml_atomic(out, doc, header="drvid validate: " + ", ".join(params_paths)
+                      + " on " + ", ".join(d.path for d in result.data))
+    if not quiet:
+        for w in result.warnings:
+            click.echo(f"warning: {w}", err=True)
+        click.echo(format_table(result))
+        click.echo("")
+        if written:
+            click.echo(f"wrote {len(written)} plots in {plot_dir}/")
+        if html_file:
+            click.echo(f"wrote {html_file}")
+        click.echo(f"wrote {out}")

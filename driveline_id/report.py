@@ -1,0 +1,372 @@
+"""Validation plots (PNG, matplotlib Agg) and a self-contained HTML page.
+
+Plots per params file (``TAG`` is the params file's name without suffix, e.g.
+``params``; with several logs ``TAG_LOGSTEM``):
+
+=============================  ===============================================================
+``TAG_speeds.png``             drive-shaft torsion and the measured (solid) and simulated
+                               (dashed) engine, transmission and wheel speed (thesis fig.
+                               3.9, 3.11)
+``TAG_transmission_zoom.png``  a few seconds of the transmission speed, measured and
+                               simulated (fig. 3.12); the window where the measured speed
+                               varies most
+``TAG_torsion.png``            the estimated torsions: drive shaft and, for Models 2 and 3,
+                               clutch (fig. 3.13, 3.14)
+``TAG_residuals.png``          residuals y - y_hat of each speed over time
+``TAG_correlation.png``        autocorrelation of each residual (lags 0..L) and its
+                               cross-correlation with u (lags -L..L), with the 99 % bounds
+``comparison_transmission_zoom.png``  with several params files: the transmission-speed
+                               window with every model's output (fig. 3.12)
+=============================  ===============================================================
+
+Everything is rendered into memory first (:func:`render_figures`), so that a
+failure leaves no partial output; :func:`write_plots` and :func:`write_html`
+then write the files atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .models import OUTPUT_NAMES
+from .validate import (
+    CHANNEL_LABELS,
+    VERDICT_RULE,
+    LogValidation,
+    ModelValidation,
+    ValidationResult,
+    format_table,
+)
+
+#: default length of the transmission-speed enlargement [s]
+ZOOM_SECONDS = 5.0
+#: plot kinds per (params file, log), in the order they appear in the HTML page
+KINDS = ("speeds", "transmission_zoom", "torsion", "residuals", "correlation")
+COMPARISON = "comparison_transmission_zoom"
+_TORSION_LABELS = {"clutch_torsion": "clutch torsion theta_m - theta_t i_t",
+                   "drive_shaft_torsion": "drive-shaft torsion",
+                   "propeller_torsion": "propeller-shaft torsion"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def plot_tags(result: ValidationResult) -> list[tuple[ModelValidation, LogValidation, str]]:
+    """(model, log, TAG) for every plot set; see the module docstring for TAG."""
+    out = []
+    many = len(result.data) > 1
+    for mv in result.models:
+        for lv in mv.logs:
+            tag = mv.label + (f"_{Path(lv.data.path).stem}" if many else "")
+            out.append((mv, lv, tag))
+    return out
+
+
+def zoom_window(t: np.ndarray, y: np.ndarray, seconds: float) -> tuple[float, float]:
+    """The ``seconds`` long window where ``y`` varies most about its linear trend there
+    (the oscillations of fig. 3.12 rather than a slow ramp)."""
+    t = np.asarray(t)
+    if t[-1] - t[0] <= seconds:
+        return float(t[0]), float(t[-1])
+    dt = float(t[1] - t[0])
+    n = max(2, int(round(seconds / dt)))
+    step = max(1, n // 10)
+    best, k_best = -1.0, 0
+    x = np.linspace(-1.0, 1.0, n)
+    for k in range(0, len(t) - n, step):
+        seg = y[k:k + n]
+        s = float(np.std(seg - np.polyval(np.polyfit(x, seg, 1), x)))
+        if s > best:
+            best, k_best = s, k
+    return float(t[k_best]), float(t[min(len(t) - 1, k_best + n)])
+
+
+def _title(mv: ModelValidation, lv: LogValidation) -> str:
+    fp = lv.fit_percent
+    return (f"{mv.model_name} ({mv.label}) on {Path(lv.data.path).name} "
+            f"[{'validation part' if lv.data.part == 'validation' else 'whole log'}]; fit %: "
+            + ", ".join(f"{CHANNEL_LABELS[c]} {fp[c]:.1f}" for c in OUTPUT_NAMES))
+
+
+def _speeds(mv: ModelValidation, lv: LogValidation) -> bytes:
+    plt = _plt()
+    ev = lv.evaluation
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    k = ev.state_names.index("drive_shaft_torsion") if "drive_shaft_torsion" in \
+        ev.state_names else None
+    if k is not None:
+        axes[0].plot(ev.t, ev.states[:, k], "k-", lw=1)
+    axes[0].set_ylabel("drive-shaft\ntorsion [rad]")
+    for j, ch in enumerate(OUTPUT_NAMES):
+        ax = axes[j + 1]
+        ax.plot(ev.t, ev.y[:, j], "-", color="0.2", lw=1, label="measured")
+        ax.plot(ev.t, ev.y_hat[:, j], "--", color="tab:red", lw=1, label="model")
+        ax.set_ylabel(f"{CHANNEL_LABELS[ch]}\nspeed [rad/s]")
+        ax.text(0.01, 0.92, f"fit {lv.fit_percent[ch]:.1f} %, RMS {lv.rms[ch]:.3g} rad/s",
+                transform=ax.transAxes, va="top", fontsize=8)
+    axes[1].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(_title(mv, lv), fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _zoom(series: list[tuple[str, np.ndarray, str]], t: np.ndarray, y: np.ndarray,
+          window: tuple[float, float], title: str) -> bytes:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10, 4))
+    sel = (t >= window[0]) & (t <= window[1])
+    ax.plot(t[sel], y[sel], "-", color="0.1", lw=1.5, label="measured")
+    for label, yh, style in series:
+        ax.plot(t[sel], yh[sel], style, lw=1.2, label=label)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("transmission speed [rad/s]")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+_STYLES = ("--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1)))
+
+
+def _torsion(mv: ModelValidation, lv: LogValidation) -> bytes:
+    plt = _plt()
+    ev = lv.evaluation
+    names = [n for n in ("clutch_torsion", "propeller_torsion", "drive_shaft_torsion")
+             if n in ev.state_names]
+    fig, axes = plt.subplots(max(1, len(names)), 1, figsize=(10, 2.6 * max(1, len(names))),
+                             sharex=True, squeeze=False)
+    for ax, n in zip(axes[:, 0], names, strict=False):
+        ax.plot(ev.t, ev.states[:, ev.state_names.index(n)], "k-", lw=1)
+        ax.set_ylabel(f"{_TORSION_LABELS.get(n, n)}\n[rad]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"estimated torsions, {mv.model_name} ({mv.label})", fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _residuals(mv: ModelValidation, lv: LogValidation) -> bytes:
+    plt = _plt()
+    ev = lv.evaluation
+    e = ev.y - ev.y_hat
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    for j, ch in enumerate(OUTPUT_NAMES):
+        ax = axes[j]
+        ax.plot(ev.t, e[:, j], "-", color="tab:blue", lw=0.8)
+        r = lv.rms[ch]
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        ax.axhline(r, color="tab:red", lw=0.6, ls=":")
+        ax.axhline(-r, color="tab:red", lw=0.6, ls=":")
+        ax.set_ylabel(f"{CHANNEL_LABELS[ch]}\ny - y_hat [rad/s]")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"residuals (dotted: +- RMS), {mv.model_name} ({mv.label})", fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
+    plt = _plt()
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex="col")
+    for j, ch in enumerate(OUTPUT_NAMES):
+        t = lv.tests[ch]
+        w, x = t.whiteness, t.independence
+        ax = axes[j, 0]
+        lags = np.concatenate(([0], w.lags))
+        vals = np.concatenate(([1.0], w.values))
+        ax.axhspan(-w.bound, w.bound, color="tab:blue", alpha=0.15)
+        ax.stem(lags, vals, basefmt=" ")
+        ax.set_ylim(min(-2 * w.bound, float(np.min(vals)) - 0.05), 1.05)
+        ax.set_ylabel(f"{CHANNEL_LABELS[ch]}", fontsize=9)
+        ax.set_title(f"autocorrelation of e: {w.verdict} ({w.outside}/{w.tested} outside)",
+                     fontsize=8)
+        ax = axes[j, 1]
+        ax.axhspan(-x.bound, x.bound, color="tab:blue", alpha=0.15)
+        ax.stem(x.lags, x.values, basefmt=" ")
+        lim = max(2 * x.bound, float(np.max(np.abs(x.values))) + 0.05)
+        ax.set_ylim(-lim, lim)
+        ax.set_title(f"cross-correlation e, u: {x.verdict} ({x.outside}/{x.tested} outside)",
+                     fontsize=8)
+    axes[-1, 0].set_xlabel(f"lag [samples of 1/{lv.test_rate_hz:.3g} s]")
+    axes[-1, 1].set_xlabel("lag [samples] (> 0: e after u)")
+    fig.suptitle(f"residual tests, {mv.model_name} ({mv.label}); shaded: 99 % bound "
+                 f"2.58/sqrt(N), N = {lv.test_samples} at {lv.test_rate_hz:.3g} Hz",
+                 fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
+                   ) -> dict[str, bytes]:
+    """Every plot as PNG bytes, keyed by file name (see the module docstring)."""
+    if not zoom_seconds > 0:
+        raise InputError(f"--zoom must be positive, got {zoom_seconds} s")
+    figs: dict[str, bytes] = {}
+    for mv, lv, tag in plot_tags(result):
+        ev = lv.evaluation
+        win = zoom_window(ev.t, ev.y[:, 1], zoom_seconds)
+        figs[f"{tag}_speeds.png"] = _speeds(mv, lv)
+        figs[f"{tag}_transmission_zoom.png"] = _zoom(
+            [(f"{mv.model_name} ({mv.label})", ev.y_hat[:, 1], "--")], ev.t, ev.y[:, 1], win,
+            f"transmission speed, {win[0]:.1f}-{win[1]:.1f} s; fit "
+            f"{lv.fit_percent['transmission_speed']:.1f} % over the whole part")
+        figs[f"{tag}_torsion.png"] = _torsion(mv, lv)
+        figs[f"{tag}_residuals.png"] = _residuals(mv, lv)
+        figs[f"{tag}_correlation.png"] = _correlation(mv, lv)
+    if len(result.models) > 1:
+        lv0 = result.models[0].logs[0]
+        ev0 = lv0.evaluation
+        win = zoom_window(ev0.t, ev0.y[:, 1], zoom_seconds)
+        series = []
+        for i, mv in enumerate(result.models):
+            ev = mv.logs[0].evaluation
+            n = min(len(ev.t), len(ev0.t))
+            yh = np.full(len(ev0.t), np.nan)
+            yh[:n] = ev.y_hat[:n, 1]
+            series.append((f"{mv.model_name} ({mv.label})", yh, _STYLES[i % len(_STYLES)]))
+        figs[f"{COMPARISON}.png"] = _zoom(series, ev0.t, ev0.y[:, 1], win,
+                                          f"transmission speed, {win[0]:.1f}-{win[1]:.1f} s, "
+                                          f"{Path(lv0.data.path).name}")
+    return figs
+
+
+def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_plots(plot_dir: str | os.PathLike[str], figures: dict[str, bytes]) -> list[str]:
+    """Write the PNGs into ``plot_dir``; returns the paths written."""
+    out = []
+    for name, data in figures.items():
+        p = Path(plot_dir) / name
+        _atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data))
+        out.append(str(p))
+    return out
+
+
+def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
+    """One self-contained page: the figures table and every plot, embedded as base64 PNG."""
+    esc = html.escape
+    ms = result.models
+    parts = ["<!DOCTYPE html>", "<html><head><meta charset='utf-8'>",
+             "<title>drvid validation</title><style>",
+             "body{font-family:sans-serif;margin:2em;max-width:1100px}"
+             "table{border-collapse:collapse;margin:1em 0}"
+             "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
+             "th:first-child,td:first-child{text-align:left}"
+             ".pass{background:#dfd}.fail{background:#fdd}img{max-width:100%}"
+             "pre{background:#f4f4f4;padding:1em;overflow-x:auto}",
+             "</style></head><body>", "<h1>drvid validation</h1>"]
+    parts.append("<ul>")
+    for d in result.data:
+        p = d.prepared
+        what = "validation part" if d.part == "validation" else "whole log"
+        parts.append(f"<li>{esc(d.path)}: {what}, "
+                     f"{p.t[0]:.2f}-{p.t[-1]:.2f} s, gear {d.gear}, {len(p)} samples at "
+                     f"{p.rate_hz:g} Hz</li>")
+    parts.append("</ul>")
+    head = "".join(f"<th>{esc(mv.label)}<br><small>{esc(mv.model_name)}</small></th>"
+                   for mv in ms)
+    rows = [f"<tr><th></th>{head}</tr>"]
+    for ch in OUTPUT_NAMES:
+        rows.append(f"<tr><td>fit % {CHANNEL_LABELS[ch]}</td>"
+                    + "".join(f"<td>{mv.fit_percent[ch]:.1f}</td>" for mv in ms) + "</tr>")
+    for ch in OUTPUT_NAMES:
+        rows.append(f"<tr><td>RMS {CHANNEL_LABELS[ch]} [rad/s]</td>"
+                    + "".join(f"<td>{mv.rms[ch]:.4g}</td>" for mv in ms) + "</tr>")
+    rows.append("<tr><td>cost (3.2) per sample</td>"
+                + "".join(f"<td>{mv.cost_per_sample:.4g}</td>" for mv in ms) + "</tr>")
+    for kind in ("whiteness", "independence"):
+        for ch in OUTPUT_NAMES:
+            cells = []
+            for mv in ms:
+                v = mv.verdicts[ch][kind]
+                cells.append(f"<td class='{v}'>{v}</td>")
+            rows.append(f"<tr><td>{kind} {CHANNEL_LABELS[ch]}</td>{''.join(cells)}</tr>")
+    parts.append("<h2>Figures</h2><table>" + "".join(rows) + "</table>")
+    parts.append(f"<p>Residual tests at {result.test_rate_hz:.3g} Hz, lags up to "
+                 f"{result.lags}; {esc(VERDICT_RULE)}.</p>")
+    parts.append("<details><summary>as text</summary><pre>" + esc(format_table(result))
+                 + "</pre></details>")
+
+    def img(name: str) -> str:
+        data = figures.get(name)
+        if data is None:
+            return ""
+        b64 = base64.b64encode(data).decode("ascii")
+        return (f"<figure><img alt='{esc(name)}' src='data:image/png;base64,{b64}'>"
+                f"<figcaption>{esc(name)}</figcaption></figure>")
+
+    if f"{COMPARISON}.png" in figures:
+        parts.append("<h2>Transmission speed, all models</h2>" + img(f"{COMPARISON}.png"))
+    for mv, lv, tag in plot_tags(result):
+        parts.append(f"<h2>{esc(mv.model_name)} ({esc(mv.label)}) on "
+                     f"{esc(Path(lv.data.path).name)}</h2>")
+        for kind in KINDS:
+            parts.append(img(f"{tag}_{kind}.png"))
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_html(path: str | os.PathLike[str], result: ValidationResult,
+               figures: dict[str, bytes]) -> None:
+    text = html_page(result, figures)
+    _atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def plot_files(result: ValidationResult, plot_dir: str | os.PathLike[str]
+               ) -> tuple[dict[str, dict[str, str | list[str]]], dict[str, str]]:
+    """The plot paths for the validation document: per params file label, kind -> path
+    (a list, one per log, with several logs); and the comparison plot, if any."""
+    per: dict[str, dict[str, str | list[str]]] = {}
+    many = len(result.data) > 1
+    for mv, _lv, tag in plot_tags(result):
+        d = per.setdefault(mv.label, {})
+        for kind in KINDS:
+            p = str(Path(plot_dir) / f"{tag}_{kind}.png")
+            if many:
+                d.setdefault(kind, []).append(p)  # type: ignore[union-attr]
+            else:
+                d[kind] = p
+    comp = ({"transmission_zoom": str(Path(plot_dir) / f"{COMPARISON}.png")}
+            if len(result.models) > 1 else {})
+    return per, comp

@@ -1,0 +1,862 @@
+"""Validation of fitted models: simulation on held-out data, fit figures, residual tests.
+
+A fitted model is *validated* by simulating it on data it was not fitted to
+(output error, thesis section 3.4.5): the parameters stay fixed, only the
+initial state is estimated on the validation data (and the load too when the
+data is another log, whose road slope is unknown). The figures per channel
+(engine, transmission, wheel speed) are
+
+* the fit % ``100 (1 - ||y - y_hat|| / ||y - mean(y)||)`` (DESIGN section 4),
+* the RMS error [rad/s],
+* the cost (3.2) per sample,
+
+and the residual tests of MATLAB's ``resid``:
+
+* **whiteness**: the normalised autocorrelation of the channel's residual
+  ``r_ee(k) = sum e(t) e(t-k) / sum e(t)^2`` for lags k = 1..L;
+* **independence**: the normalised cross-correlation with the input u,
+  ``r_eu(k) = sum e(t) u(t-k) / sqrt(sum e^2 sum u^2)`` for k = -L..L
+  (positive k: the residual after the input, i.e. input effects the model
+  missed; negative k: the residual before it, e.g. feedback);
+
+both against the 99 % confidence bound ``2.58 / sqrt(N)`` of a white residual
+independent of u (for a white residual the bound of the cross-correlation
+does not depend on the colour of u). Means are removed first.
+
+Test rate
+---------
+The bounds assume that neighbouring samples of a white residual are
+independent. The fitted data lies on a 100 Hz grid, interpolated from
+samples logged every 0.05-0.11 s and low-pass filtered at 6 Hz: its residual
+is correlated over about 0.1 s whatever the model, so on the 100 Hz grid every
+test would fail and the bounds would mean nothing. The tests are therefore
+computed on the residual (and u) taken every ``round(rate / test_rate)``-th
+grid point, at about the logging rate (``test_rate_hz``, 10 Hz by default), where
+N counts those samples.
+
+Verdicts
+--------
+With 99 % bounds about 1 % of the lags of a white residual lie outside by
+chance. A test *fails* when more than 5 % of the lags tested lie outside the
+bound, or when any lag exceeds 1.5 times the bound; otherwise it passes.
+
+Settling time
+-------------
+A log too short for the model's dynamics validates nothing: with the initial
+state estimated, the initial transient alone can absorb the data. Data shorter
+than ``max(5 s, 3 tau)`` is refused, tau the time constant ``1/|Re(p)|`` of the
+slowest pole p of the linearisation, leaving out the rigid-body pole (the
+real eigenvalue of smallest magnitude: the vehicle speed, driven by the road
+load and the torque throughout, with a time constant of tens of seconds set by
+the vehicle mass and the road's speed-dependent resistance, not a transient of
+the driveline).
+
+Another gear
+------------
+A params file of gear g validates a log of another gear only when it holds the
+gear-independent ``physical:`` set of a fit over several gears; the lumped
+parameters are then rebuilt for the log's ratio i_t: for the Model 1 family
+``J1 = J_in + J_out / i_t^2`` and ``b1 = b_in + b_out / i_t^2``, for Models 2
+and 3 ``J2 = J_out + J_t1 i_t^2`` and ``b2 = b_out + b_t1 i_t^2``; every other
+parameter is shared between the gears.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings as _warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError, InputError, ModelError
+from .logs import read_column_map, read_log
+from .models import OUTPUT_NAMES, build_model
+from .params import ParamsFile
+from .pipeline import Evaluation, dataset, evaluate
+from .preprocess import Prepared, preprocess, split
+from .vehicle import Vehicle, load_vehicle
+
+SCHEMA = "drvid.validation/1"
+#: default number of lags of the residual tests
+DEFAULT_LAGS = 25
+#: default rate of the residual tests [Hz] (about the logging rate of the thesis)
+DEFAULT_TEST_RATE_HZ = 7.0
+#: two-sided 99 % quantile of the normal distribution
+Z_99 = 2.58
+#: a test fails if more than this share of the lags lies outside the bound ...
+MAX_OUTSIDE_FRACTION = 0.05
+#: ... or if any lag exceeds the bound by this factor
+HARD_FACTOR = 1.5
+#: shortest data validated on [s]
+MIN_SECONDS = 5.0
+#: data must also cover this many time constants of the slowest driveline pole
+SETTLING_TIME_CONSTANTS = 3.0
+
+CHANNEL_LABELS = {"engine_speed": "engine", "transmission_speed": "transmission",
+                  "wheel_speed": "wheel"}
+#: gear-dependent lumped parameters: family -> {lumped: (constant part, part scaled by s)},
+#: s = 1/i_t^2 for the Model 1 family, i_t^2 for Models 2 and 3
+GEAR_SPLITS = {
+    "model1": {"J1": ("J_in", "J_out"), "b1": ("b_in", "b_out")},
+    "clutch": {"J2": ("J_out", "J_t1"), "b2": ("b_out", "b_t1")},
+}
+
+
+# --------------------------------------------------------------------------------------
+# residual correlation tests
+# --------------------------------------------------------------------------------------
+@dataclass
+class CorrelationTest:
+    """One correlation test of a residual against its 99 % bound.
+
+    Attributes
+    ----------
+    kind
+        ``autocorrelation`` (whiteness) or ``cross_correlation`` (independence of u).
+    lags, values
+        The lags tested and the normalised correlation at each.
+    bound
+        The confidence bound ``2.58 / sqrt(N)``.
+    n
+        Samples the correlation was computed from.
+    """
+
+    kind: str
+    lags: np.ndarray
+    values: np.ndarray
+    bound: float
+    n: int
+
+    @property
+    def outside(self) -> int:
+        """Lags whose correlation lies outside the bound."""
+        return int(np.sum(np.abs(self.values) > self.bound))
+
+    @property
+    def tested(self) -> int:
+        return int(self.lags.size)
+
+    @property
+    def max_over_bound(self) -> float:
+        """Largest |correlation| divided by the bound."""
+        return float(np.max(np.abs(self.values)) / self.bound) if self.values.size else 0.0
+
+    @property
+    def passed(self) -> bool:
+        return (self.outside <= MAX_OUTSIDE_FRACTION * self.tested
+                and self.max_over_bound <= HARD_FACTOR)
+
+    @property
+    def verdict(self) -> str:
+        return "pass" if self.passed else "fail"
+
+    def as_dict(self) -> dict:
+        return {"verdict": self.verdict, "outside": self.outside, "lags_tested": self.tested,
+                "max_over_bound": round(self.max_over_bound, 3)}
+
+
+def autocorrelation(e: np.ndarray, max_lag: int) -> np.ndarray:
+    """Normalised autocorrelation ``r(k), k = 0..max_lag`` of ``e`` (mean removed); r(0) = 1."""
+    e = np.asarray(e, dtype=float) - np.mean(e)
+    n = e.size
+    den = float(np.dot(e, e))
+    if den <= 0:
+        return np.zeros(max_lag + 1)
+    return np.array([np.dot(e[k:], e[:n - k]) / den for k in range(max_lag + 1)])
+
+
+def cross_correlation(e: np.ndarray, u: np.ndarray, max_lag: int) -> np.ndarray:
+    """Normalised ``r_eu(k) = sum e(t) u(t-k) / sqrt(sum e^2 sum u^2)``, k = -max_lag..max_lag."""
+    e = np.asarray(e, dtype=float) - np.mean(e)
+    u = np.asarray(u, dtype=float) - np.mean(u)
+    n = e.size
+    den = math.sqrt(float(np.dot(e, e)) * float(np.dot(u, u)))
+    out = np.zeros(2 * max_lag + 1)
+    if den <= 0:
+        return out
+    for j, k in enumerate(range(-max_lag, max_lag + 1)):
+        out[j] = (np.dot(e[k:], u[:n - k]) if k >= 0 else np.dot(e[:n + k], u[-k:])) / den
+    return out
+
+
+def whiteness_test(e: np.ndarray, lags: int) -> CorrelationTest:
+    """Autocorrelation of ``e`` at lags 1..``lags`` against 2.58/sqrt(N)."""
+    r = autocorrelation(e, lags)
+    return CorrelationTest("autocorrelation", np.arange(1, lags + 1), r[1:],
+                           Z_99 / math.sqrt(len(e)), len(e))
+
+
+def independence_test(e: np.ndarray, u: np.ndarray, lags: int) -> CorrelationTest:
+    """Cross-correlation of ``e`` with ``u`` at lags -``lags``..``lags`` against 2.58/sqrt(N)."""
+    r = cross_correlation(e, u, lags)
+    return CorrelationTest("cross_correlation", np.arange(-lags, lags + 1), r,
+                           Z_99 / math.sqrt(len(e)), len(e))
+
+
+@dataclass
+class ChannelTests:
+    """Whiteness and independence of one channel's residual."""
+
+    whiteness: CorrelationTest
+    independence: CorrelationTest
+
+    def verdicts(self) -> dict[str, str]:
+        return {"whiteness": self.whiteness.verdict, "independence": self.independence.verdict}
+
+
+def decimation_step(rate_hz: float, test_rate_hz: float) -> int:
+    """Grid points per test sample: ``round(rate / test_rate)``, at least 1."""
+    if not test_rate_hz > 0:
+        raise InputError(f"the test rate must be positive, got {test_rate_hz} Hz")
+    return max(1, int(round(rate_hz / test_rate_hz)))
+
+
+def residual_tests(e: np.ndarray, u: np.ndarray, rate_hz: float, *, lags: int = DEFAULT_LAGS,
+                   test_rate_hz: float = DEFAULT_TEST_RATE_HZ
+                   ) -> tuple[dict[str, ChannelTests], int, float]:
+    """Residual tests of each output channel, on the residual taken at ``test_rate_hz``.
+
+    Parameters
+    ----------
+    e : numpy.ndarray, shape (N, 3)
+        Residuals y - y_hat of the engine, transmission and wheel speed [rad/s].
+    u : numpy.ndarray, shape (N,)
+        The input on the same grid [Nm].
+    rate_hz
+        Rate of the grid [Hz].
+    lags
+        Largest lag tested, in test samples; capped at a quarter of the test samples.
+    test_rate_hz
+        Rate the residual is decimated to before testing [Hz].
+
+    Returns
+    -------
+    tests, lags_used, rate_used_hz
+    """
+    step = decimation_step(rate_hz, test_rate_hz)
+    ed = np.asarray(e)[::step]
+    ud = np.asarray(u)[::step]
+    lags_used = max(1, min(int(lags), len(ed) // 4))
+    tests = {name: ChannelTests(whiteness_test(ed[:, j], lags_used),
+                                independence_test(ed[:, j], ud, lags_used))
+             for j, name in enumerate(OUTPUT_NAMES)}
+    return tests, lags_used, rate_hz / step
+
+
+# --------------------------------------------------------------------------------------
+# parameters for the data's gear, settling time
+# --------------------------------------------------------------------------------------
+def family(model_base: str) -> str:
+    return "clutch" if model_base in ("model2", "model3") else "model1"
+
+
+def values_for_gear(pf: ParamsFile, gear: int, vehicle: Vehicle, source: str
+                    ) -> tuple[dict[str, float], dict[str, float]]:
+    """Lumped parameter values and ratios of ``pf``'s model for ``gear``.
+
+    The params file's own gear keeps its values and ratios; another gear needs
+    the gear-independent ``physical:`` set (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        Another gear and no physical set, or a gear the vehicle lacks.
+    """
+    if gear == pf.gear:
+        return dict(pf.values), dict(pf.ratios)
+    splits = GEAR_SPLITS[family(pf.model)]
+    have = {k: parts for k, parts in splits.items()
+            if k in pf.values and all(p in pf.physical for p in parts)}
+    if not have:
+        raise InputError(
+            f"{source} is a log of gear {gear}, but {pf.path} holds the lumped parameters of "
+            f"gear {pf.gear} and no gear-independent physical: set to rebuild them for gear "
+            f"{gear}. Validate on a log of gear {pf.gear}, or fit logs of several gears "
+            f"together (drvid fit LOG_GEAR_{pf.gear} LOG_GEAR_{gear}) to get the physical set."
+        )
+    try:
+        ratios = vehicle.ratios(gear)
+    except ConfigError as exc:
+        raise InputError(f"{source}: {exc}") from None
+    i_t = ratios["i_t"]
+    s = 1.0 / i_t**2 if family(pf.model) == "model1" else i_t**2
+    values = dict(pf.values)
+    for k, (a, b) in have.items():
+        values[k] = pf.physical[a] + pf.physical[b] * s
+    values.pop("l", None)
+    return values, ratios
+
+
+@dataclass
+class Settling:
+    """How long data must be to validate a model."""
+
+    required_s: float
+    slowest_time_constant_s: float | None
+    poles: list[complex] = field(default_factory=list)
+
+
+def settling(model_name: str, values: dict[str, float], ratios: dict[str, float],
+             vehicle: Vehicle) -> Settling:
+    """``max(5 s, 3 tau)`` of the slowest driveline pole (rigid-body pole left out)."""
+    m = build_model(model_name, vehicle=vehicle, i_t=ratios["i_t"], i_f=ratios["i_f"])
+    vals = {k: v for k, v in values.items() if k in m.param_names}
+    try:
+        with _warnings.catch_warnings():
+            _warnings.simplefilter("ignore")
+            A = m.linearise(vals)[0]
+            poles = np.linalg.eigvals(A)
+    except (ModelError, np.linalg.LinAlgError, RuntimeError):
+        return Settling(MIN_SECONDS, None)
+    if not np.all(np.isfinite(poles)):
+        return Settling(MIN_SECONDS, None)
+    real = [k for k, p in enumerate(poles) if abs(p.imag) <= 1e-9 * max(1.0, abs(p))]
+    rest = list(range(len(poles)))
+    if real:
+        rest.remove(min(real, key=lambda k: abs(poles[k])))
+    rates = [abs(poles[k].real) for k in rest]
+    if not rates:
+        return Settling(MIN_SECONDS, None, list(poles))
+    slowest = min(rates)
+    tau = math.inf if slowest <= 0 else 1.0 / slowest
+    return Settling(max(MIN_SECONDS, SETTLING_TIME_CONSTANTS * tau), tau, list(poles))
+
+
+# --------------------------------------------------------------------------------------
+# data
+# --------------------------------------------------------------------------------------
+@dataclass
+class ValidationData:
+    """One log's data to validate on."""
+
+    path: str
+    sha256: str
+    part: str                  # "validation" (of a fitted log) or "all" (another log)
+    prepared: Prepared
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def gear(self) -> int:
+        return self.prepared.gear
+
+
+def _resolve_log(path: str, pf: ParamsFile) -> str:
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return str(p)
+    alt = Path(pf.path).parent / p
+    return str(alt) if alt.exists() else str(p)
+
+
+def _data_settings(pf: ParamsFile) -> tuple[float, float | None, str | None, bool]:
+    """Grid rate, filter cutoff, column map and cog correction of ``pf``'s fit."""
+    d = pf.data or {}
+    rate = d.get("resample_hz") or 100.0
+    filt = d.get("filter_hz", 6.0)
+    cols = d.get("columns")
+    cog = d.get("cog_correction", True)
+    return float(rate), (float(filt) if filt else None), cols, cog is not False
+
+
+def _prepare(log, pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None) -> Prepared:
+    rate, filt, _, cog = _data_settings(pf)
+    if cog_correction is not None:
+        cog = cog_correction
+    return preprocess(log, rate_hz=rate, filter_hz=filt,
+                      cogs=vehicle.sensor_cogs if cog else None)
+
+
+def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
+                  columns: str | None = None, cog_correction: bool | None = None
+                  ) -> list[ValidationData]:
+    """The validation parts of the logs and split recorded in ``pf`` (``data:``)."""
+    d = pf.data or {}
+    files = d.get("files") or []
+    if not files:
+        raise InputError(f"{pf.path} records no logs (data.files); name a log to validate "
+                         f"on: drvid validate {pf.path} LOG")
+    frac = d.get("split", 0.5)
+    split_time = d.get("split_time")
+    if split_time is None and (frac is None or float(frac) >= 1.0):
+        raise InputError(f"{pf.path} was fitted on all of its logs (split {frac}), so they "
+                         f"hold no validation part; name another log: drvid validate "
+                         f"{pf.path} LOG")
+    cols = _data_settings(pf)[2]
+    cmap = read_column_map(columns or cols) if (columns or cols) else None
+    shas = d.get("sha256") or []
+    out = []
+    for i, f in enumerate(files):
+        path = _resolve_log(str(f), pf)
+        if not Path(path).exists():
+            raise InputError(f"{pf.path} was fitted on {f}, which is not found; run from the "
+                             f"folder of the fit or name the log: drvid validate {pf.path} LOG")
+        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0)
+        prep = _prepare(log, pf, vehicle, cog_correction)
+        _, val = split(prep, fraction=float(frac) if frac is not None else 0.5,
+                       split_time=split_time)
+        warns = list(log.warnings)
+        if i < len(shas) and shas[i] and shas[i] != log.sha256:
+            warns.append(f"{path} has changed since the fit (its SHA-256 differs from the one "
+                         f"recorded in {pf.path})")
+        out.append(ValidationData(path, log.sha256, "validation", val, warns))
+    return out
+
+
+def other_logs(paths: Sequence[str], pf: ParamsFile, vehicle: Vehicle, *,
+               gear: int | None = None, columns: str | None = None,
+               cog_correction: bool | None = None) -> list[ValidationData]:
+    """Whole logs to validate on, prepared with the resampling and filter of ``pf``'s fit."""
+    cols = _data_settings(pf)[2]
+    cmap = read_column_map(columns or cols) if (columns or cols) else None
+    out = []
+    for path in paths:
+        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0)
+        prep = _prepare(log, pf, vehicle, cog_correction)
+        out.append(ValidationData(str(path), log.sha256, "all", prep, list(log.warnings)))
+    return out
+
+
+def _fitted_load(pf: ParamsFile, data: ValidationData) -> float | None:
+    """The load fitted on ``data``'s log, if ``data`` is the validation part of one of
+    ``pf``'s logs; else None (the load is then estimated)."""
+    if data.part != "validation":
+        return None
+    d = pf.data or {}
+    files = [str(f) for f in d.get("files") or []]
+    shas = list(d.get("sha256") or [])
+    idx = None
+    for i, f in enumerate(files):
+        if (i < len(shas) and shas[i] == data.sha256) or \
+                Path(_resolve_log(f, pf)).resolve() == Path(data.path).resolve():
+            idx = i
+            break
+    if idx is None:
+        return None
+    trials = pf.trials
+    if trials and idx < len(trials):
+        ld = trials[idx].get("load")
+        v = ld.get("value") if isinstance(ld, dict) else ld
+        if isinstance(v, (int, float)):
+            return float(v)
+    if idx == 0 and "l" in pf.values:
+        return float(pf.values["l"])
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# the validation run
+# --------------------------------------------------------------------------------------
+@dataclass
+class LogValidation:
+    """A model validated on one log's data."""
+
+    data: ValidationData
+    evaluation: Evaluation
+    values: dict[str, float]
+    ratios: dict[str, float]
+    load_estimated: bool
+    tests: dict[str, ChannelTests]
+    lags: int
+    test_rate_hz: float
+    settling: Settling
+
+    @property
+    def fit_percent(self) -> dict[str, float]:
+        return self.evaluation.fit_percent
+
+    @property
+    def rms(self) -> dict[str, float]:
+        return self.evaluation.rms
+
+    @property
+    def cost_per_sample(self) -> float:
+        return self.evaluation.cost_per_sample
+
+    @property
+    def residual(self) -> np.ndarray:
+        return self.evaluation.y - self.evaluation.y_hat
+
+    @property
+    def verdicts(self) -> dict[str, dict[str, str]]:
+        return {ch: t.verdicts() for ch, t in self.tests.items()}
+
+    @property
+    def test_samples(self) -> int:
+        return next(iter(self.tests.values())).whiteness.n
+
+
+@dataclass
+class ModelValidation:
+    """One params file validated on one or more logs."""
+
+    params: ParamsFile
+    label: str
+    logs: list[LogValidation]
+
+    @property
+    def model_name(self) -> str:
+        return self.params.model_name
+
+    @property
+    def fit_percent(self) -> dict[str, float]:
+        """Fit % over all logs: residual norms over all samples, each log about its own mean."""
+        num = sum(np.sum(lv.residual ** 2, axis=0) for lv in self.logs)
+        den = sum(np.sum((lv.evaluation.y - lv.evaluation.y.mean(axis=0)) ** 2, axis=0)
+                  for lv in self.logs)
+        fp = 100.0 * (1.0 - np.sqrt(num) / np.sqrt(np.where(den > 0, den, np.nan)))
+        return dict(zip(OUTPUT_NAMES, map(float, fp), strict=True))
+
+    @property
+    def rms(self) -> dict[str, float]:
+        n = sum(lv.evaluation.n for lv in self.logs)
+        ss = sum(np.sum(lv.residual ** 2, axis=0) for lv in self.logs)
+        return dict(zip(OUTPUT_NAMES, map(float, np.sqrt(ss / n)), strict=True))
+
+    @property
+    def cost_per_sample(self) -> float:
+        return (sum(lv.evaluation.cost for lv in self.logs)
+                / max(1, sum(lv.evaluation.n for lv in self.logs)))
+
+    @property
+    def verdicts(self) -> dict[str, dict[str, str]]:
+        """Per channel: a test passes only if it passes on every log."""
+        out = {}
+        for ch in OUTPUT_NAMES:
+            out[ch] = {k: ("pass" if all(lv.verdicts[ch][k] == "pass" for lv in self.logs)
+                           else "fail") for k in ("whiteness", "independence")}
+        return out
+
+
+@dataclass
+class ValidationResult:
+    """Every params file validated on the same data."""
+
+    models: list[ModelValidation]
+    data: list[ValidationData]
+    lags: int
+    test_rate_hz: float
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def part(self) -> str:
+        parts = {d.part for d in self.data}
+        return parts.pop() if len(parts) == 1 else "mixed"
+
+
+def _labels(params: Sequence[ParamsFile]) -> list[str]:
+    stems = [Path(p.path).stem for p in params]
+    out = []
+    for i, s in enumerate(stems):
+        out.append(s if stems.count(s) == 1 else f"{s}{i + 1}")
+    return out
+
+
+def _vehicle_for(pf: ParamsFile, vehicle: str | None) -> Vehicle:
+    name = vehicle or pf.vehicle
+    try:
+        return load_vehicle(name)
+    except ConfigError as exc:
+        if vehicle is None and pf.vehicle:
+            raise ConfigError(f"{pf.path}: vehicle {pf.vehicle!r}: {exc} (pass --vehicle)"
+                              ) from None
+        raise
+
+
+def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
+                   vehicle: str | None = None, gear: int | None = None,
+                   columns: str | None = None, cog_correction: bool | None = None,
+                   lags: int = DEFAULT_LAGS,
+                   test_rate_hz: float = DEFAULT_TEST_RATE_HZ) -> ValidationResult:
+    """Validate each params file on the same data.
+
+    Parameters
+    ----------
+    params
+        Parsed params files (:func:`driveline_id.params.read_params`); the first
+        one's data settings are used for all.
+    logs
+        Logs to validate on (all of each); if empty, the validation parts of the
+        logs and split recorded in the first params file.
+    vehicle, gear, columns, cog_correction
+        Overrides of the vehicle, the gear, the column map and the cog-sensor
+        time correction (default: as recorded in the first params file's
+        ``data:``, else on, like ``drvid fit``).
+    lags, test_rate_hz
+        Settings of the residual tests.
+
+    Raises
+    ------
+    InputError
+        Data that cannot validate a model: a log of another gear without a
+        physical set, data shorter than the settling time, ... (all checked before
+        any simulation).
+    """
+    if not params:
+        raise InputError("no params file to validate")
+    if lags < 1:
+        raise InputError(f"--lags must be at least 1, got {lags}")
+    decimation_step(100.0, test_rate_hz)
+    first = params[0]
+    veh0 = _vehicle_for(first, vehicle)
+    if logs:
+        data = other_logs(list(logs), first, veh0, gear=gear, columns=columns,
+                          cog_correction=cog_correction)
+    else:
+        data = recorded_data(first, veh0, gear=gear, columns=columns,
+                             cog_correction=cog_correction)
+    warns = [w for d in data for w in d.warnings]
+    if not logs:
+        for pf in params[1:]:
+            if [str(f) for f in (pf.data or {}).get("files") or []] != \
+                    [str(f) for f in first.data.get("files") or []] or \
+                    (pf.data or {}).get("split") != first.data.get("split") or \
+                    (pf.data or {}).get("split_time") != first.data.get("split_time"):
+                warns.append(f"{pf.path} was fitted on other data or another split than "
+                             f"{first.path}; all models are validated on the validation part "
+                             f"recorded in {first.path}")
+    # plan and check everything before the first simulation
+    plans = []
+    for pf in params:
+        veh = _vehicle_for(pf, vehicle) if pf is not first else veh0
+        for d in data:
+            values, ratios = values_for_gear(pf, d.gear, veh, d.path)
+            st = settling(pf.model_name, values, ratios, veh)
+            dur = d.prepared.duration
+            if dur < st.required_s:
+                what = ("the validation part of " if d.part == "validation" else "") + d.path
+                why = (f"3 time constants of its slowest driveline pole "
+                       f"({st.slowest_time_constant_s:.2f} s each)"
+                       if st.required_s > MIN_SECONDS else f"the minimum of {MIN_SECONDS:g} s")
+                raise InputError(
+                    f"{what} is {dur:.2f} s long, shorter than the settling time "
+                    f"{st.required_s:.2f} s of {pf.model_name} ({why}); validate on a longer "
+                    f"log" + (" or fit with a smaller --split" if d.part == "validation"
+                              else ""))
+            load = _fitted_load(pf, d)
+            plans.append((pf, veh, d, values, ratios, st, load))
+    labels = _labels(params)
+    models: dict[int, ModelValidation] = {}
+    for pf, veh, d, values, ratios, st, load in plans:
+        vals = dict(values)
+        if load is not None:
+            vals["l"] = load
+        disc = str((pf.raw.get("solver") or {}).get("discretisation") or "rk4")
+        if disc not in ("rk4", "euler"):
+            disc = "rk4"
+        ev = evaluate(pf.model_name, vals, dataset(d.prepared), vehicle=veh, ratios=ratios,
+                      estimate_load=load is None, discretisation=disc)
+        tests, lags_used, rate_used = residual_tests(ev.y - ev.y_hat, ev.u, d.prepared.rate_hz,
+                                                     lags=lags, test_rate_hz=test_rate_hz)
+        lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, rate_used, st)
+        k = params.index(pf)
+        models.setdefault(k, ModelValidation(pf, labels[k], [])).logs.append(lv)
+    result_models = [models[k] for k in range(len(params))]
+    lv0 = result_models[0].logs[0]
+    return ValidationResult(result_models, data, lv0.lags, lv0.test_rate_hz, warns)
+
+
+# --------------------------------------------------------------------------------------
+# YAML document
+# --------------------------------------------------------------------------------------
+VERDICT_RULE = (f"fail if more than {100 * MAX_OUTSIDE_FRACTION:g} % of the lags tested lie "
+                f"outside the 99 % bound {Z_99}/sqrt(N), or any lag beyond {HARD_FACTOR:g} x "
+                f"the bound")
+
+
+def _tests_dict(tests: dict[str, ChannelTests]) -> dict:
+    return {ch: {"whiteness": t.whiteness.verdict, "independence": t.independence.verdict,
+                 "autocorrelation": t.whiteness.as_dict(),
+                 "cross_correlation": t.independence.as_dict()}
+            for ch, t in tests.items()}
+
+
+def _round(d: dict[str, float], nd: int = 4) -> dict[str, float]:
+    return {k: float(f"{v:.{nd + 2}g}") if math.isfinite(v) else v for k, v in d.items()}
+
+
+def _log_entry(lv: LogValidation) -> dict:
+    ev = lv.evaluation
+    return {
+        "file": lv.data.path, "part": lv.data.part, "gear": lv.data.gear,
+        "ratios": lv.ratios,
+        "time_s": [round(float(ev.t[0]), 4), round(float(ev.t[-1]), 4)],
+        "samples": ev.n,
+        "nrmse_fit_percent": _round(lv.fit_percent),
+        "rms": _round(lv.rms),
+        "cost": float(ev.cost),
+        "cost_per_sample": float(ev.cost_per_sample),
+        "residual_tests": _tests_dict(lv.tests),
+        "load": {"value": float(ev.load), "unit": "Nm",
+                 "source": "estimated on this data" if lv.load_estimated else "fitted"},
+        "initial_state": {"names": list(ev.state_names), "values": [float(v) for v in ev.x0]},
+        "settling_time_s": round(lv.settling.required_s, 3),
+    }
+
+
+def _model_entry(mv: ModelValidation, plots: dict[str, str] | None) -> dict:
+    fp = mv.fit_percent
+    ver = mv.verdicts
+    entry = {
+        "params_file": mv.params.path,
+        "model": mv.model_name,
+        "nrmse_fit_percent": _round(fp),
+        "rms": _round(mv.rms),
+        "cost_per_sample": float(mv.cost_per_sample),
+        "residual_tests": ver if len(mv.logs) > 1 else _tests_dict(mv.logs[0].tests),
+        "logs": [_log_entry(lv) for lv in mv.logs],
+    }
+    if plots:
+        entry["plots"] = dict(plots)
+    return entry
+
+
+def validation_document(result: ValidationResult,
+                        plots: dict[str, dict[str, str]] | None = None,
+                        extra_plots: dict[str, str] | None = None) -> dict:
+    """The ``drvid.validation/1`` document (DESIGN section 4) as a dict.
+
+    One params file: its figures at the top level. Several: a ``models:`` list
+    with one entry per params file, in the order given.
+    """
+    plots = plots or {}
+    d0 = result.data[0].prepared
+    doc: dict = {"schema": SCHEMA}
+    data = {
+        "files": [d.path for d in result.data],
+        "part": result.part,
+        "resample_hz": d0.rate_hz, "filter_hz": d0.filter_hz,
+    }
+    settings = {
+        "rate_hz": round(result.test_rate_hz, 6),
+        "samples": [lv.test_samples for lv in result.models[0].logs],
+        "lags": result.lags, "confidence": 0.99,
+        "bound": [round(lv.tests["engine_speed"].whiteness.bound, 5)
+                  for lv in result.models[0].logs],
+        "whiteness": "autocorrelation of the residual, lags 1..L",
+        "independence": "cross-correlation of the residual with u, lags -L..L",
+        "rule": VERDICT_RULE,
+        "note": ("computed on the residual taken at about the logging rate, not on the "
+                 "oversampled filtered grid, so that the bounds hold"),
+    }
+    entries = [_model_entry(mv, plots.get(mv.label)) for mv in result.models]
+    if len(entries) == 1:
+        e = entries[0]
+        doc["params_file"] = e.pop("params_file")
+        doc["model"] = e.pop("model")
+        doc["data"] = data
+        doc.update(e)
+    else:
+        doc["data"] = data
+        doc["models"] = entries
+    doc["residual_test_settings"] = settings
+    if extra_plots:
+        doc["comparison_plots"] = dict(extra_plots)
+    if result.warnings:
+        doc["warnings"] = list(result.warnings)
+    return doc
+
+
+# --------------------------------------------------------------------------------------
+# text table
+# --------------------------------------------------------------------------------------
+def format_table(result: ValidationResult) -> str:
+    """Figures of every model side by side: one column per params file."""
+    ms = result.models
+    labels = [mv.label for mv in ms]
+    w = max(12, *(len(s) for s in labels), *(len(mv.model_name) for mv in ms)) + 2
+    head = 24
+    lines = []
+    for d in result.data:
+        p = d.prepared
+        what = "validation part" if d.part == "validation" else "whole log"
+        lines.append(f"data: {d.path} ({what}, {p.t[0]:.2f}-{p.t[-1]:.2f} s, gear {d.gear}, "
+                     f"{len(p)} samples at {p.rate_hz:g} Hz)")
+    lv0 = ms[0].logs[0]
+    lines.append(f"residual tests at {result.test_rate_hz:g} Hz (N = "
+                 f"{', '.join(str(lv.test_samples) for lv in ms[0].logs)}), lags up to "
+                 f"{result.lags}, 99 % bound 2.58/sqrt(N) = "
+                 f"{lv0.tests['engine_speed'].whiteness.bound:.3f}")
+    lines.append("")
+
+    def row(name: str, cells: Sequence[str]) -> str:
+        return f"{name:<{head}}" + "".join(f"{c:>{w}}" for c in cells)
+
+    lines.append(row("", labels))
+    lines.append(row("model", [mv.model_name for mv in ms]))
+    lines.append("-" * (head + w * len(ms)))
+    for ch in OUTPUT_NAMES:
+        lines.append(row(f"fit % {CHANNEL_LABELS[ch]}", [f"{mv.fit_percent[ch]:.1f}"
+                                                          for mv in ms]))
+    for ch in OUTPUT_NAMES:
+        lines.append(row(f"RMS {CHANNEL_LABELS[ch]} [rad/s]", [f"{mv.rms[ch]:.4g}"
+                                                                for mv in ms]))
+    lines.append(row("cost (3.2) / sample", [f"{mv.cost_per_sample:.4g}" for mv in ms]))
+    for kind in ("whiteness", "independence"):
+        for ch in OUTPUT_NAMES:
+            cells = []
+            for mv in ms:
+                v = mv.verdicts[ch][kind]
+                if len(mv.logs) == 1:
+                    t = getattr(mv.logs[0].tests[ch], kind)
+                    v = f"{v} ({t.outside}/{t.tested}, {t.max_over_bound:.1f}x)"
+                cells.append(v)
+            lines.append(row(f"{kind} {CHANNEL_LABELS[ch]}", cells))
+    loads = []
+    for mv in ms:
+        lv = mv.logs[0]
+        loads.append(f"{lv.evaluation.load:.0f} ({'est.' if lv.load_estimated else 'fitted'})")
+    lines.append(row("load [Nm]", loads))
+    lines.append("")
+    lines.append(f"verdicts: {VERDICT_RULE}; (outside/tested, largest |r| over the bound)")
+    return "\n".join(lines)
+
+
+
+# --------------------------------------------------------------------------------------
+# command-line arguments: params files and logs
+# --------------------------------------------------------------------------------------
+PARAMS_SUFFIXES = (".yaml", ".yml")
+LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".tsv")
+
+
+def classify_paths(paths: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Tell params files from logs: ``.yaml``/``.yml`` is a params file, ``.csv``,
+    ``.tsv``, ``.parquet``/``.pq`` a log; another name is a params file if it
+    holds a YAML mapping with a ``schema:`` key, else a log.
+
+    Raises
+    ------
+    InputError
+        A path that does not exist.
+    """
+    import yaml
+
+    params, logs = [], []
+    for p in paths:
+        path = Path(p)
+        if not path.exists():
+            raise InputError(f"{p}: file not found")
+        if path.is_dir():
+            raise InputError(f"{p} is a folder; name a params file (.yaml) or a log "
+                             f"(.csv/.parquet)")
+        suffix = path.suffix.lower()
+        if suffix in PARAMS_SUFFIXES:
+            params.append(str(p))
+            continue
+        if suffix in LOG_SUFFIXES:
+            logs.append(str(p))
+            continue
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+        is_params = False
+        if not head.startswith(b"PAR1"):
+            try:
+                doc = yaml.safe_load(head.decode("utf-8"))
+                is_params = isinstance(doc, dict) and "schema" in doc
+            except (UnicodeDecodeError, yaml.YAMLError):
+                is_params = False
+        (params if is_params else logs).append(str(p))
+    return params, logs
