@@ -92,9 +92,9 @@ Times are written to 1 ms, speeds to 1e-4 rad/s, torques to 0.01 Nm.
 Random streams
 --------------
 ``numpy.random.SeedSequence(seed)`` is split into independent streams for the
-logging instants, the accelerator profile, the cog phases and the noise, so
-for example a longer drive keeps the first part of the profile of a shorter
-one.
+logging instants, the accelerator profile, the cog phases and the noise of each
+speed, so a shorter drive with the same seed has the logging instants, pedal
+steps and noise of the start of a longer one.
 
 Examples
 --------
@@ -128,7 +128,8 @@ from .vehicle import Vehicle, load_vehicle
 #: engine speed [rad/s] that sets the default initial wheel speed of a gear (~1150 rpm)
 DEFAULT_ENGINE_SPEED = 120.0
 #: the fixed-point iteration for u = M_m - M_fr:m stops below this change [Nm]
-FIXED_POINT_TOL = 1e-7
+#: (a thousandth of the 0.01 Nm resolution of the logged torques)
+FIXED_POINT_TOL = 1e-5
 #: at most this many simulations in the fixed-point iteration
 FIXED_POINT_MAXIT = 40
 #: columns of a synthetic log (DESIGN section 2)
@@ -571,8 +572,10 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     if not w0 > 0:
         raise InputError(f"synthetic drive: initial_wheel_speed must be > 0, got {w0}")
 
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(spec.seed)).spawn(4)]
-    rng_log, rng_profile, rng_phase, rng_noise = streams
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(spec.seed)).spawn(6)]
+    rng_log, rng_profile, rng_phase = streams[:3]
+    rng_noise = dict(zip(("engine_speed", "transmission_speed", "wheel_speed"), streams[3:],
+                         strict=True))
 
     t_log = _log_times(spec, rng_log)
     duration = float(t_log[-1])
@@ -624,10 +627,7 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     omega_m_log = np.interp(t_log, t, shafts["engine_speed"])
     log = pd.DataFrame({
         "time": np.round(t_log, TIME_DECIMALS),
-        "engine_speed": _logged(measured["engine_speed"], spec.engine_sensor, rng_noise),
-        "transmission_speed": _logged(measured["transmission_speed"],
-                                      spec.transmission_sensor, rng_noise),
-        "wheel_speed": _logged(measured["wheel_speed"], spec.wheel_sensor, rng_noise),
+        **{name: _logged(measured[name], sensors[name], rng_noise[name]) for name in sensors},
         "engine_torque": np.round(fuel_torque(profile, M0, t_log), TORQUE_DECIMALS),
         "friction_torque": np.round(_friction(spec.friction, omega_m_log), TORQUE_DECIMALS),
         "gear": np.full(len(t_log), gear, dtype=np.int64),

@@ -415,15 +415,32 @@ def test_sample_data(name):
                                       check_exact=False, rtol=1e-12)
 
 
-@pytest.mark.slow
-def test_sample_data_regenerates_exactly(tmp_path):
+def _script():
     import importlib.util
-    script = ROOT / "scripts" / "make_sample_data.py"
     if not (ROOT / "data" / "trial1.csv").exists():
         pytest.skip("sample data not generated")
-    spec = importlib.util.spec_from_file_location("make_sample_data", script)
+    spec = importlib.util.spec_from_file_location("make_sample_data",
+                                                  ROOT / "scripts" / "make_sample_data.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_sample_data_start_regenerates():
+    """The first 10 s of trial1 come out of the script's settings again (independent
+    random streams: a shorter drive is the start of a longer one)."""
+    mod = _script()
+    gear, slope, seed, _ = mod.TRIALS["trial1"]
+    log, _ = synthesize(DriveSpec(model=mod.MODEL, gear=gear, slope_percent=slope,
+                                  duration=10.0, seed=seed, values={"alpha": mod.ALPHA}))
+    ref = pd.read_csv(ROOT / "data" / "trial1.csv").iloc[:len(log)]
+    pd.testing.assert_frame_equal(log, ref, check_exact=False, rtol=0, atol=0.0101)
+    assert (log.to_numpy() != ref.to_numpy()).sum() <= 3     # rounding ties at most
+
+
+@pytest.mark.slow
+def test_sample_data_regenerates_exactly(tmp_path):
+    mod = _script()
     mod.make(tmp_path, only=["trial1"])
     for f in ("trial1.csv", "trial1.truth.yaml", "trial1.parquet"):
         assert (tmp_path / f).read_bytes() == (ROOT / "data" / f).read_bytes(), f
