@@ -214,7 +214,7 @@ class _Progress(ca.Callback):
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        g = np.asarray(arg[1]).ravel() if self.ng else np.zeros(1)
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel() if self.ng else np.zeros(1)
         f = float(arg[ca.nlpsol_out().index("f")])
         self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0)
         self.it += 1
@@ -239,7 +239,9 @@ def initial_states_from_data(model: DrivelineModel, ds: Dataset, p: np.ndarray) 
     N = len(ds.t)
     X = np.zeros((N, model.n_states))
     ym, yt, yw = ds.y[:, 0], ds.y[:, 1], ds.y[:, 2]
-    speeds = {"theta_m_dot": ym, "theta_t_dot": yt, "theta_p_dot": yt,
+    # the transmission shaft from the engine speed: the transmission sensor lags (3.6)
+    # and a lagged guess would start the clutch far from continuity
+    speeds = {"theta_m_dot": ym, "theta_t_dot": ym / model.i_t, "theta_p_dot": ym / model.i_t,
               "theta_w_dot": yw, "transmission_sensor": yt}
     for k, n in enumerate(names):
         if n in speeds:
@@ -402,8 +404,7 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         else:
             X0 = initial_states_from_data(m, ds, p_start)
         D = _state_scales(X0)
-        sub = opts.substeps or stable_substeps(m, p_start, ds.dt, opts.discretisation,
-                                               X0[0])
+        sub = opts.substeps or default_substeps(m, p_start, ds.dt, opts.discretisation, X0[0])
         n_sub_used = max(n_sub_used, sub)
         M = opts.samples_per_node or max(1, int(round(0.05 / ds.dt)))
         K = (N - 1) // M                     # shooting intervals of M grid steps
@@ -565,6 +566,20 @@ def _interval_function(model: DrivelineModel, F: ca.Function, M: int) -> ca.Func
     return ca.Function("interval", [x, useg, p], [xk, ca.horzcat(*ys), ca.horzcat(*xs)])
 
 
+#: Euler's global error is O(h) (3.1): sub-steps make its step at most this long [s],
+#: the 1 kHz the thesis used
+EULER_MAX_STEP = 1e-3
+
+
+def default_substeps(model: DrivelineModel, p: np.ndarray, h: float, method: str,
+                     x0: np.ndarray | None = None) -> int:
+    """Sub-steps per grid interval: enough for stability, and for Euler also for accuracy."""
+    n = stable_substeps(model, p, h, method, x0)
+    if method == "euler":
+        n = max(n, int(np.ceil(h / EULER_MAX_STEP - 1e-9)))
+    return n
+
+
 def _all_splits() -> list[tuple[str, str]]:
     return [v for fam in _GEAR_SPLITS.values() for v in fam.values()]
 
@@ -630,10 +645,7 @@ def _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th
         x0 = ca.MX.sym("x0", m.n_states)
         lsym = ca.MX.sym("l")
         p_d = lumped_vector(m, lsym)
-        F = discrete_step(m, opts.discretisation, ds.dt, max(1, opts.substeps or
-                                                             stable_substeps(
-                                                                 m, layout[d]["p_start"],
-                                                                 ds.dt, opts.discretisation)))
+        F = discrete_step(m, opts.discretisation, ds.dt, n_sub)
         Fa = F.mapaccum("acc", N - 1)
         Xt = Fa(x0, ca.DM(ds.u[:-1]).T, ca.DM(ds.u[1:]).T, p_d)
         X = ca.horzcat(x0, Xt)

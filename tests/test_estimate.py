@@ -1,0 +1,162 @@
+"""Accuracy of `drvid fit` on logs from the realistic synthetic truck (cog-wheel
+sensors, non-equidistant logger, pedal steps between logging instants)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from cli.main import main
+from driveline_id.estimate import FitOptions, fit
+from driveline_id.params import read_params
+from driveline_id.pipeline import Settings, dataset, prepare_logs, run_fit
+from driveline_id.synthetic import DriveSpec, synthesize, write_log
+from driveline_id.vehicle import load_vehicle
+
+LAG = "model1+transmission_sensor_lag"
+
+
+def _log(tmp_path_factory, name, **spec):
+    df, truth = synthesize(DriveSpec(**spec))
+    path = tmp_path_factory.mktemp("logs") / f"{name}.csv"
+    write_log(path, df)
+    return str(path), truth
+
+
+def _truth_values(truth):
+    return {k: v["value"] for k, v in truth["parameters"].items()}
+
+
+@pytest.fixture(scope="module")
+def gear1(tmp_path_factory):
+    return _log(tmp_path_factory, "g1", model=LAG, gear=1, duration=60.0, seed=101,
+                values={"alpha": 0.09})
+
+
+@pytest.fixture(scope="module")
+def gear1_fit(gear1):
+    path, truth = gear1
+    return run_fit([path], Settings(model=LAG)), truth
+
+
+def test_gear1_recovers_stiffness_inertias_and_sensor_lag(gear1_fit):
+    (res, logs, vals, veh), truth = gear1_fit
+    tv = _truth_values(truth)
+    assert res.success
+    for name, tol in (("k", 0.05), ("J1", 0.05), ("J2", 0.05), ("alpha", 0.10)):
+        rel = abs(res.theta[name] - tv[name]) / tv[name]
+        assert rel < tol, f"{name}: {res.theta[name]:.5g} vs true {tv[name]:.5g} ({rel:.1%})"
+    slope = veh.slope_from_load(res.loads[0])
+    assert abs(slope - truth["road_slope_percent"]) < 0.5
+
+
+def test_error_bars_are_honest(gear1_fit):
+    """The stiffness error is within 4 standard deviations, and the std is not absurdly
+    small or large (0.05 % to 10 % of the value)."""
+    (res, _, _, _), truth = gear1_fit
+    tv = _truth_values(truth)
+    for name in ("k", "J1", "alpha"):
+        sd = res.theta_std[name]
+        assert 5e-4 * tv[name] < sd < 0.1 * tv[name], (name, sd)
+        assert abs(res.theta[name] - tv[name]) < 4 * sd + 0.01 * tv[name], name
+    # the viscous frictions are the poorly identifiable ones (thesis 3.4.5)
+    assert "b2" in res.flagged()
+    assert "k" not in res.flagged()
+
+
+def test_validation_fit_is_high(gear1_fit):
+    (res, _, vals, _), _ = gear1_fit
+    fp = vals[0].fit_percent
+    assert fp["engine_speed"] > 90 and fp["wheel_speed"] > 90 and fp["transmission_speed"] > 90
+
+
+def test_load_on_a_16_percent_slope(tmp_path_factory):
+    path, truth = _log(tmp_path_factory, "t3", model=LAG, gear=5, slope_percent=16.0,
+                       duration=60.0, seed=303)
+    res, _, _, veh = run_fit([path], Settings(model=LAG))
+    l_true = truth["load"]["value"]
+    assert abs(res.loads[0] - l_true) / l_true < 0.03
+    assert abs(veh.slope_from_load(res.loads[0]) - 16.0) < 0.5
+
+
+def test_joint_fit_over_gears_shares_k(tmp_path_factory, gear1):
+    p5, _ = _log(tmp_path_factory, "g5", model=LAG, gear=5, duration=60.0, seed=505,
+                 values={"alpha": 0.09})
+    p1, truth = gear1
+    res, logs, _, veh = run_fit([p1, p5], Settings(model=LAG))
+    k_true = _truth_values(truth)["k"]
+    assert abs(res.theta["k"] - k_true) / k_true < 0.05
+    # gear-dependent J1 is split into gear-independent parts
+    assert set(res.split_names) >= {"J1"}
+    ph = veh.physical
+    j_in = ph["J_m"] + ph["J_t1"]
+    assert abs(res.theta["J_in"] - j_in) / j_in < 0.1
+    assert abs(res.values[1]["J1"] - truth_J1(veh, 5)) / truth_J1(veh, 5) < 0.1
+
+
+def truth_J1(veh, gear):
+    from driveline_id.models import build_model
+    return build_model("model1", gear=gear, vehicle=veh).default_values()["J1"]
+
+
+@pytest.mark.slow
+def test_random_starts_reach_the_same_optimum(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "ms", model=LAG, gear=1, duration=40.0, seed=707)
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model=LAG), veh)[0]
+    ds = dataset(lg.estimation)
+    base = fit(LAG, [ds], vehicle=veh)
+    rng = np.random.default_rng(7)
+    costs = []
+    for _ in range(10):
+        init = {n: base.theta[n] * rng.uniform(0.5, 1.5) for n in base.free_names}
+        r = fit(LAG, [ds], vehicle=veh, options=FitOptions(init=init))
+        costs.append(r.cost)
+    same = sum(abs(c - base.cost) / base.cost < 1e-3 for c in costs)
+    assert same >= 9, costs
+
+
+def test_euler_and_rk4_agree_within_std(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "eu", model=LAG, gear=1, duration=30.0, seed=909)
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model=LAG), veh)[0]
+    ds = dataset(lg.estimation)
+    rk = fit(LAG, [ds], vehicle=veh, options=FitOptions(discretisation="rk4"))
+    eu = fit(LAG, [ds], vehicle=veh, options=FitOptions(discretisation="euler"))
+    assert eu.substeps >= 10          # Euler runs at 1 kHz under the 100 Hz grid
+    for n in ("k", "J1", "J2", "c", "alpha"):
+        assert abs(rk.theta[n] - eu.theta[n]) < rk.theta_std[n], n
+
+
+def test_cli_writes_params_and_table(tmp_path, gear1):
+    path, _ = gear1
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", path, "--out", str(out), "--split", "0.6"])
+    assert r.exit_code == 0, r.output
+    assert "+-" in r.output or "±" in r.output or "std" in r.output
+    doc = yaml.safe_load(out.read_text())
+    assert doc["schema"] == "drvid.params/1"
+    assert doc["model"] == "model1" and doc["effects"] == ["transmission_sensor_lag"]
+    assert set(doc["parameters"]) == {"J1", "J2", "k", "c", "b1", "b2", "alpha"}
+    assert doc["fit"]["validation"]["nrmse_fit_percent"]["engine_speed"] > 90
+    assert doc["data"]["split"] == 0.6
+    pf = read_params(out)
+    assert pf.values["k"] == doc["parameters"]["k"]["value"]
+
+
+def test_solver_failure_exits_1_without_params_file(tmp_path, gear1):
+    path, _ = gear1
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", path, "--out", str(out), "--max-iter", "1"])
+    assert r.exit_code == 1
+    assert "IPOPT status" in r.output and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_unknown_fix_name_is_a_usage_error(tmp_path, gear1):
+    path, _ = gear1
+    r = CliRunner().invoke(main, ["fit", path, "--out", str(tmp_path / "p.yaml"),
+                                  "--fix", "kk=3"])
+    assert r.exit_code == 2 and "no parameter 'kk'" in r.output
