@@ -524,7 +524,7 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         else:
             load_std.append(0.0)
     std_all = []
-    for m, vals in zip(models, values_all, strict=True):
+    for m in models:
         sd_d = {}
         for nm in names:
             if nm in fixed:

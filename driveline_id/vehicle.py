@@ -126,7 +126,8 @@ class Vehicle:
     def slope_std_from_load_std(self, load: float, load_std: float) -> float:
         """Standard deviation of the slope [percentage points] from that of the load."""
         h = max(1.0, abs(load)) * 1e-6
-        return abs(self.slope_from_load(load + h) - self.slope_from_load(load - h)) / (2 * h) * load_std
+        slope_rate = (self.slope_from_load(load + h) - self.slope_from_load(load - h)) / (2 * h)
+        return abs(slope_rate) * load_std
 
     @property
     def quadratic_drag_coefficient(self) -> float:
@@ -223,7 +224,8 @@ def parse_columns(sec: Any, source: str, prefix: str = "columns") -> dict[str, C
             raise ConfigError(f"{source}: {prefix}.{sig} must be a mapping with column and unit")
         bad = sorted(set(spec) - {"column", "unit"})
         if bad:
-            raise ConfigError(f"{source}: unknown key {prefix}.{sig}.{bad[0]} (known: column, unit)")
+            raise ConfigError(f"{source}: unknown key {prefix}.{sig}.{bad[0]} "
+                              f"(known: column, unit)")
         col = spec.get("column", sig)
         if not isinstance(col, str) or not col:
             raise ConfigError(f"{source}: {prefix}.{sig}.column must be a column name")

@@ -130,8 +130,8 @@ def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Cha
     shafts: list[Shaft] = []
     if clutch:
         inertias.append(Inertia("engine", "J1", None, "theta_m_dot", "engine and flywheel"))
-        inertias.append(Inertia("transmission", "J2", "b2", "theta_t_dot",
-                                "transmission" + ("" if prop else ", propeller shaft, final drive")))
+        what = "transmission" + ("" if prop else ", propeller shaft, final drive")
+        inertias.append(Inertia("transmission", "J2", "b2", "theta_t_dot", what))
         spring = ("k_c1", "k_c2", "theta_c1", "theta_c2") if mn.base == "model3" else None
         shafts.append(Shaft("clutch", "engine", "transmission", 1.0, i_t, "k_c", "c_c",
                             "clutch_torsion", "clutch: theta_m - theta_t i_t",
