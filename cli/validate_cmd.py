@@ -73,10 +73,12 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_r
     Residual tests (like MATLAB resid): autocorrelation of each residual at lags
     1..L (whiteness) and its cross-correlation with u at lags -L..L
     (independence), against the 99 % bound 2.58/sqrt(N). They are computed on
-    the residual taken at --test-rate, not on the 100 Hz grid: the resampled,
-    6 Hz filtered data is oversampled and correlated over about 0.1 s, and on
-    that grid the bounds would mean nothing. A test fails if more than 5 % of
-    the lags lie outside the bound or any lag beyond 1.5 x the bound.
+    the residual taken at --test-rate, not on the 100 Hz grid: interpolating
+    samples logged every 0.05-0.11 s and filtering at 6 Hz correlate the
+    residual over about 0.14 s whatever the model (white sensor noise processed
+    so has a lag-1 autocorrelation of 0.21 at 10 Hz, about 0 at 7 Hz), and on
+    the 100 Hz grid the bounds would mean nothing. A test fails if more than
+    5 % of the lags lie outside the bound or any lag beyond 1.5 x the bound.
 
     \b
     Plots in --plot-dir, TAG = params file name without suffix

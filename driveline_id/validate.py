@@ -26,13 +26,18 @@ does not depend on the colour of u). Means are removed first.
 Test rate
 ---------
 The bounds assume that neighbouring samples of a white residual are
-independent. The fitted data lies on a 100 Hz grid, interpolated from
+independent. The fitted data lies on a 100 Hz grid, interpolated linearly from
 samples logged every 0.05-0.11 s and low-pass filtered at 6 Hz: its residual
-is correlated over about 0.1 s whatever the model, so on the 100 Hz grid every
+is correlated over about 0.14 s whatever the model, so on the 100 Hz grid every
 test would fail and the bounds would mean nothing. The tests are therefore
 computed on the residual (and u) taken every ``round(rate / test_rate)``-th
-grid point, at about the logging rate (``test_rate_hz``, 10 Hz by default), where
-N counts those samples.
+grid point, somewhat below the logging rate, where N counts those samples.
+The default ``test_rate_hz`` is 7 Hz: white noise logged at 0.05-0.11 s
+intervals, interpolated to 100 Hz and filtered at 6 Hz has a lag-1
+autocorrelation of 0.30 at 11 Hz, 0.21 at 10 Hz, 0.13 at 9.1 Hz, 0.08 at
+8.3 Hz and 0.00 at 7.1 Hz (mean of 5 seeds of 5000 samples); at 10 Hz the
+noise alone exceeds 1.5 times the bound once N > 340 (34 s of data), so a
+correct model would fail.
 
 Verdicts
 --------
@@ -650,6 +655,13 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                       estimate_load=load is None, discretisation=disc)
         tests, lags_used, rate_used = residual_tests(ev.y - ev.y_hat, ev.u, d.prepared.rate_hz,
                                                      lags=lags, test_rate_hz=test_rate_hz)
+        if lags_used < lags:
+            n_test = tests["engine_speed"].whiteness.n
+            msg = (f"{d.path}: only {n_test} test samples at {rate_used:.3g} Hz; the "
+                   f"residual tests use lags up to "
+                   f"{lags_used} instead of {lags}")
+            if msg not in warns:
+                warns.append(msg)
         lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, rate_used, st)
         k = params.index(pf)
         models.setdefault(k, ModelValidation(pf, labels[k], [])).logs.append(lv)
@@ -806,8 +818,8 @@ def format_table(result: ValidationResult) -> str:
             lines.append(row(f"{kind} {CHANNEL_LABELS[ch]}", cells))
     loads = []
     for mv in ms:
-        lv = mv.logs[0]
-        loads.append(f"{lv.evaluation.load:.0f} ({'est.' if lv.load_estimated else 'fitted'})")
+        loads.append(", ".join(f"{lv.evaluation.load:.0f}" for lv in mv.logs)
+                     + (" (est.)" if mv.logs[0].load_estimated else " (fitted)"))
     lines.append(row("load [Nm]", loads))
     lines.append("")
     lines.append(f"verdicts: {VERDICT_RULE}; (outside/tested, largest |r| over the bound)")
