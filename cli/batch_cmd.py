@@ -10,6 +10,7 @@ import click
 from driveline_id.batch import (
     SUMMARY_CSV,
     SUMMARY_PARQUET,
+    GroupBy,
     Progress,
     fleet_statistics,
     format_fleet,
@@ -18,11 +19,21 @@ from driveline_id.batch import (
     run_batch,
     write_fleet,
 )
+from driveline_id.errors import DrvidError
 from driveline_id.pipeline import Settings, parse_assignments
 
 from .common import columns_option, gear_option, handle_errors, vehicle_option
 
 BAR_WIDTH = 28
+
+
+def _group_by(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        return GroupBy.parse(value)
+    except DrvidError as exc:
+        raise click.BadParameter(str(exc).removeprefix(f"--group-by {value!r}: ")) from None
 
 
 class ProgressLine:
@@ -85,6 +96,7 @@ class ProgressLine:
               help="Fix a parameter in every fit (repeatable).")
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
 @click.option("--group-by", "group_by", default=None, metavar="COLUMN|REGEX",
+              callback=_group_by,
               help="Fit the logs of one group jointly: a column constant per log (e.g. "
                    "truck_id) or a file-name regex with one group, e.g. '^(truck\\d+)_'.")
 @click.option("--out-dir", "out_dir", type=click.Path(file_okay=False), default="batch_out",
@@ -163,9 +175,10 @@ def summarize(source, by, plot, no_plot, out):
     """Parameter spread of a fleet from a fit-batch summary (DIR, default batch_out).
 
     Per vehicle and gear: median, IQR, min and max of each parameter over the
-    logs that fitted, and the outliers by a robust rule,
-    |x - median| > 3.5 * 1.4826 * MAD (groups of 3 logs or more), with the log
-    named. Writes a plot of the distributions (outliers in red).
+    fits (a group fitted jointly counts once), and the outliers, with the log
+    named, by a robust rule: |x - median| > 3.5 * sqrt((1.4826 MAD)^2 + std^2),
+    the modified z-score with the estimate's own std dev added (groups of 5
+    fits or more). Writes a plot of the distributions (outliers in red).
 
     \b
     Examples:

@@ -28,11 +28,11 @@ Fleet statistics
 ----------------
 :func:`fleet_statistics` gives, per vehicle and gear, the median, quartiles,
 IQR, minimum and maximum of each parameter over the fits (a group fitted jointly
-counts once), and flags outliers with a robust rule: ``|x - median| > 3.5 *
-1.4826 * MAD`` (the modified z-score of Iglewicz and Hoaglin), in groups of at
-least five fits, and only where the value also lies more than two of its own
-standard deviations from the median. :func:`plot_fleet` draws the
-distributions.
+counts once), and flags outliers with a robust rule, the modified z-score of
+Iglewicz and Hoaglin with the estimate's own uncertainty added to the scale:
+``|x - median| > 3.5 * sqrt((1.4826 MAD)^2 + std^2)``, in groups of at least
+five fits (with precise estimates this is ``|x - median| > 3.5 * 1.4826 *
+MAD``). :func:`plot_fleet` draws the distributions.
 """
 
 from __future__ import annotations
@@ -71,9 +71,10 @@ MAD_SCALE = 1.4826
 #: fleet statistics need at least this many fits for outlier flags (with fewer the
 #: MAD is the distance to a neighbour and flags half of any spread)
 MIN_FOR_OUTLIERS = 5
-#: an outlier must also lie this many of its own std devs from the median, so that
-#: a spread well inside the estimation uncertainty flags nothing
-OUTLIER_SIGMA = 2.0
+#: the rule in words, for tables and plots
+RULE = (f"|x - median| > {OUTLIER_Z} * sqrt(({MAD_SCALE} MAD)^2 + std^2), "
+        f"groups of at least {MIN_FOR_OUTLIERS} fits")
+
 #: failures that a re-run with the same log and settings would repeat: not retried
 #: (without --force); an unexpected error or a lost worker is retried
 RETRY_FREE_ERRORS = ("InputError", "ConfigError", "ModelError", "SolverError")
@@ -445,9 +446,8 @@ def fit_task(task: Task, settings: Settings, settings_hash_: str) -> dict:
             for d, tr in enumerate(doc["trials"]):
                 tr["parameters"] = {n: {"value": float(res.values[d][n]),
                                         "std": float(res.std[d].get(n, 0.0))} for n in names}
-        wall = time.perf_counter() - t0
-        doc["batch"] = {"settings_hash": settings_hash_, "group": task.group,
-                        "wall_s": round(wall, 3)}
+        wall = round(time.perf_counter() - t0, 3)
+        doc["batch"] = {"settings_hash": settings_hash_, "group": task.group, "wall_s": wall}
         what = f"group {task.group!r}: " if task.group is not None else ""
         write_yaml_atomic(task.params_file, doc,
                           header=f"drvid fit-batch: {res.model_name} on {what}"
@@ -615,7 +615,7 @@ class BatchResult:
 
 
 def run_batch(inputs: Sequence[str], settings: Settings, out_dir: str | os.PathLike[str]
-              = "batch_out", *, group_by: str | None = None, force: bool = False,
+              = "batch_out", *, group_by: str | GroupBy | None = None, force: bool = False,
               jobs: int = 2, scheduler: str | None = None, client=None,
               progress: Callable[[Progress], None] | None = None,
               tick_s: float = 0.5) -> BatchResult:
@@ -649,8 +649,9 @@ def run_batch(inputs: Sequence[str], settings: Settings, out_dir: str | os.PathL
         is not an error: it is a row with status ``failed``.
     """
     t0 = time.perf_counter()
+    gb = GroupBy.parse(group_by) if isinstance(group_by, str) else group_by
     paths, notes = expand_inputs(inputs, exclude=out_dir)
-    plan = plan_batch(paths, settings, out_dir, group_by=group_by, force=force)
+    plan = plan_batch(paths, settings, out_dir, group_by=gb, force=force)
     plan.notes.extend(notes)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     state = Progress(total=plan.n_logs)
@@ -871,15 +872,17 @@ class FleetStats:
     params: list[str]
 
 
-def robust_outliers(x: np.ndarray, z: float = OUTLIER_Z, std: np.ndarray | None = None,
-                    sigma: float = OUTLIER_SIGMA) -> tuple[np.ndarray, np.ndarray]:
-    """Flags and modified z-scores ``(x - median) / (1.4826 MAD)`` of ``x``.
+def robust_outliers(x: np.ndarray, z: float = OUTLIER_Z, std: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Flags and robust z-scores of the values ``x``.
 
-    A value is flagged when ``|x - median| > z * 1.4826 * MAD`` and, if the
-    standard deviations ``std`` of the estimates are given, also
-    ``|x - median| > sigma * std``. Nothing is flagged with fewer than
-    :data:`MIN_FOR_OUTLIERS` values or a MAD of (numerically) zero, e.g. a
-    fixed parameter.
+    The score is ``(x - median) / (1.4826 MAD)`` (the modified z-score), and a
+    value is flagged when ``|score| > z``. With the standard deviations ``std``
+    of the estimates, the scale is ``sqrt((1.4826 MAD)^2 + std^2)``: a log whose
+    own estimate is uncertain is not flagged for a deviation its uncertainty
+    explains (with precise estimates this is the plain MAD rule). Nothing is
+    flagged with fewer than :data:`MIN_FOR_OUTLIERS` values or a MAD of
+    (numerically) zero, e.g. a fixed parameter.
     """
     x = np.asarray(x, dtype=float)
     ok = np.isfinite(x)
@@ -891,11 +894,12 @@ def robust_outliers(x: np.ndarray, z: float = OUTLIER_Z, std: np.ndarray | None 
     mad = np.median(np.abs(x[ok] - med))
     if not mad > 1e-12 * max(abs(med), 1e-300):
         return flag, score
-    score[ok] = (x[ok] - med) / (MAD_SCALE * mad)
-    flag[ok] = np.abs(score[ok]) > z
+    scale = np.full(x.shape, MAD_SCALE * mad)
     if std is not None:
-        s = np.nan_to_num(np.asarray(std, dtype=float), nan=0.0)
-        flag &= np.abs(x - med) > sigma * s
+        s = np.nan_to_num(np.asarray(std, dtype=float), nan=0.0, posinf=np.inf)
+        scale = np.hypot(scale, s)
+    score[ok] = (x[ok] - med) / scale[ok]
+    flag[ok] = np.abs(score[ok]) > z
     return flag, score
 
 
@@ -999,12 +1003,9 @@ def format_fleet(st: FleetStats) -> str:
     if st.counts.empty:
         lines.append("no fitted logs")
     elif st.outliers.empty:
-        lines.append(f"no outliers (rule: |x - median| > {OUTLIER_Z} * {MAD_SCALE} * MAD and "
-                     f"> {OUTLIER_SIGMA:g} std of the estimate; groups of at least "
-                     f"{MIN_FOR_OUTLIERS} fits)")
+        lines.append(f"no outliers (rule: {RULE})")
     else:
-        lines.append(f"outliers (|x - median| > {OUTLIER_Z} * {MAD_SCALE} * MAD and > "
-                     f"{OUTLIER_SIGMA:g} std of the estimate):")
+        lines.append(f"outliers ({RULE}):")
         for _, o in st.outliers.iterrows():
             where = ", ".join(f"{k} {o[k]}" for k in st.by)
             lines.append(f"  {o['file']}: {o['parameter']} = {o['value']:.5g} (median "
@@ -1037,8 +1038,8 @@ def fleet_document(st: FleetStats, source: str) -> dict:
                                                        "robust_z")}
                                     for _, o in osel.iterrows()]})
     return {"schema": "drvid.fleet/1", "summary": source,
-            "rule": {"robust_z": OUTLIER_Z, "mad_scale": MAD_SCALE,
-                     "min_fits": MIN_FOR_OUTLIERS, "min_std_devs": OUTLIER_SIGMA},
+            "rule": {"text": RULE, "robust_z": OUTLIER_Z, "mad_scale": MAD_SCALE,
+                     "min_fits": MIN_FOR_OUTLIERS},
             "group_by": list(st.by), "groups": groups,
             "failed": [{"file": str(r["file"]), "error": str(r["error"])}
                        for _, r in st.failed.iterrows()]}
@@ -1110,8 +1111,8 @@ def plot_fleet(st: FleetStats, path: str | os.PathLike[str]) -> Path:
             ax.grid(alpha=0.3)
         for ax in list(axes.flat)[len(params):]:
             ax.axis("off")
-        fig.suptitle(f"parameter distributions per {' / '.join(st.by)} "
-                     f"(red: |x - median| > {OUTLIER_Z} * {MAD_SCALE} MAD)", fontsize=10)
+        fig.suptitle(f"parameter distributions per {' / '.join(st.by)} (red: {RULE})",
+                     fontsize=10)
         fig.tight_layout()
     fig.savefig(p, dpi=110)
     plt.close(fig)
