@@ -105,8 +105,6 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
     spec = DriveSpec(model=model, gear=gear, slope_percent=slope, duration=duration, seed=seed,
                      values=values or None, initial_wheel_speed=initial_speed)
     log, truth = synthesize(spec, vehicle=vehicle)
-    if len(log) < 2:
-        raise InputError(f"--duration {duration:g} s gives fewer than two log rows")
     write_log(out_file, log)
     write_truth(truth_path, truth)
     click.echo(_summary(out_file, truth_path, log, truth))

@@ -578,6 +578,9 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
                          strict=True))
 
     t_log = _log_times(spec, rng_log)
+    if len(t_log) < 2:
+        raise InputError(f"synthetic drive: a duration of {spec.duration:g} s is shorter than "
+                         f"one logging interval ({spec.log_interval[1]:g} s)")
     duration = float(t_log[-1])
     rigid, x0, M0 = _rigid_model(model, p, w0, load, spec.friction)
     u_max = veh.limits["u_max"]
@@ -596,7 +599,7 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     # start the iteration from the rigid model's engine speed
     w_rigid = first_order_filter((M - rigid.m0) / rigid.m1, h, 1.0 / rigid.rate, w0)
     u_guess = M - _friction(spec.friction, rigid.r * w_rigid)
-    u, tr = _solve_input(model, p, t, M, x0, spec.friction, u_guess)
+    _, tr = _solve_input(model, p, t, M, x0, spec.friction, u_guess)
 
     names = model.state_names
     ch = model.chain

@@ -287,6 +287,8 @@ def test_bad_specs():
         synthesize(DriveSpec(values={"alpha": 0.1}, duration=2.0))
     with pytest.raises(InputError, match="duration"):
         synthesize(DriveSpec(duration=0.0))
+    with pytest.raises(InputError, match="shorter than one logging interval"):
+        synthesize(DriveSpec(duration=0.01))
     with pytest.raises(InputError, match="must be > 0"):
         synthesize(DriveSpec(values={"k": -1.0}, duration=2.0))
     with pytest.raises(InputError, match="fuel torque"):
