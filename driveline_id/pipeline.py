@@ -244,7 +244,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "files": [lg.path for lg in logs], "sha256": [lg.sha256 for lg in logs],
         "split": settings.split, "split_time": settings.split_time,
         "resample_hz": settings.rate_hz, "filter_hz": settings.filter_hz,
-        "columns": settings.columns,
+        "columns": settings.columns, "cog_correction": settings.cog_correction,
     }
     doc["solver"] = {
         "method": "multiple_shooting", "discretisation": res.discretisation,

@@ -1,0 +1,162 @@
+"""Benchmark of `drvid fit` against the baselines a Python user would write.
+
+Run by hand: ``python benchmarks/bench_fit.py [--quick]``. In one run, on the
+same synthetic log (model1+transmission_sensor_lag, gear 1, realistic sensors)
+and from the same start, it fits with
+
+* drvid: CasADi multiple shooting, RK4, Gauss-Newton Hessian (NLP build + solve);
+* scipy.optimize.least_squares on single shooting with a numpy RK4 simulation and
+  a finite-difference Jacobian;
+* the same with the exact zero-order-hold discretisation of the linear model
+  (scipy.linalg.expm), which exists only for linear models;
+
+and prints wall time, iterations (Jacobian evaluations), parameter errors and the
+ratios; then the 10x-samples case (600 s at 100 Hz) with its peak memory, and
+model3 on a 60 s log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import least_squares
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from driveline_id.estimate import FitOptions, cost_weights, fit  # noqa: E402
+from driveline_id.models import build_model  # noqa: E402
+from driveline_id.pipeline import Settings, dataset, prepare_logs  # noqa: E402
+from driveline_id.synthetic import DriveSpec, synthesize, write_log  # noqa: E402
+from driveline_id.vehicle import load_vehicle  # noqa: E402
+
+MODEL = "model1+transmission_sensor_lag"
+FREE = ["J1", "J2", "k", "c", "b1", "b2", "alpha"]
+
+
+def make_dataset(duration: float, seed: int, rate: float = 100.0):
+    df, truth = synthesize(DriveSpec(model=MODEL, gear=1, duration=duration, seed=seed))
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.csv"
+        write_log(path, df)
+        lg = prepare_logs([str(path)], Settings(model=MODEL, rate_hz=rate, split=1.0),
+                          load_vehicle(), with_validation=False)[0]
+    return dataset(lg.estimation), {k: v["value"] for k, v in truth["parameters"].items()}
+
+
+def start_values(truth: dict) -> dict:
+    rng = np.random.default_rng(0)
+    return {n: truth[n] * rng.uniform(0.7, 1.3) for n in FREE}
+
+
+def rel_errors(est: dict, truth: dict) -> dict:
+    return {n: abs(est[n] - truth[n]) / truth[n] for n in ("J1", "J2", "k", "alpha")}
+
+
+def baseline(ds, truth, start, method: str):
+    """least_squares on single shooting: free parameters, initial state, load."""
+    m = build_model(MODEL, gear=ds.gear)
+    h = ds.dt
+    sw = np.sqrt(cost_weights(m.i_t, m.i_f))
+    p0 = m.parameter_vector(start)
+    x0, _ = m.stationary_point(p0, float(ds.y[0, 2]), 3000.0)
+    x0[:3] = [x0[0], ds.y[0, 0], ds.y[0, 2]]
+    x0[3] = ds.y[0, 1]
+    z0 = np.concatenate([np.log([start[n] for n in FREE]), x0, [0.0]])
+    n_calls = [0]
+
+    def simulate(z):
+        vals = dict(zip(FREE, np.exp(z[:7]), strict=True))
+        vals["l"] = 3000.0 * (1 + z[-1])
+        p = m.parameter_vector(vals)
+        A, B, H, C = m.linearise(p)
+        N = len(ds.t)
+        X = np.empty((N, 4))
+        X[0] = z[7:11]
+        if method == "zoh":
+            # exact discretisation with the input held: augmented matrix exponential
+            Maug = np.zeros((6, 6))
+            Maug[:4, :4] = A
+            Maug[:4, 4] = B[:, 0]
+            Maug[:4, 5] = H[:, 0]
+            E = expm(Maug * h)
+            Ad, Bd, Hd = E[:4, :4], E[:4, 4], E[:4, 5]
+            um = 0.5 * (ds.u[:-1] + ds.u[1:])
+            for k in range(N - 1):
+                X[k + 1] = Ad @ X[k] + Bd * um[k] + Hd * p[-1]
+        else:
+            def f(x, u):
+                return A @ x + B[:, 0] * u + H[:, 0] * p[-1]
+            for k in range(N - 1):
+                ua, ub = ds.u[k], ds.u[k + 1]
+                um = 0.5 * (ua + ub)
+                k1 = f(X[k], ua)
+                k2 = f(X[k] + 0.5 * h * k1, um)
+                k3 = f(X[k] + 0.5 * h * k2, um)
+                k4 = f(X[k] + h * k3, ub)
+                X[k + 1] = X[k] + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return X @ C.T
+
+    def resid(z):
+        n_calls[0] += 1
+        return ((ds.y - simulate(z)) * sw).ravel()
+
+    t0 = time.perf_counter()
+    sol = least_squares(resid, z0, method="trf", x_scale="jac", max_nfev=60)
+    wall = time.perf_counter() - t0
+    est = dict(zip(FREE, np.exp(sol.x[:7]), strict=True))
+    return wall, sol.njev, rel_errors(est, truth), n_calls[0]
+
+
+def drvid_fit(ds, truth, start, model=MODEL):
+    t0 = time.perf_counter()
+    r = fit(model, [ds], options=FitOptions(init=start))
+    wall = time.perf_counter() - t0
+    return wall, r
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the 10x and model3 cases")
+    args = ap.parse_args()
+    ds, truth = make_dataset(60.0, seed=42)
+    start = start_values(truth)
+    w_d, r = drvid_fit(ds, truth, start)
+    e_d = rel_errors(r.theta, truth)
+    w_rk, it_rk, e_rk, calls_rk = baseline(ds, truth, start, "rk4")
+    w_zoh, it_zoh, e_zoh, calls_zoh = baseline(ds, truth, start, "zoh")
+    print(f"60 s log at 100 Hz ({len(ds.t)} samples), {MODEL}, start 30 % off")
+    print(f"{'method':<34} {'wall s':>8} {'iter':>6}  {'err J1':>7} {'err J2':>7} "
+          f"{'err k':>7} {'err alpha':>9}")
+    rows = [(f"drvid multiple shooting (build {r.build_s:.2f} s)", w_d, r.iterations, e_d),
+            ("least_squares + numpy RK4", w_rk, it_rk, e_rk),
+            ("least_squares + exact ZOH (expm)", w_zoh, it_zoh, e_zoh)]
+    for name, w, it, e in rows:
+        print(f"{name:<34} {w:8.2f} {it:6d}  {e['J1']:7.2%} {e['J2']:7.2%} {e['k']:7.2%} "
+              f"{e['alpha']:9.2%}")
+    print(f"ratio numpy-RK4 baseline / drvid: {w_rk / w_d:.1f}x;  "
+          f"ZOH baseline / drvid: {w_zoh / w_d:.2f}x")
+    if args.quick:
+        return
+    ds10, truth10 = make_dataset(600.0, seed=43)
+    m0 = peak_mb()
+    w10, r10 = drvid_fit(ds10, truth10, start_values(truth10))
+    print(f"600 s at 100 Hz ({len(ds10.t)} samples): {w10:.2f} s "
+          f"({w10 / w_d:.1f}x the 60 s fit), {r10.iterations} iterations, "
+          f"peak RSS {max(peak_mb(), m0):.0f} MB")
+    w3, r3 = drvid_fit(ds, truth, {}, model="model3+transmission_sensor_lag")
+    print(f"model3 (clutch nonlinearity fixed), 60 s: {w3:.2f} s, {r3.status}")
+
+
+if __name__ == "__main__":
+    main()
