@@ -63,6 +63,8 @@ from .pipeline import Settings, params_document, run_fit
 #: file names of the summary table in the output folder
 SUMMARY_PARQUET = "summary.parquet"
 SUMMARY_CSV = "summary.csv"
+#: how long a batch waits for the first worker of an external scheduler [s]
+WAIT_FOR_WORKERS_S = 60.0
 #: suffixes of log files picked up from a folder
 LOG_SUFFIXES = (".csv", ".parquet", ".pq")
 #: robust outlier rule: |x - median| > OUTLIER_Z * MAD_SCALE * MAD
@@ -447,15 +449,14 @@ def fit_task(task: Task, settings: Settings, settings_hash_: str) -> dict:
                 tr["parameters"] = {n: {"value": float(res.values[d][n]),
                                         "std": float(res.std[d].get(n, 0.0))} for n in names}
         wall = round(time.perf_counter() - t0, 3)
-        doc["batch"] = {"settings_hash": settings_hash_, "group": task.group, "wall_s": wall}
+        doc["batch"] = {"settings_hash": settings_hash_, "group": task.group, "wall_s": wall,
+                        "warnings": [list(lg.warnings) for lg in logs]}
         what = f"group {task.group!r}: " if task.group is not None else ""
         write_yaml_atomic(task.params_file, doc,
                           header=f"drvid fit-batch: {res.model_name} on {what}"
                                  f"{', '.join(str(f) for f in task.files)}")
         rows = rows_from_doc(doc, task.params_file, group=task.group, wall_s=wall,
                              cached=False)
-        for r, lg in zip(rows, logs, strict=True):
-            r["warnings"] = "; ".join(lg.warnings)
         return {"name": task.name, "files": task.files, "status": "ok", "error": "",
                 "wall_s": wall, "rows": rows}
     except Exception as exc:  # noqa: BLE001 - a failed log must not stop the batch
@@ -512,6 +513,7 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
     model = "+".join([doc["model"], *(doc.get("effects") or [])])
     solver = doc.get("solver") or {}
     sh = (doc.get("batch") or {}).get("settings_hash")
+    warnings = (doc.get("batch") or {}).get("warnings") or []
     rows = []
     for d, tr in enumerate(trials):
         params = tr.get("parameters") or doc["parameters"]
@@ -539,7 +541,7 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
         r["wall_s"] = float(wall_s) if wall_s is not None else math.nan
         r["sha256"] = hashes[d] if d < len(hashes) else None
         r["settings_hash"] = sh
-        r["warnings"] = ""
+        r["warnings"] = "; ".join(map(str, warnings[d])) if d < len(warnings) else ""
         rows.append(r)
     return rows
 
@@ -558,11 +560,19 @@ def make_client(jobs: int = 2, scheduler: str | None = None):
 
     if scheduler:
         try:
-            return Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: cannot connect ({exc}); start one "
                              f"with `dask scheduler` and `dask worker ADDRESS`, or leave "
                              f"--scheduler out for a local cluster") from None
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS_S)
+        except (OSError, TimeoutError):
+            client.close()
+            raise InputError(f"--scheduler {scheduler}: no worker joined within "
+                             f"{WAIT_FOR_WORKERS_S:g} s; start some with `dask worker "
+                             f"{scheduler}`") from None
+        return client
     cluster = LocalCluster(n_workers=int(jobs), threads_per_worker=1, processes=True,
                            dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster)

@@ -1,0 +1,114 @@
+"""Benchmark of `drvid fit-batch`: serial fits against a local dask cluster.
+
+Run by hand (not a test)::
+
+    python benchmarks/bench_batch.py                 # 16 logs of 60 s, 2 workers
+    python benchmarks/bench_batch.py --logs 32 --jobs 4 --duration 30
+
+Synthetic Model 1 logs (gear 1, one seed each) are written to a temporary
+folder; each is fitted with ``--model model1`` (the data's own model) three ways:
+
+* serial: :func:`driveline_id.batch.fit_task` for one log after the other in
+  this process (the same work a worker does: ingest, fit, validate, params file);
+* dask, cold: :func:`driveline_id.batch.run_batch` with ``--force``, the local
+  cluster started and stopped inside the timing (what ``drvid fit-batch`` costs);
+* dask, warm: the same on a cluster that is already running.
+
+The table gives the wall time, the time per log and the speed-up over serial.
+The parameters of the parallel fits are checked against the serial ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def make_logs(folder: Path, n: int, duration: float) -> list[str]:
+    from driveline_id.synthetic import DriveSpec, synthesize, write_log
+
+    paths = []
+    for i in range(n):
+        log, _ = synthesize(DriveSpec(model="model1", gear=1, duration=duration, seed=i))
+        p = folder / f"trial_{i:02d}.csv"
+        write_log(p, log)
+        paths.append(str(p))
+    return paths
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--logs", type=int, default=16)
+    ap.add_argument("--duration", type=float, default=60.0, help="s per log")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--model", default="model1")
+    args = ap.parse_args()
+
+    from driveline_id.batch import fit_task, make_client, plan_batch, run_batch
+    from driveline_id.pipeline import Settings
+
+    settings = Settings(model=args.model, gear=1)
+    with tempfile.TemporaryDirectory(prefix="bench_batch_") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        paths = make_logs(tmp, args.logs, args.duration)
+        t_make = time.perf_counter() - t0
+        print(f"{args.logs} synthetic logs of {args.duration:g} s written in {t_make:.1f} s; "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+
+        # serial, in this process
+        plan = plan_batch(paths, settings, tmp / "serial", force=True)
+        t0 = time.perf_counter()
+        serial = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
+        t_serial = time.perf_counter() - t0
+        assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
+
+        # dask, the cluster started and stopped inside the timing
+        t0 = time.perf_counter()
+        cold = run_batch(paths, settings, tmp / "cold", force=True, jobs=args.jobs)
+        t_cold = time.perf_counter() - t0
+
+        # dask, on a running cluster
+        t0 = time.perf_counter()
+        client = make_client(args.jobs)
+        t_start = time.perf_counter() - t0
+        try:
+            client.submit(sum, [1], pure=False).result()
+            t0 = time.perf_counter()
+            warm = run_batch(paths, settings, tmp / "warm", force=True, client=client)
+            t_warm = time.perf_counter() - t0
+        finally:
+            client.close()
+            client._drvid_cluster.close()
+
+    ref = {r["files"][0]: r["rows"][0] for r in serial}
+    names = [c for c in ("J1", "J2", "k", "c", "b1", "b2") if c in cold.summary.columns]
+    worst = 0.0
+    for res in (cold, warm):
+        assert res.n_ok == args.logs, res.summary[["file", "error"]]
+        for _, row in res.summary.iterrows():
+            for n in names:
+                a, b = row[n], ref[row["file"]][n]
+                worst = max(worst, abs(a - b) / max(abs(b), 1e-300))
+    fit_s = np.array([r["wall_s"] for r in serial])
+
+    print()
+    print(f"{'run':<34} {'workers':>7} {'wall s':>8} {'s / log':>8} {'speed-up':>9}")
+    print("-" * 70)
+    for label, w, t in (("serial (one process)", 1, t_serial),
+                        ("dask LocalCluster, incl. start", args.jobs, t_cold),
+                        ("dask LocalCluster, running", args.jobs, t_warm)):
+        print(f"{label:<34} {w:>7} {t:>8.1f} {t / args.logs:>8.2f} {t_serial / t:>8.2f}x")
+    print()
+    print(f"per-log fit (serial): median {np.median(fit_s):.2f} s, min {fit_s.min():.2f} s, "
+          f"max {fit_s.max():.2f} s; cluster start {t_start:.1f} s")
+    print(f"largest relative parameter difference, parallel vs serial: {worst:.1e}")
+
+
+if __name__ == "__main__":
+    main()
