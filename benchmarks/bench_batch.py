@@ -78,7 +78,6 @@ def main() -> None:
         client = make_client(args.jobs)
         t_start = time.perf_counter() - t0
         try:
-            client.submit(sum, [1], pure=False).result()
             t0 = time.perf_counter()
             warm = run_batch(paths, settings, tmp / "warm", force=True, client=client)
             t_warm = time.perf_counter() - t0
@@ -96,6 +95,7 @@ def main() -> None:
                 a, b = row[n], ref[row["file"]][n]
                 worst = max(worst, abs(a - b) / max(abs(b), 1e-300))
     fit_s = np.array([r["wall_s"] for r in serial])
+    cpu_s = np.array([r["rows"][0]["cpu_s"] for r in serial])
 
     print()
     print(f"{'run':<34} {'workers':>7} {'wall s':>8} {'s / log':>8} {'speed-up':>9}")
@@ -105,8 +105,13 @@ def main() -> None:
                         ("dask LocalCluster, running", args.jobs, t_warm)):
         print(f"{label:<34} {w:>7} {t:>8.1f} {t / args.logs:>8.2f} {t_serial / t:>8.2f}x")
     print()
-    print(f"per-log fit (serial): median {np.median(fit_s):.2f} s, min {fit_s.min():.2f} s, "
-          f"max {fit_s.max():.2f} s; cluster start {t_start:.1f} s")
+    print(f"per-log fit, serial: median {np.median(fit_s):.2f} s (min {fit_s.min():.2f}, max "
+          f"{fit_s.max():.2f}); on a worker: median {cold.summary['wall_s'].median():.2f} s "
+          f"(cold), {warm.summary['wall_s'].median():.2f} s (running)")
+    print(f"CPU time per fit, serial: median {np.median(cpu_s):.2f} s; on a worker: "
+          f"{cold.summary['cpu_s'].median():.2f} s (cold), {warm.summary['cpu_s'].median():.2f}"
+          f" s (running); cluster start {t_start:.1f} s; load average now "
+          f"{os.getloadavg()[0]:.1f}")
     print(f"largest relative parameter difference, parallel vs serial: {worst:.1e}")
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import importlib
 import json
 import logging
 import math
@@ -415,7 +416,7 @@ def _up_to_date(task: Task, sh: str) -> list[dict] | None:
         return None
     try:
         rows = rows_from_doc(doc, task.params_file, group=task.group,
-                             wall_s=batch.get("wall_s"), cached=True)
+                             wall_s=batch.get("wall_s"), cpu_s=batch.get("cpu_s"), cached=True)
     except (KeyError, TypeError, IndexError, ValueError):
         return None
     # report the paths as given now (the logs may have been named differently before)
@@ -438,7 +439,7 @@ def fit_task(task: Task, settings: Settings, settings_hash_: str) -> dict:
         ``{"name", "files", "status": "ok"|"failed", "error", "wall_s", "rows"}``
         with one summary row per log.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         res, logs, vals, veh = run_fit(task.files, settings)
         doc = params_document(res, logs, vals, veh, settings)
@@ -449,14 +450,15 @@ def fit_task(task: Task, settings: Settings, settings_hash_: str) -> dict:
                 tr["parameters"] = {n: {"value": float(res.values[d][n]),
                                         "std": float(res.std[d].get(n, 0.0))} for n in names}
         wall = round(time.perf_counter() - t0, 3)
+        cpu = round(time.process_time() - c0, 3)
         doc["batch"] = {"settings_hash": settings_hash_, "group": task.group, "wall_s": wall,
-                        "warnings": [list(lg.warnings) for lg in logs]}
+                        "cpu_s": cpu, "warnings": [list(lg.warnings) for lg in logs]}
         what = f"group {task.group!r}: " if task.group is not None else ""
         write_yaml_atomic(task.params_file, doc,
                           header=f"drvid fit-batch: {res.model_name} on {what}"
                                  f"{', '.join(str(f) for f in task.files)}")
         rows = rows_from_doc(doc, task.params_file, group=task.group, wall_s=wall,
-                             cached=False)
+                             cpu_s=cpu, cached=False)
         return {"name": task.name, "files": task.files, "status": "ok", "error": "",
                 "wall_s": wall, "rows": rows}
     except Exception as exc:  # noqa: BLE001 - a failed log must not stop the batch
@@ -503,8 +505,9 @@ def _vehicle_name(v: str | None) -> str:
 
 
 def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
-                  wall_s: float | None = None, cached: bool = False) -> list[dict]:
-    """One summary row per log of a params document."""
+                  wall_s: float | None = None, cpu_s: float | None = None,
+                  cached: bool = False) -> list[dict]:
+    """One summary row per log of a params document (a joint fit's times on each)."""
     files = list(doc["data"]["files"])
     hashes = list(doc["data"].get("sha256") or [None] * len(files))
     trials = doc.get("trials") or [{
@@ -539,6 +542,7 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
         r["iterations"] = solver.get("iterations")
         r["solver_wall_s"] = solver.get("wall_s")
         r["wall_s"] = float(wall_s) if wall_s is not None else math.nan
+        r["cpu_s"] = float(cpu_s) if cpu_s is not None else math.nan
         r["sha256"] = hashes[d] if d < len(hashes) else None
         r["settings_hash"] = sh
         r["warnings"] = "; ".join(map(str, warnings[d])) if d < len(warnings) else ""
@@ -553,8 +557,8 @@ def make_client(jobs: int = 2, scheduler: str | None = None):
     """A dask client: of an existing scheduler, or of a new local cluster.
 
     The local cluster has ``jobs`` worker processes with one thread each (the
-    fits hold the GIL in CasADi and IPOPT) and no dashboard. Closing the client
-    closes the cluster it created.
+    fits hold the GIL in CasADi and IPOPT) and no dashboard; each has imported
+    this module. Close the cluster (``client._drvid_cluster``) after the client.
     """
     from distributed import Client, LocalCluster
 
@@ -577,6 +581,8 @@ def make_client(jobs: int = 2, scheduler: str | None = None):
                            dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster)
     client._drvid_cluster = cluster  # closed with the client in run_batch
+    # import the fit code (CasADi, pandas) on every worker at once, not task by task
+    client.run(importlib.import_module, __name__)
     return client
 
 
@@ -782,7 +788,7 @@ _LEAD = ["file", "group", "params_file", "vehicle", "gear", "model", "status", "
 _TAIL = (["load", "load_std", "road_slope_percent"]
          + [f"fit_{t}_{c}" for t in ("est", "val") for c in OUTPUT_NAMES]
          + ["cost_per_sample_est", "cost_per_sample_val", "solver_status", "iterations",
-            "solver_wall_s", "wall_s", "sha256", "settings_hash", "warnings"])
+            "solver_wall_s", "wall_s", "cpu_s", "sha256", "settings_hash", "warnings"])
 
 
 def summary_frame(rows: Sequence[dict]) -> pd.DataFrame:
@@ -802,7 +808,7 @@ def summary_frame(rows: Sequence[dict]) -> pd.DataFrame:
         df[c] = df[c].astype("string")
     for c in cols:
         if c in params or c.endswith("_std") or c in _TAIL[:3] or c.startswith(
-                ("fit_", "cost_per_sample")) or c in ("solver_wall_s", "wall_s"):
+                ("fit_", "cost_per_sample")) or c in ("solver_wall_s", "wall_s", "cpu_s"):
             df[c] = pd.to_numeric(df[c], errors="coerce").astype(float)
     return df
 
