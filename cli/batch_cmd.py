@@ -117,8 +117,10 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
     of all fits, summary.parquet and summary.csv, one row per log: parameters
     and std devs, load, road slope, fit %, solver status, wall time, log and
     settings hashes. A log that fails is a row with status `failed` and its
-    message; the others go on. A second run skips the logs whose params file
-    records the same log hash and settings; --force refits.
+    message; the others go on, and the exit code is 1. A second run skips the
+    logs whose params file records the same log hash and settings (and logs
+    that failed on bad data with the same hash and settings), so an interrupted
+    batch resumes where it stopped; --force refits all.
 
     \b
     Examples:
