@@ -115,6 +115,8 @@ class FitOptions:
     fixed_loads: Sequence[float] | None = None
     initial_states: Sequence[np.ndarray] | None = None
     samples_per_node: int | None = None  # grid steps per shooting interval; None: 0.05 s
+    state_curvature: bool | None = None  # exact constraint curvature in the states; None:
+    #                                      for nonlinear models only
 
 
 @dataclass
@@ -385,6 +387,7 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     n_sub_used = 1
     N_total = sum(len(ds.t) for ds in datasets)
     used: list[Dataset] = []
+    frozen = [th]                            # parameter-like symbols (theta, loads)
     for d, (m, ds) in enumerate(zip(models, datasets, strict=True)):
         N = len(ds.t)
         if N < 10:
@@ -419,6 +422,7 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         nodes_flat = (Xnode0 / D).ravel()
         if opts.estimate_load:
             ls = ca.MX.sym(f"l{d}")
+            frozen.append(ls)
             w_parts += [ca.vec(Xs), ls]
             w0_parts += [nodes_flat, [l_guess / l_scale]]
             lbw += [np.full(nodes_flat.size, -np.inf), [-np.inf]]
@@ -453,7 +457,16 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.shape[0])
     pp = ca.MX.sym("pp", 0)
-    hess = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [ca.triu(lam_f * H)],
+    H_lag = lam_f * H
+    if (opts.state_curvature if opts.state_curvature is not None else not m0.is_linear):
+        # exact curvature of the continuity constraints in the node states only, with the
+        # parameters and loads frozen: block diagonal, cheap to build, and it stops the
+        # Gauss-Newton 2-cycles at the knees of backlash and clutch springs
+        bars = [ca.MX.sym(f"frozen{k}", v.shape[0]) for k, v in enumerate(frozen)]
+        g_bar = ca.substitute([g], frozen, bars)[0]
+        H_x = ca.hessian(ca.dot(lam_g, g_bar), w)[0]
+        H_lag = H_lag + ca.substitute([H_x], bars, frozen)[0]
+    hess = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [ca.triu(H_lag)],
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
     nlp = {"x": w, "f": obj, "g": g}
     ipopt_opts = {

@@ -101,6 +101,28 @@ def truth_J1(veh, gear):
     return build_model("model1", gear=gear, vehicle=veh).default_values()["J1"]
 
 
+@pytest.mark.parametrize("model", ["model2+transmission_sensor_lag",
+                                   "model3+transmission_sensor_lag"])
+def test_clutch_models_fit_at_least_as_well_as_model1(gear1_fit, gear1, model):
+    """Thesis 3.4.4: with the clutch fixed (k_c, or the clutch spring), Models 2 and 3
+    converge and explain engine and wheel speed as well as Model 1."""
+    from driveline_id.estimate import fit_percent
+    (res1, _, _, _), _ = gear1_fit
+    path, _ = gear1
+    res, _, _, _ = run_fit([path], Settings(model=model))
+    assert res.success
+    f1 = fit_percent(res1.datasets[0].y, res1.y_hat[0])
+    f2 = fit_percent(res.datasets[0].y, res.y_hat[0])
+    assert f2[0] >= f1[0] - 0.1 and f2[2] >= f1[2] - 0.1, (f1, f2)
+    fixed = {"model2+transmission_sensor_lag": {"k_c", "c_c", "J1"},
+             "model3+transmission_sensor_lag": {"k_c1", "k_c2", "theta_c1", "theta_c2"}}[model]
+    assert fixed <= set(res.fixed_names)
+    # the transmission-side inertia carries model 1's J1 seen through i_t^2
+    m = res.models[0]
+    j1_equiv = res.values[0]["J1"] + res.values[0]["J2"] / m.i_t**2
+    assert abs(j1_equiv - res1.theta["J1"]) / res1.theta["J1"] < 0.03
+
+
 @pytest.mark.slow
 def test_random_starts_reach_the_same_optimum(tmp_path_factory):
     path, _ = _log(tmp_path_factory, "ms", model=LAG, gear=1, duration=40.0, seed=707)

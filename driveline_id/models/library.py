@@ -49,9 +49,12 @@ _REQUIRES = {"clutch_nonlinearity": ("clutch_flexibility",)}
 _EFFECT_FIXED = {
     "propeller_shaft_flexibility": ("J_f", "b_f"),
 }
-#: parameters fixed by default per structure (thesis section 3.4.4)
-_CLUTCH_LINEAR_FIXED = ("k_c",)
-_CLUTCH_NONLINEAR_FIXED = ("k_c1", "k_c2", "theta_c1", "theta_c2")
+#: parameters fixed by default per structure (thesis section 3.4.4): 6 Hz of data cannot
+#: see the clutch mode, so neither its stiffness nor its damping nor the split of the
+#: engine-side inertia between engine (J1) and transmission (J2) can be estimated; with
+#: them free the NLP wanders along that flat valley. J2 still carries J1 + J2/i_t^2.
+_CLUTCH_LINEAR_FIXED = ("k_c", "c_c", "J1")
+_CLUTCH_NONLINEAR_FIXED = ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c", "J1")
 
 OUTPUT_NAMES = ("engine_speed", "transmission_speed", "wheel_speed")
 
