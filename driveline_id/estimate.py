@@ -109,7 +109,7 @@ class FitOptions:
     free: Sequence[str] = ()             # names freed although fixed by default
     init: dict[str, float] = field(default_factory=dict)  # starting values
     max_iter: int = 200
-    tol: float = 1e-9
+    tol: float = 1e-8
     progress: Callable[[int, float, float], None] | None = None
     estimate_load: bool = True
     fixed_loads: Sequence[float] | None = None
@@ -471,7 +471,8 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     nlp = {"x": w, "f": obj, "g": g}
     ipopt_opts = {
         "print_level": 0, "max_iter": opts.max_iter, "tol": opts.tol,
-        "acceptable_tol": 1e-6, "mumps_pivot_order": 6, "sb": "yes", **_EXTRA_IPOPT,
+        "acceptable_tol": 1e-6, "mumps_pivot_order": 6, "sb": "yes",
+        "mu_strategy": "adaptive", **_EXTRA_IPOPT,
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, "hess_lag": hess}
     w0 = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in w0_parts])
@@ -496,7 +497,6 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     theta = {nm: float(theta_s[k] * scales[nm]) for k, nm in enumerate(free_names)}
     pos = n_theta
     states, loads, values_all, yhat_all, costs = [], [], [], [], []
-    pfun = ca.Function("pvec", [th] + [ca.MX.sym("l")], [lumped_vector(models[0], 0)])
     datasets = used
     for d, (m, ds) in enumerate(zip(models, datasets, strict=True)):
         lay = layout[d]
@@ -518,7 +518,6 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         values_all.append(m.values_from_vector(pv))
         yhat_all.append(yhat)
         costs.append(cost_32(ds.y, yhat, m.i_t, m.i_f))
-    del pfun
     # uncertainty (Gauss-Newton at the optimum, single-shooting sensitivities)
     cov, kappa = _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th,
                              states, loads, opts, layout, n_sub_used)
