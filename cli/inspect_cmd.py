@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +11,7 @@ import click
 import numpy as np
 
 from cli.common import columns_option, gear_option, handle_errors, vehicle_option
-from driveline_id.errors import InputError
+from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, read_column_map, read_log
 from driveline_id.preprocess import Prepared, preprocess, resample
 from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
@@ -191,34 +189,6 @@ def format_summary(s: dict[str, Any]) -> str:
 # --------------------------------------------------------------------------------------
 # outputs, written atomically
 # --------------------------------------------------------------------------------------
-def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file next to ``path``, then rename it to ``path``.
-
-    A failure leaves neither a partial ``path`` nor the temporary file.
-    """
-    target = Path(path)
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"cannot write {target}: directory {parent} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise InputError(f"cannot write {target}: {exc.strerror}") from None
-    os.close(fd)
-    try:
-        write(tmp)
-        # mkstemp makes the file private; give it the permissions a plain open() would
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except OSError as exc:
-        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def write_parquet(path: str | os.PathLike[str], prep: Prepared) -> None:
     """Save preprocessed data: columns time, engine_speed, transmission_speed, wheel_speed, u.
 

@@ -9,14 +9,13 @@ thesis example set.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from .atomic import atomic_write_text
 from .errors import ConfigError, ModelError
 
 SCHEMA = "drvid.params/1"
@@ -175,17 +174,7 @@ def _clean(obj: Any) -> Any:
 
 def write_yaml_atomic(path: str | Path, doc: dict, header: str | None = None) -> None:
     """Write ``doc`` as YAML via a temporary file in the same folder, then rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     text = yaml.safe_dump(_clean(doc), sort_keys=False, default_flow_style=None, width=100)
     if header:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=str(p.parent))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text, make_dirs=True)

@@ -30,12 +30,11 @@ import base64
 import html
 import io
 import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import InputError
 from .models import OUTPUT_NAMES
 from .validate import (
@@ -253,32 +252,12 @@ def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
     return figs
 
 
-def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_plots(plot_dir: str | os.PathLike[str], figures: dict[str, bytes]) -> list[str]:
     """Write the PNGs into ``plot_dir``; returns the paths written."""
     out = []
     for name, data in figures.items():
         p = Path(plot_dir) / name
-        _atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data))
+        atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data), make_dirs=True)
         out.append(str(p))
     return out
 
@@ -350,7 +329,8 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
 def write_html(path: str | os.PathLike[str], result: ValidationResult,
                figures: dict[str, bytes]) -> None:
     text = html_page(result, figures)
-    _atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"),
+                 make_dirs=True)
 
 
 def plot_files(result: ValidationResult, plot_dir: str | os.PathLike[str]

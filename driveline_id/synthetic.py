@@ -108,8 +108,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -120,6 +118,7 @@ import yaml
 from scipy.signal import lfilter
 
 from . import __version__
+from .atomic import atomic_write
 from .errors import InputError, SolverError
 from .models import DrivelineModel, build_model
 from .simulate import simulate
@@ -703,34 +702,6 @@ def _truth(spec: DriveSpec, veh: Vehicle, model: DrivelineModel, p: np.ndarray, 
             },
         },
     }
-
-
-def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file next to ``path``, then rename it to ``path``.
-
-    A failure leaves neither a partial ``path`` nor the temporary file; an OS
-    error becomes an :class:`~driveline_id.errors.InputError` naming the file.
-    """
-    target = Path(path)
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"cannot write {target}: directory {parent} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise InputError(f"cannot write {target}: {exc.strerror}") from None
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)       # mkstemp makes the file private; use open()'s permissions
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except OSError as exc:
-        raise InputError(f"cannot write {target}: {exc.strerror or exc}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def truth_yaml(truth: dict[str, Any]) -> str:
