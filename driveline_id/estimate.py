@@ -57,6 +57,7 @@ from .vehicle import Vehicle, load_vehicle
 #: relative standard deviation above which a parameter is flagged
 POORLY_DETERMINED = 0.2
 _EXTRA_IPOPT: dict = {}
+_DEBUG_CAPTURE: dict | None = None
 #: how the shooting intervals are evaluated (CasADi map): threads use both cores
 MAP_PARALLELIZATION = "serial"
 MAP_THREADS = 2
@@ -117,6 +118,8 @@ class FitOptions:
     samples_per_node: int | None = None  # grid steps per shooting interval; None: 0.05 s
     state_curvature: bool | None = None  # exact constraint curvature in the states; None:
     #                                      for nonlinear models only
+    derivatives: str = "blocks"          # "blocks": assembled from per-interval SX
+    #                                      derivatives; "ad": CasADi AD of the whole NLP
 
 
 @dataclass
@@ -248,16 +251,37 @@ def initial_states_from_data(model: DrivelineModel, ds: Dataset, p: np.ndarray) 
     for k, n in enumerate(names):
         if n in speeds:
             X[:, k] = speeds[n]
-    # torsions from the stationary point at each wheel speed, shifted by the deviation of
-    # the torque from its stationary value (the shafts carry u, seen through the ratios)
-    try:
-        x_lo, u_lo = model.stationary_point(p, float(np.median(yw)))
-    except ModelError:
-        return X
-    for k, n in enumerate(names):
-        if n.endswith("torsion"):
-            X[:, k] = x_lo[k]
+    # torsions quasi-static: each shaft's torque from the torque balance of the
+    # inertias between it and the road, inverted through its spring
+    vals = model.values_from_vector(p)
+    chain = model.chain
+    n_s = len(chain.shafts)
+    inertia_speed = {j.key: X[:, n_s + q] for q, j in enumerate(chain.inertias)}
+    torque_out = np.full(N, vals["l"])        # torque the last inertia passes to the road
+    for q in range(len(chain.inertias) - 1, 0, -1):
+        j = chain.inertias[q]
+        w = inertia_speed[j.key]
+        acc = np.gradient(w, ds.t) if N > 2 else np.zeros(N)
+        b = vals[j.b] * j.scale if j.b else 0.0
+        shaft_in = chain.shafts[q - 1]       # the shaft that drives inertia q
+        m_in = (vals[j.J] * j.scale * acc + b * w + torque_out) / shaft_in.ratio_right
+        X[:, q - 1] = _invert_spring(shaft_in, m_in, vals)
+        torque_out = m_in / shaft_in.ratio_left
     return X
+
+
+def _invert_spring(shaft, torque: np.ndarray, vals: dict) -> np.ndarray:
+    """Torsion [rad] at which ``shaft`` carries ``torque`` [Nm] statically."""
+    from .models.components import clutch_spring_torque
+    if shaft.clutch_spring is not None:
+        k1, k2, t1, t2 = (vals[n] for n in shaft.clutch_spring)
+        x = np.linspace(-1.2 * t2, 1.2 * t2, 4001)
+        m = np.asarray(clutch_spring_torque(x, k1, k2, t1, t2), dtype=float).ravel()
+        return np.interp(torque, m, x)
+    phi = torque / vals[shaft.k]
+    if shaft.backlash is not None:
+        phi = phi + vals[shaft.backlash] * np.tanh(torque / 20.0)
+    return phi
 
 
 def _state_scales(X0: np.ndarray) -> np.ndarray:
@@ -447,38 +471,50 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         R = (ca.DM(ds.y[:Nu].T) - Yhat) * ca.repmat(ca.DM(sw), 1, N)
         r_parts.append(ca.vec(R))
         layout.append({"N": N, "n": m.n_states, "D": D, "l_scale": l_scale, "p_start": p_start,
-                       "l_guess": l_guess, "K": K, "M": M, "Fint": Fint, "useg": useg})
+                       "l_guess": l_guess, "K": K, "M": M, "Fint": Fint, "useg": useg,
+                       "F": F, "Xs": Xs, "ls": ls if opts.estimate_load else None, "sw": sw,
+                       "model": m})
     w = ca.vertcat(*w_parts)
-    g = ca.vertcat(*g_parts)
-    r = ca.vertcat(*r_parts)
-    obj = 0.5 * ca.dot(r, r) / N_total
-    Jr = ca.jacobian(r, w)
-    H = ca.mtimes(Jr.T, Jr) / N_total
-    lam_f = ca.MX.sym("lam_f")
-    lam_g = ca.MX.sym("lam_g", g.shape[0])
-    pp = ca.MX.sym("pp", 0)
-    H_lag = lam_f * H
-    if (opts.state_curvature if opts.state_curvature is not None else not m0.is_linear):
-        # exact curvature of the continuity constraints in the node states only, with the
-        # parameters and loads frozen: block diagonal, cheap to build, and it stops the
-        # Gauss-Newton 2-cycles at the knees of backlash and clutch springs
-        bars = [ca.MX.sym(f"frozen{k}", v.shape[0]) for k, v in enumerate(frozen)]
-        g_bar = ca.substitute([g], frozen, bars)[0]
-        H_x = ca.hessian(ca.dot(lam_g, g_bar), w)[0]
-        H_lag = H_lag + ca.substitute([H_x], bars, frozen)[0]
-    hess = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [ca.triu(H_lag)],
-                       ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    nlp = {"x": w, "f": obj, "g": g}
+    curvature = opts.state_curvature if opts.state_curvature is not None else not m0.is_linear
+    if opts.derivatives == "blocks":
+        nlp, deriv_opts = _block_nlp(w, th, layout, datasets, lumped_vector, N_total,
+                                     curvature, MAP_PARALLELIZATION, MAP_THREADS)
+        g = nlp["g"]
+    else:
+        g = ca.vertcat(*g_parts)
+        r = ca.vertcat(*r_parts)
+        obj = 0.5 * ca.dot(r, r) / N_total
+        Jr = ca.jacobian(r, w)
+        H = ca.mtimes(Jr.T, Jr) / N_total
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", g.shape[0])
+        pp = ca.MX.sym("pp", 0)
+        H_lag = lam_f * H
+        if curvature:
+            # exact curvature of the continuity constraints in the node states only, with
+            # the parameters and loads frozen (see _block_nlp)
+            bars = [ca.MX.sym(f"frozen{k}", v.shape[0]) for k, v in enumerate(frozen)]
+            g_bar = ca.substitute([g], frozen, bars)[0]
+            H_x = ca.hessian(ca.dot(lam_g, g_bar), w)[0]
+            H_lag = H_lag + ca.substitute([H_x], bars, frozen)[0]
+        hess = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [ca.triu(H_lag)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        nlp = {"x": w, "f": obj, "g": g}
+        deriv_opts = {"hess_lag": hess}
     ipopt_opts = {
         "print_level": 0, "max_iter": opts.max_iter, "tol": opts.tol,
         "acceptable_tol": 1e-6, "mumps_pivot_order": 6, "sb": "yes",
-        "mu_strategy": "adaptive", **_EXTRA_IPOPT,
+        **_EXTRA_IPOPT,
     }
-    solver_opts = {"ipopt": ipopt_opts, "print_time": False, "hess_lag": hess}
+    solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
     w0 = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in w0_parts])
     if opts.progress is not None:
         cb = _Progress(w.shape[0], g.shape[0], opts.progress)
         solver_opts["iteration_callback"] = cb
+    if _DEBUG_CAPTURE is not None:
+        _DEBUG_CAPTURE.update(nlp=nlp, deriv=deriv_opts,
+                              w0=np.concatenate([np.ravel(np.asarray(a, dtype=float))
+                                                 for a in w0_parts]))
     solver = ca.nlpsol("drvid_fit", "ipopt", nlp, solver_opts)
     build_s = time.perf_counter() - t_build
     t_solve = time.perf_counter()
@@ -519,8 +555,12 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         yhat_all.append(yhat)
         costs.append(cost_32(ds.y, yhat, m.i_t, m.i_f))
     # uncertainty (Gauss-Newton at the optimum, single-shooting sensitivities)
-    cov, kappa = _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th,
-                             states, loads, opts, layout, n_sub_used)
+    if opts.derivatives == "blocks":
+        cov, kappa = _covariance_kkt(deriv_opts, wopt, g.shape[0], n_theta, models, datasets,
+                                     layout, yhat_all, opts.estimate_load)
+    else:
+        cov, kappa = _covariance(models, datasets, free_names, scales, theta_s, lumped_vector,
+                                 th, states, loads, opts, layout, n_sub_used)
     n_free = n_theta
     theta_std = {nm: float(np.sqrt(max(cov[k, k], 0.0)) * scales[nm])
                  for k, nm in enumerate(free_names)}
@@ -562,6 +602,207 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         discretisation=opts.discretisation, substeps=n_sub_used, split_names=splits,
         autocorrelation_factor=kappa,
     )
+
+
+def _block_nlp(w, th, layout, datasets, lumped_vector, N_total, curvature, par, threads):
+    """The NLP with derivatives assembled from per-interval blocks.
+
+    Each shooting interval depends only on its node state, the free parameters and
+    the log's load, so the constraint Jacobian and the Gauss-Newton Hessian
+    (J_r^T J_r of the weighted residuals) are built from small dense blocks that
+    one SX function computes per interval, ``map``-ped over the intervals, and
+    placed at known positions: no sparsity detection over the whole NLP, which
+    grows faster than the log length. With ``curvature`` the Lagrangian also gets
+    the exact second derivative of the continuity constraints in the node states
+    (parameters and loads frozen), block diagonal: it stops the Gauss-Newton
+    2-cycles at the knees of backlash and clutch springs.
+    """
+    n_theta = th.shape[0]
+    n_w = w.shape[0]
+    lam_f = ca.MX.sym("lam_f")
+    g_parts, f_terms, jac_vals, jac_rows, jac_cols = [], [], [], [], []
+    grad_theta = ca.MX.zeros(n_theta, 1)
+    grad_parts = []
+    hes_vals, hes_rows, hes_cols = [], [], []
+    hes_theta = ca.MX.zeros(n_theta * n_theta, 1)
+    lam_parts = []
+    lam_g_all = []
+    row0 = 0
+    col = n_theta
+    for d, lay in enumerate(layout):
+        m, F, M, K, D = lay["model"], lay["F"], lay["M"], lay["K"], lay["D"]
+        n = m.n_states
+        has_l = lay["ls"] is not None
+        # the parameter vector is affine in (theta, scaled load): p = P th + c + e l
+        l_s = ca.MX.sym("l")
+        load = l_s * lay["l_scale"] if has_l else ca.MX(lay["l_guess"])
+        pfun = ca.Function("p_affine", [th, l_s], [lumped_vector(m, load)])
+        c0 = np.asarray(pfun(np.zeros(n_theta), 0.0)).ravel()
+        P = np.column_stack([np.asarray(pfun(np.eye(n_theta)[:, j], 0.0)).ravel() - c0
+                             for j in range(n_theta)]) if n_theta else np.zeros((len(c0), 0))
+        e_l = (np.asarray(pfun(np.zeros(n_theta), 1.0)).ravel() - c0) if has_l else 0 * c0
+        # per-interval SX block
+        xs = ca.SX.sym("xs", n)
+        useg = ca.SX.sym("u", M + 1)
+        yseg = ca.SX.sym("y", 3, M)
+        ths = ca.SX.sym("th", n_theta)
+        lss = ca.SX.sym("ls")
+        lam = ca.SX.sym("lam", n)
+        lf = ca.SX.sym("lf")
+        p = ca.mtimes(ca.DM(P), ths) + ca.DM(c0) + ca.DM(e_l) * lss
+        xk = ca.DM(D) * xs
+        ys = []
+        for k in range(M):
+            ys.append(m.g(xk, p))
+            xk = F(xk, useg[k], useg[k + 1], p)
+        xnext = xk / ca.DM(D)
+        sw = ca.DM(lay["sw"])
+        r = ca.vec((yseg - ca.horzcat(*ys)) * ca.repmat(sw, 1, M))
+        v = ca.vertcat(xs, ths, lss) if has_l else ca.vertcat(xs, ths)
+        V = v.shape[0]
+        Jg = ca.jacobian(xnext, v)
+        Jr = ca.jacobian(r, v)
+        grad = ca.gradient(0.5 * ca.sumsqr(r), v) / N_total     # reverse mode: cheap
+        Hl = lf * ca.mtimes(Jr.T, Jr) / N_total
+        if curvature:
+            Cxx = -ca.hessian(ca.dot(lam, xnext), xs)[0]
+            Hl = Hl + ca.diagcat(Cxx, ca.SX.zeros(V - n, V - n))
+        fe = ca.Function("interval_eval", [xs, useg, yseg, ths, lss], [xnext, r])
+        jmask = (ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F")
+        fj = ca.Function("interval_jac", [xs, useg, yseg, ths, lss],
+                         [ca.vec(ca.densify(-Jg))])
+        fgr = ca.Function("interval_grad", [xs, useg, yseg, ths, lss], [ca.densify(grad)])
+        fh = ca.Function("interval_hess", [xs, useg, yseg, ths, lss, lam, lf], [ca.vec(Hl)])
+        # final node: its own residual
+        xK = ca.SX.sym("xK", n)
+        rK = (ca.DM(datasets[d].y[K * M]) - m.g(ca.DM(D) * xK, p)) * sw
+        vK = ca.vertcat(xK, ths, lss) if has_l else ca.vertcat(xK, ths)
+        JK = ca.jacobian(rK, vK)
+        fK = ca.Function("final_node", [xK, ths, lss],
+                         [ca.dot(rK, rK), ca.mtimes(JK.T, rK) / N_total])
+        fKh = ca.Function("final_node_hess", [xK, ths, lss, lf],
+                          [ca.vec(lf * ca.mtimes(JK.T, JK) / N_total)])
+        # MX: mapped over the intervals
+        Xs = lay["Xs"]
+        lsym = lay["ls"] if has_l else ca.MX(0.0)
+        U = ca.DM(lay["useg"])
+        Y = ca.DM(datasets[d].y[:K * M].T)    # columns kM..kM+M-1 belong to interval k
+        Xn, R = fe.map(K, par, threads)(Xs[:, :-1], U, Y, th, lsym)
+        g_parts.append(ca.vec(Xs[:, 1:] - Xn))
+        rK2, gK = fK(Xs[:, -1], th, lsym)
+        HK = fKh(Xs[:, -1], th, lsym, lam_f)
+        f_terms.append(0.5 * (ca.sumsqr(R) + rK2) / N_total)
+        JG = fj.map(K, par, threads)(Xs[:, :-1], U, Y, th, lsym)
+        GR = fgr.map(K, par, threads)(Xs[:, :-1], U, Y, th, lsym)
+        lam_d = ca.MX.sym(f"lam{d}", n, K)
+        lam_parts.append(lam_d)
+        HL = fh.map(K, par, threads)(Xs[:, :-1], U, Y, th, lsym, lam_d,
+                                     ca.repmat(lam_f, 1, K))
+        # global indices of the local variables of interval k
+        x_off = col
+        l_idx = col + n * (K + 1)
+        ks = np.arange(K)
+        loc = np.empty((K, V), dtype=np.int64)
+        loc[:, :n] = x_off + n * ks[:, None] + np.arange(n)[None, :]
+        loc[:, n:n + n_theta] = np.arange(n_theta)[None, :]
+        if has_l:
+            loc[:, -1] = l_idx
+        # constraint Jacobian: -dxnext/dv (column-major per interval), identity at k+1
+        ii, jj = np.meshgrid(np.arange(n), np.arange(V), indexing="ij")
+        ii, jj = ii.ravel(order="F"), jj.ravel(order="F")
+        # only the structural nonzeros of the interval Jacobian
+        rows = row0 + n * ks[:, None] + ii[None, jmask]
+        cols = loc[:, jj[jmask]]
+        jsel = (np.arange(K)[:, None] * (n * V) + np.flatnonzero(jmask)[None, :]).ravel()
+        jac_vals.append(ca.vec(JG)[jsel.tolist()])
+        jac_rows.append(rows.ravel())
+        jac_cols.append(cols.ravel())
+        jac_vals.append(ca.MX(np.ones(n * K)))
+        jac_rows.append((row0 + n * ks[:, None] + np.arange(n)[None, :]).ravel())
+        jac_cols.append((x_off + n * (ks[:, None] + 1) + np.arange(n)[None, :]).ravel())
+        # gradient: node entries unique, parameter and load entries summed
+        grad_theta = grad_theta + ca.sum2(GR[n:n + n_theta, :]) + gK[n:n + n_theta]
+        gl = [ca.sum2(GR[V - 1, :]) + gK[V - 1]] if has_l else []
+        grad_parts.append((x_off, ca.vertcat(ca.vec(GR[:n, :]), gK[:n], *gl)))
+        # Hessian: upper triangle in global order; entries that touch node states are
+        # unique per interval, parameter/load entries are summed over intervals
+        aa, bb = np.meshgrid(np.arange(V), np.arange(V), indexing="ij")
+        aa, bb = aa.ravel(order="F"), bb.ravel(order="F")
+        touch_x = (aa < n) | (bb < n)
+        ga, gb = loc[:, aa], loc[:, bb]
+        keep = touch_x[None, :] & (ga <= gb)
+        sel = np.flatnonzero(keep.ravel())
+        hes_vals.append(ca.vec(HL)[sel.tolist()])
+        hes_rows.append(ga.ravel()[sel])
+        hes_cols.append(gb.ravel()[sel])
+        # final node block
+        locK = np.concatenate([x_off + n * K + np.arange(n), np.arange(n_theta),
+                               [l_idx] if has_l else []]).astype(np.int64)
+        gaK, gbK = locK[aa], locK[bb]
+        keepK = touch_x & (gaK <= gbK)
+        hes_vals.append(HK[np.flatnonzero(keepK).tolist()])
+        hes_rows.append(gaK[keepK])
+        hes_cols.append(gbK[keepK])
+        # parameter/load blocks (local indices >= n), summed
+        par_idx = [q for q in range(len(aa)) if not touch_x[q]]
+        Hpar = ca.sum2(HL[par_idx, :]) + HK[par_idx]
+        for q_pos, q in enumerate(par_idx):
+            a, b = aa[q], bb[q]
+            ga_, gb_ = (a - n, b - n)
+            if a < n + n_theta and b < n + n_theta:
+                if ga_ <= gb_:
+                    hes_theta[ga_ + n_theta * gb_] += Hpar[q_pos]
+            else:
+                gA = (a - n) if a < n + n_theta else l_idx
+                gB = (b - n) if b < n + n_theta else l_idx
+                if gA <= gB:
+                    hes_vals.append(Hpar[q_pos])
+                    hes_rows.append(np.array([gA]))
+                    hes_cols.append(np.array([gB]))
+        row0 += n * K
+        col = l_idx + (1 if has_l else 0)
+        lam_g_all.append(lam_d)
+    # theta block
+    ta, tb = np.meshgrid(np.arange(n_theta), np.arange(n_theta), indexing="ij")
+    ta, tb = ta.ravel(order="F"), tb.ravel(order="F")
+    up = np.flatnonzero(ta <= tb)
+    if n_theta:
+        hes_vals.append(hes_theta[up.tolist()])
+        hes_rows.append(ta[up])
+        hes_cols.append(tb[up])
+    g = ca.vertcat(*g_parts)
+    f = sum(f_terms[1:], f_terms[0])
+    pp = ca.MX.sym("pp", 0)
+    J = _assemble(jac_vals, jac_rows, jac_cols, g.shape[0], n_w)
+    grad = ca.MX.zeros(n_w, 1)
+    pieces = [grad_theta]
+    pos = n_theta
+    for x_off, gpart in grad_parts:
+        assert x_off == pos
+        pieces.append(gpart)
+        pos += gpart.shape[0]
+    grad = ca.vertcat(*pieces)
+    lam_g = ca.vertcat(*[ca.vec(lg) for lg in lam_g_all])
+    H = _assemble(hes_vals, hes_rows, hes_cols, n_w, n_w)
+    jac_fn = ca.Function("nlp_jac_g", [w, pp], [ca.densify(g), J], ["x", "p"], ["g", "jac_g_x"])
+    # dense: the solver interface copies the output's nonzeros into an nx-long buffer
+    grad_fn = ca.Function("nlp_grad_f", [w, pp], [f, ca.densify(grad)], ["x", "p"],
+                          ["f", "grad_f_x"])
+    hess_fn = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [H],
+                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    return {"x": w, "f": f, "g": g}, {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
+
+
+def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX:
+    """A sparse MX matrix from nonzero values and their (unique) positions."""
+    v = ca.vertcat(*[ca.vec(x) for x in vals])
+    r = np.concatenate([np.asarray(x, dtype=np.int64).ravel() for x in rows])
+    c = np.concatenate([np.asarray(x, dtype=np.int64).ravel() for x in cols])
+    order = np.lexsort((r, c))             # column-compressed order
+    sp = ca.Sparsity.triplet(nrow, ncol, r[order].tolist(), c[order].tolist())
+    if sp.nnz() != len(r):
+        raise RuntimeError("duplicate entries in an assembled derivative")
+    return ca.MX(sp, v[order.tolist()])
 
 
 def _interval_function(model: DrivelineModel, F: ca.Function, M: int) -> ca.Function:
@@ -641,6 +882,80 @@ def _autocorrelation_time(e: np.ndarray, max_lag: int = 400) -> float:
             break
         tau += 2 * ac[k]
     return float(tau)
+
+
+def _covariance_kkt(deriv: dict, wopt: np.ndarray, n_g: int, n_theta: int, models, datasets,
+                    layout, yhat_all, estimate_load: bool):
+    """Covariance of (scaled free parameters, per log: x0 and load) from the KKT matrix.
+
+    For least squares under the continuity constraints, the Gauss-Newton covariance
+    of the decision variables is s^2 times the (1,1) block of the inverse of
+    [[J_r^T J_r, A^T], [A, 0]] (A the constraint Jacobian): the parameter
+    uncertainty with the states eliminated, without re-simulating. Returned in the
+    layout of :func:`_covariance`: theta scaled, x0 and loads physical.
+    """
+    import scipy.sparse as sps
+    import scipy.sparse.linalg as spla
+
+    n_w = wopt.size
+    Hu = deriv["hess_lag"](wopt, [], 1.0, np.zeros(n_g)).sparse()
+    H = (Hu + Hu.T - sps.diags(Hu.diagonal())).tocsc()
+    A = deriv["jac_g"](wopt, [])[1].sparse().tocsc()
+    reg = 1e-12 * max(1.0, float(np.max(np.abs(H.diagonal()))))
+    KKT = sps.bmat([[H + reg * sps.eye(n_w), A.T], [A, -reg * sps.eye(n_g)]], format="csc")
+    # variables of interest and their physical scale
+    idx, scale = list(range(n_theta)), [1.0] * n_theta
+    col = n_theta
+    for lay in layout:
+        n, K = lay["n"], lay["K"]
+        idx += list(range(col, col + n))
+        scale += list(lay["D"])
+        col += n * (K + 1)
+        if estimate_load:
+            idx.append(col)
+            scale.append(lay["l_scale"])
+            col += 1
+    # banded order: node states and their continuity rows interleaved along time, the
+    # loads and parameters last (an arrow matrix: factorises with little fill-in)
+    order, col, row = [], n_theta, n_w
+    tail = []
+    for lay in layout:
+        n, K = lay["n"], lay["K"]
+        for k in range(K + 1):
+            order.extend(range(col + n * k, col + n * (k + 1)))
+            if k < K:
+                order.extend(range(row + n * k, row + n * (k + 1)))
+        col += n * (K + 1)
+        row += n * K
+        if estimate_load:
+            tail.append(col)
+            col += 1
+    order = np.array(order + tail + list(range(n_theta)), dtype=np.int64)
+    rhs = np.zeros((n_w + n_g, len(idx)))
+    rhs[idx, np.arange(len(idx))] = 1.0
+    try:
+        lu = spla.splu(KKT[order][:, order], permc_spec="NATURAL", diag_pivot_thresh=0.0)
+        sol = np.empty_like(rhs)
+        sol[order] = lu.solve(rhs[order])
+        C = sol[idx, :]
+    except RuntimeError:
+        C = np.full((len(idx), len(idx)), np.nan)
+    # residual variance (weighted (3.2) residuals) and their autocorrelation time
+    res, kappas, n_res = [], [], 0
+    for m, ds, yh in zip(models, datasets, yhat_all, strict=True):
+        e = (ds.y - yh) * np.sqrt(cost_weights(m.i_t, m.i_f))
+        res.append(e)
+        n_res += e.size
+        for c in range(3):
+            kappas.append((_autocorrelation_time(e[:, c]), float(np.sum(e[:, c] ** 2))))
+    ssq = sum(float(np.sum(e * e)) for e in res)
+    N_total = sum(len(ds.t) for ds in datasets)
+    s2 = ssq / max(1, n_res - len(idx))
+    total = sum(w for _, w in kappas) or 1.0
+    kappa = sum(k * w for k, w in kappas) / total
+    sc = np.asarray(scale)
+    cov = C * s2 * kappa / N_total * np.outer(sc, sc)
+    return cov, kappa
 
 
 def _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th, states, loads,

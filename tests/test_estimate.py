@@ -182,3 +182,19 @@ def test_unknown_fix_name_is_a_usage_error(tmp_path, gear1):
     r = CliRunner().invoke(main, ["fit", path, "--out", str(tmp_path / "p.yaml"),
                                   "--fix", "kk=3"])
     assert r.exit_code == 2 and "no parameter 'kk'" in r.output
+
+
+def test_block_derivatives_equal_automatic_differentiation(tmp_path_factory):
+    """The hand-assembled Jacobian/Hessian/covariance give CasADi AD's optimum and stds."""
+    path, _ = _log(tmp_path_factory, "ad", model=LAG + "+drive_shaft_backlash", gear=1,
+                   duration=20.0, seed=1212)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    for model in (LAG, LAG + "+drive_shaft_backlash"):
+        a = fit(model, [ds], vehicle=veh, options=FitOptions(derivatives="blocks"))
+        b = fit(model, [ds], vehicle=veh, options=FitOptions(derivatives="ad"))
+        assert a.iterations == b.iterations
+        for n in a.free_names:
+            assert a.theta[n] == pytest.approx(b.theta[n], rel=1e-6), n
+            assert a.theta_std[n] == pytest.approx(b.theta_std[n], rel=0.02), n
+        assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)

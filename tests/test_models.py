@@ -271,7 +271,11 @@ def test_backlash_opens_a_dead_zone():
     # inside the gap no spring torque reaches the wheel: dx3 only from friction and load
     x = np.array([0.005, 0.0, 0.0])
     dx = mb.rhs(x, 0.0, p)
-    assert dx[2] == pytest.approx(-v["l"] / v["J2"], rel=1e-3)
+    # the smoothed corners leak about k eps^2 / (4 d) at a distance d from the edge
+    from driveline_id.models.components import BACKLASH_EPS
+    leak = v["k"] * BACKLASH_EPS**2 / (4 * 0.005)
+    assert abs(dx[2] * v["J2"] + v["l"]) < 1.5 * leak + 1e-9
+    assert leak < 0.01 * v["l"]
 
 
 # --- names ------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 
 #: smoothing width of the backlash dead zone corners, rad
-BACKLASH_EPS = 2e-4
+BACKLASH_EPS = 1e-3
 #: smoothing width of the clutch spring's knees, rad
 CLUTCH_EPS = 1e-3
 #: stiffness of the clutch end stop relative to the stiff stage k_c2
