@@ -30,14 +30,16 @@ ratios:
 
 physical:
   # inertias; transmission split per (6.1)-(6.2): J_t = i_t^2 J_t1 + J_t2 (6.11)
-  J_m: 3.5957        # kg m^2, engine and flywheel
-  J_t1: 0.35         # kg m^2, transmission input side (clutch disc, input shaft)
-  J_t2: 40.0         # kg m^2, transmission output side (output shaft, retarder)
+  J_m: 3.60          # kg m^2, engine and flywheel
+  J_t1: 0.4792       # kg m^2, transmission input side (clutch disc, input shaft, countershaft)
+  J_t2: 4.0          # kg m^2, transmission output side (output shaft, retarder rotor)
   J_f: 10.0          # kg m^2, final drive and differential, referred to its output (2.18)
   J_w: 773.2         # kg m^2, wheels and drive shafts; J2 = J_w + m r_w^2 (4.5)
   # viscous frictions; b_t = i_t^2 b_t1 + b_t2 (6.12)
-  b_t1: 0.30         # Nm s/rad
-  b_t2: 36.0         # Nm s/rad
+  # most of the transmission's drag sits on the input side: with b_t2 large the
+  # top gears would lose kilowatts to viscous friction
+  b_t1: 0.4319       # Nm s/rad
+  b_t2: 0.5          # Nm s/rad
   b_f: 2.0           # Nm s/rad
   b_w: 136.8         # Nm s/rad; b2 = b_w + c_w A_a rho_a r_w^3 + m c_r2 r_w^2 (4.5)
   # drive shafts (both, lumped), wheel side (2.22)

@@ -292,7 +292,7 @@ def test_bad_specs():
     with pytest.raises(InputError, match="must be > 0"):
         synthesize(DriveSpec(values={"k": -1.0}, duration=2.0))
     with pytest.raises(InputError, match="fuel torque"):
-        synthesize(DriveSpec(gear=13, duration=2.0))
+        synthesize(DriveSpec(gear=13, slope_percent=30.0, duration=2.0))
     with pytest.raises(InputError, match="log_interval"):
         synthesize(DriveSpec(log_interval=(0.0501, 0.0509), duration=2.0))
 
@@ -369,7 +369,7 @@ def test_cli_output_passes_inspect(cli_logs):
     (["--set", "alpha=fast"], 2, "not a number"),
     (["--set", "k_c=1"], 2, "J1, J2, k, c, b1, b2, l"),
     (["--model", "model4"], 2, "known models: model1, model2, model3"),
-    (["--gear", "13"], 1, "fuel torque"),
+    (["--gear", "13", "--slope", "30"], 1, "fuel torque"),
     (["--gear", "15"], 1, "gears 1-14"),
 ])
 def test_cli_errors(tmp_path, args, code, message):
