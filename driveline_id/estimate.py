@@ -56,8 +56,7 @@ from .vehicle import Vehicle, load_vehicle
 
 #: relative standard deviation above which a parameter is flagged
 POORLY_DETERMINED = 0.2
-_EXTRA_IPOPT: dict = {}
-_DEBUG_CAPTURE: dict | None = None
+
 #: how the shooting intervals are evaluated (CasADi map): threads use both cores
 MAP_PARALLELIZATION = "serial"
 MAP_THREADS = 2
@@ -118,6 +117,7 @@ class FitOptions:
     samples_per_node: int | None = None  # grid steps per shooting interval; None: 0.05 s
     state_curvature: bool | None = None  # exact constraint curvature in the states; None:
     #                                      for nonlinear models only
+    ipopt: dict = field(default_factory=dict)  # extra IPOPT options
     derivatives: str = "blocks"          # "blocks": assembled from per-interval SX
     #                                      derivatives; "ad": CasADi AD of the whole NLP
 
@@ -504,17 +504,13 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     ipopt_opts = {
         "print_level": 0, "max_iter": opts.max_iter, "tol": opts.tol,
         "acceptable_tol": 1e-6, "mumps_pivot_order": 6, "sb": "yes",
-        **_EXTRA_IPOPT,
+        **opts.ipopt,
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
     w0 = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in w0_parts])
     if opts.progress is not None:
         cb = _Progress(w.shape[0], g.shape[0], opts.progress)
         solver_opts["iteration_callback"] = cb
-    if _DEBUG_CAPTURE is not None:
-        _DEBUG_CAPTURE.update(nlp=nlp, deriv=deriv_opts,
-                              w0=np.concatenate([np.ravel(np.asarray(a, dtype=float))
-                                                 for a in w0_parts]))
     solver = ca.nlpsol("drvid_fit", "ipopt", nlp, solver_opts)
     build_s = time.perf_counter() - t_build
     t_solve = time.perf_counter()
