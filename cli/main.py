@@ -56,6 +56,5 @@ def main() -> None:
       drvid inspect trial1.csv          # check a log before fitting
       drvid fit trial1.csv              # -> params.yaml
       drvid validate                    # fit figures and plots on held-out data
-      drvid diagnose                    # which physical effect is missing?
       drvid synth speed --gear 1        # LQG/LTR speed controller
     """

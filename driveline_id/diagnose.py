@@ -1,0 +1,1166 @@
+"""The missing-effect workflow (DESIGN section 7): locate, test, add, repeat.
+
+Thesis chapter 3 does it by hand: Model 1 first, then the transmission sensor
+filter (3.6) because the transmission speed lags the engine speed (fig. 3.12),
+then the clutch because the misfit sits where the clutch torque is near zero
+(fig. 3.15). :func:`diagnose` makes that a loop:
+
+1. **Fit** the current model on the estimation part of each log (the start
+   model too, warm-started from a params file if there is one, so that the
+   gaps before and after a step come from the same procedure) and
+   **simulate** it on the validation part (:func:`driveline_id.pipeline.evaluate`:
+   output error, parameters fixed, initial state re-estimated). The *gap* is
+   the validation cost (3.2) per sample.
+2. **Locate** the disagreement (:func:`locate`): residual per channel and per
+   time window (``window_s``, 2 s), windows whose residual energy exceeds
+   ``flag_factor`` (2) times the channel's median are *flagged*, and each
+   flagged window is related to operating conditions that tell effects apart:
+
+   =============================  ===================================================
+   condition                      effect it points to
+   =============================  ===================================================
+   drive-shaft torque near zero   ``drive_shaft_backlash`` (2.53): the fitted
+   or changing sign               ``drive_shaft_torsion`` state times k, c
+   clutch torque in the soft      ``clutch_nonlinearity`` (fig. 3.15): u - J_m
+   stage of the clutch spring     d(omega_m)/dt below k_c1 theta_c1
+   transmission residual follows  ``transmission_sensor_lag`` (fig. 3.12): a lag
+   -d/dt of the transmission      alpha makes e_t ~ -alpha dy_t/dt; the level
+   speed                          (mean residual) stays matched
+   residual grows with wheel      ``quadratic_air_drag`` (2.52)
+   speed squared
+   a second peak in the residual  another flexibility (``propeller_shaft_flexibility``,
+   spectrum                       ``clutch_flexibility``)
+   =============================  ===================================================
+
+3. **Test** every effect of DESIGN section 3 not yet in the model: refit the
+   extended model on the estimation part, warm-started from the current fit
+   (:func:`warm_start`), and measure its gap on the validation part.
+4. **Add** the best significant effect and repeat, until no candidate is
+   significant or ``max_steps`` effects have been added.
+
+The significance test
+---------------------
+A candidate is significant when both hold:
+
+* **Statistical:** an F-test on the *validation* residuals,
+  ``F = ((C0 - C1) / q) / (C1 / (N_eff - q))`` with C0, C1 the validation
+  costs (3.2) before and after, q the number of free parameters the effect
+  adds (at least 1: an effect whose parameters are fixed at known physical
+  values, like the clutch spring of Model 3, still changes the structure),
+  and ``p = 1 - F_cdf(F; q, N_eff - q)`` below ``alpha_level`` (0.01). The
+  residuals are oversampled (100 Hz grid from ~12 Hz logs) and low-pass
+  filtered (6 Hz), so neighbouring samples are far from independent:
+  ``N_eff = N_val / tau`` with tau the integrated autocorrelation time of the
+  cost-weighted validation residuals (the larger of before and after, which is
+  conservative). Validation data were not used in the refit, so a candidate
+  with more freedom gains nothing there by fitting noise.
+* **Practical:** the gap must shrink by at least ``min_reduction_percent``
+  (20 %). Real logs, and the cog-wheel sensors of the synthetic logger, always
+  carry small unmodelled effects (quantisation, the sensor averaging over one
+  cog interval, which looks like a short transmission-sensor lag) that an
+  F-test on thousands of samples calls significant; an effect worth adding to
+  the model must explain a visible part of the disagreement.
+
+Effects the data cannot tell apart
+----------------------------------
+When two significant candidates reduce the gap by similar amounts (the
+smaller reduction more than ``indistinct_ratio`` (80 %) of the larger), the
+finding names the best one and lists the other under ``alternatives`` with the
+reason; if a later step adds that alternative too, it was a separate effect
+and is taken off the list. A flexible propeller shaft is, by construction,
+hard to tell from the drive shaft's own k and c: with a small final-drive
+inertia the two shafts act as one spring and one damper in series, (3.4)-(3.5),
+so the current model's k, c absorb it and its refit usually gains nothing;
+the account says so when ``propeller_shaft_flexibility`` is rejected or found.
+
+A candidate whose refit fails (solver error) is recorded as rejected with
+the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal as sps
+from scipy import stats
+
+from .errors import DrvidError
+from .estimate import Dataset, FitOptions, FitResult, cost_weights, fit
+from .models import EFFECTS, OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
+from .pipeline import Evaluation, evaluate
+from .vehicle import Vehicle
+
+SCHEMA = "drvid.diagnosis/1"
+
+#: parameters that belong to each effect (reported with a finding)
+EFFECT_PARAMETERS = {
+    "transmission_sensor_lag": ("alpha",),
+    "propeller_shaft_flexibility": ("k_p", "c_p", "J_f", "b_f"),
+    "clutch_flexibility": ("k_c", "c_c"),
+    "clutch_nonlinearity": ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c"),
+    "drive_shaft_backlash": ("alpha_b",),
+    "quadratic_air_drag": ("c_w",),
+}
+
+#: the operating condition that points to each effect (key into Location.conditions)
+EFFECT_CONDITION = {
+    "transmission_sensor_lag": "phase_lag",
+    "propeller_shaft_flexibility": "second_resonance",
+    "clutch_flexibility": "second_resonance",
+    "clutch_nonlinearity": "clutch_torque_low",
+    "drive_shaft_backlash": "drive_shaft_torque_zero",
+    "quadratic_air_drag": "high_speed",
+}
+
+#: why the propeller shaft hides in the drive shaft (thesis section 3.4.2)
+PROPELLER_NOTE = ("with a small final-drive inertia a flexible propeller shaft acts as a "
+                  "spring and a damper in series with the drive shaft, thesis (3.4)-(3.5): "
+                  "the drive-shaft k and c of the current model absorb it")
+
+
+@dataclass
+class DiagnoseOptions:
+    """Settings of :func:`diagnose`.
+
+    Attributes
+    ----------
+    max_steps
+        Most effects added.
+    window_s
+        Length of the residual windows [s].
+    flag_factor
+        A window is flagged when its residual energy exceeds this times the
+        channel's median window energy.
+    alpha_level
+        Significance level of the F-test.
+    min_reduction_percent
+        Smallest validation-gap reduction [%] that counts as a finding.
+    indistinct_ratio
+        Two significant candidates whose reductions are within this ratio
+        (smaller / larger) are reported as alternatives.
+    candidates
+        Effects to test (default: all of DESIGN section 3).
+    discretisation
+        ``rk4`` or ``euler``.
+    max_iter
+        IPOPT iteration limit per refit.
+    candidate_fix
+        Parameters held at the vehicle's values when an effect is tested, by
+        effect. Default: the propeller shaft's k_p, c_p (with J_f, b_f, fixed
+        by the model already): below the 6 Hz analysis band only the series
+        connection with the drive shaft is identifiable, (3.4)-(3.5), and the
+        drive shaft's k, c stay free, so the candidate tests the structure.
+    candidate_starts
+        Starting values tried for an effect's own parameters (the refit with
+        the lowest estimation cost is kept): the backlash width from a narrow
+        and a wide start, since a dead zone makes the cost multimodal in it.
+    max_iter_start
+        IPOPT iteration limit of the start model's fit.
+    warm_states
+        Start the refit's state trajectory from the current fit's (mapped to
+        the new states, :func:`warm_states`).
+    filter_hz
+        Low-pass cutoff of the data [Hz]: the residual spectrum is searched below it.
+    progress
+        Called with one line of text per candidate and step (the CLI prints
+        it on stderr).
+    """
+
+    max_steps: int = 3
+    window_s: float = 2.0
+    flag_factor: float = 2.0
+    alpha_level: float = 0.01
+    min_reduction_percent: float = 20.0
+    indistinct_ratio: float = 0.8
+    candidates: Sequence[str] = EFFECTS
+    discretisation: str = "rk4"
+    max_iter: int = 100
+    candidate_fix: dict[str, tuple[str, ...]] = field(
+        default_factory=lambda: {"propeller_shaft_flexibility": ("k_p", "c_p")})
+    candidate_starts: dict[str, tuple[dict[str, float], ...]] = field(
+        default_factory=lambda: {"drive_shaft_backlash": ({"alpha_b": 0.005},
+                                                          {"alpha_b": 0.02})})
+    max_iter_start: int = 300
+    warm_states: bool = True
+    filter_hz: float | None = 6.0
+    progress: Callable[[str], None] | None = None
+
+
+# --------------------------------------------------------------------------------------
+# a fitted and validated model
+# --------------------------------------------------------------------------------------
+@dataclass
+class Stage:
+    """A model fitted on the estimation parts and simulated on the validation parts."""
+
+    model_name: str
+    fit: FitResult
+    evaluations: list[Evaluation]
+    wall_s: float = 0.0
+    fixed: dict[str, float] = field(default_factory=dict)   # held besides the defaults
+
+    @property
+    def model(self) -> DrivelineModel:
+        return self.fit.models[0]
+
+    @property
+    def values(self) -> dict[str, float]:
+        return self.fit.values[0]
+
+    @property
+    def cost(self) -> float:
+        """Validation cost (3.2), summed over the logs."""
+        return float(sum(e.cost for e in self.evaluations))
+
+    @property
+    def n(self) -> int:
+        return int(sum(e.n for e in self.evaluations))
+
+    @property
+    def gap(self) -> float:
+        """Validation cost (3.2) per sample."""
+        return self.cost / max(1, self.n)
+
+    @property
+    def channel_cost(self) -> dict[str, float]:
+        """Validation cost (3.2) per sample, split by channel (weighted as in (3.2))."""
+        tot = np.zeros(3)
+        for e in self.evaluations:
+            r = e.y - e.y_hat
+            tot += np.sum(r * r, axis=0) * cost_weights(e.i_t, e.i_f)
+        return dict(zip(OUTPUT_NAMES, (tot / max(1, self.n)).tolist(), strict=True))
+
+    @property
+    def fit_percent(self) -> dict[str, float]:
+        """Validation fit % per channel (of the first log when there are several)."""
+        if len(self.evaluations) == 1:
+            return self.evaluations[0].fit_percent
+        num = np.zeros(3)
+        den = np.zeros(3)
+        for e in self.evaluations:
+            num += np.sum((e.y - e.y_hat) ** 2, axis=0)
+            den += np.sum((e.y - e.y.mean(axis=0)) ** 2, axis=0)
+        return dict(zip(OUTPUT_NAMES, (100 * (1 - np.sqrt(num / den))).tolist(), strict=True))
+
+    @property
+    def free_count(self) -> int:
+        return len(self.fit.free_names)
+
+    def weighted_residuals(self) -> list[np.ndarray]:
+        """Per log (N, 3) residuals times sqrt of the (3.2) weights."""
+        return [(e.y - e.y_hat) * np.sqrt(cost_weights(e.i_t, e.i_f)) for e in self.evaluations]
+
+
+def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
+              init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+              ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
+              initial_states: Sequence[np.ndarray] | None = None,
+              max_iter: int | None = None) -> FitResult:
+    """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
+    parameters ``fix`` held)."""
+    opts = options or DiagnoseOptions()
+    m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
+                    i_t=ratios[0]["i_t"] if ratios else None,
+                    i_f=ratios[0]["i_f"] if ratios else None)
+    init = {k: float(v) for k, v in (init or {}).items() if k in m.param_names and k != "l"}
+    fix = {k: float(v) for k, v in (fix or {}).items() if k in m.param_names and k != "l"}
+    fo = FitOptions(discretisation=opts.discretisation, init=init, fix=fix,
+                    max_iter=max_iter or opts.max_iter,
+                    initial_states=list(initial_states) if initial_states else None)
+    return fit(model_name, list(est), vehicle=vehicle, options=fo,
+               ratios=list(ratios) if ratios else None)
+
+
+def validate_fit(res: FitResult, val: Sequence[Dataset], vehicle: Vehicle,
+                 options: DiagnoseOptions | None = None, fix: dict[str, float] | None = None,
+                 wall_s: float = 0.0) -> Stage:
+    """Simulate a fit on the validation parts ``val`` (output error, x0 re-estimated)."""
+    opts = options or DiagnoseOptions()
+    t0 = time.perf_counter()
+    evals = [evaluate(res.model_name, res.values[d], ds, vehicle=vehicle,
+                      ratios=res.models[d].ratios, discretisation=opts.discretisation)
+             for d, ds in enumerate(val)]
+    return Stage(res.model_name, res, evals, wall_s + time.perf_counter() - t0,
+                 dict(fix or {}))
+
+
+def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], vehicle: Vehicle,
+              init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+              ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
+              max_iter: int | None = None) -> Stage:
+    """Fit ``model_name`` on ``est`` and simulate it on ``val``."""
+    t0 = time.perf_counter()
+    res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter)
+    return validate_fit(res, val, vehicle, options, fix, time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------------------
+# candidates and warm starts
+# --------------------------------------------------------------------------------------
+def extended_name(model_name: str, effect: str) -> str | None:
+    """Canonical name of ``model_name`` plus ``effect``, or None if it has it already."""
+    mn = parse_model_name(model_name)
+    have = set(mn.effects)
+    if mn.base in ("model2", "model3"):
+        have.add("clutch_flexibility")
+    if mn.base == "model3":
+        have.add("clutch_nonlinearity")
+    if effect in have:
+        return None
+    return parse_model_name(model_name + "+" + effect).canonical
+
+
+def warm_start(before: DrivelineModel, values: dict[str, float], after: DrivelineModel,
+               vehicle: Vehicle) -> dict[str, float]:
+    """Starting values for ``after`` from a fit of ``before``.
+
+    Same-named parameters keep their values. From the Model 1 family to the
+    clutch family (Model 2/3) the inertias and frictions are split at the
+    clutch: J1 = J_m of the vehicle, J2 = (J1 - J_m) i_t^2 (the vehicle's J2 if
+    that is below a quarter of it), J3 = J2,
+    k_d = k, c_d = c, b2 = b1 i_t^2, b3 = b2. When a propeller shaft is added,
+    the drive shaft starts where the series connection (3.4)-(3.5) of it and
+    the propeller shaft equals the current drive shaft. When the quadratic air
+    drag is added, the linear air-drag part leaves the wheel friction (2.52).
+    """
+    init = {k: float(v) for k, v in values.items() if k in after.param_names and k != "l"}
+    it, i_f = after.i_t, after.i_f
+    if not before.structure["clutch"] and after.structure["clutch"]:
+        jm = float(vehicle.physical["J_m"])
+        j1 = float(values["J1"])
+        d = after.default_values()
+        init["J1"] = jm
+        # the split is meaningless when the fitted J1 is not above J_m (a soft clutch
+        # makes Model 1's lumped inertia small): then the vehicle's value
+        j2 = (j1 - jm) * it**2
+        init["J2"] = j2 if j2 > 0.25 * d["J2"] else d["J2"]
+        init["J3"] = float(values["J2"])
+        init["k_d"] = float(values["k"])
+        init["c_d"] = float(values["c"])
+        init["b2"] = max(float(values["b1"]), 1e-3) * it**2
+        init["b3"] = float(values["b2"])
+        for n in ("J2", "b2"):
+            if n not in after.param_names:
+                init.pop(n, None)
+    if after.structure["propeller"] and not before.structure["propeller"]:
+        d = after.default_values()
+        kname, cname = ("k_d", "c_d") if after.structure["clutch"] else ("k", "c")
+        k = init.get(kname, d[kname])
+        c = init.get(cname, d[cname])
+        kp = init.get("k_p", d["k_p"]) * i_f**2
+        cp = init.get("c_p", d["c_p"]) * i_f**2
+        if kp > 1.5 * k:
+            kd = k * kp / (kp - k)
+            init[kname] = kd
+            # low-frequency damping of the series connection:
+            # c = (c_p' k_d^2 + c_d k_p'^2) / (k_p' + k_d)^2, primes referred to the wheel
+            cd = (c * (kp + kd) ** 2 - cp * kd**2) / kp**2
+            if cd > 0.5 * c:
+                init[cname] = cd
+        # the final drive leaves the first (or second) inertia
+        jname = "J2" if after.structure["clutch"] else "J1"
+        scale = 1.0 / i_f**2 if after.structure["clutch"] else 1.0 / (it * i_f) ** 2
+        if jname in init:
+            init[jname] = max(init[jname] - d["J_f"] * scale, 0.5 * init[jname])
+    if after.structure["quadratic_drag"] and not before.structure["quadratic_drag"]:
+        tr = vehicle.truck
+        bname = "b3" if after.structure["clutch"] else "b2"
+        lin = tr["c_w"] * tr["A_a"] * tr["rho_a"] * tr["r_w"] ** 3
+        if bname in init:
+            init[bname] = max(init[bname] - lin, 0.1 * init[bname])
+    return init
+
+
+def warm_states(before: DrivelineModel, values: dict[str, float], X: np.ndarray,
+                y_hat: np.ndarray, u: np.ndarray, dt: float, after: DrivelineModel,
+                init: dict[str, float]) -> np.ndarray:
+    """State trajectory guess for ``after`` from the fitted trajectory ``X`` of ``before``.
+
+    Same-named states are copied. A new torsion carries the torque the current
+    fit puts through that part of the chain: a propeller shaft in series takes
+    its share of the drive-shaft torsion (3.4), a clutch the torque
+    u - J1 d(omega_m)/dt, a backlash widens the torsion by alpha_b. A sensor
+    state starts at the fitted transmission output.
+    """
+    names_b = before.state_names
+    names_a = after.state_names
+    N = X.shape[0]
+    out = np.zeros((N, len(names_a)))
+    col = {n: X[:, k] for k, n in enumerate(names_b)}
+    wm = col["theta_m_dot"]
+    if "theta_t_dot" not in col:
+        col["theta_t_dot"] = wm / before.i_t
+    if "theta_p_dot" not in col:
+        col["theta_p_dot"] = col["theta_t_dot"]
+    kb = values.get("k_d", values.get("k"))
+    M_d = kb * col["drive_shaft_torsion"]          # wheel-side drive-shaft torque
+    p = after.default_values()
+    p.update(init)
+    kd = p.get("k_d", p.get("k"))
+    for j, n in enumerate(names_a):
+        if n == "drive_shaft_torsion":
+            phi = M_d / kd
+            if "alpha_b" in p and p["alpha_b"] > 0:
+                phi = phi + np.sign(phi) * p["alpha_b"]
+            out[:, j] = phi
+        elif n == "propeller_torsion":
+            out[:, j] = M_d / (after.i_f * p["k_p"])
+        elif n == "clutch_torsion":
+            if "clutch_torsion" in col:
+                out[:, j] = col["clutch_torsion"]
+            else:
+                Mc = u[:N] - p["J1"] * np.gradient(wm, dt)
+                kc = p.get("k_c", p.get("k_c2", 15000.0))
+                out[:, j] = Mc / kc
+                if after.base == "model3":
+                    out[:, j] = _clutch_angle(Mc, p)
+        elif n == "transmission_sensor":
+            out[:, j] = col.get("transmission_sensor", y_hat[:N, 1])
+        elif n in col:
+            out[:, j] = col[n]
+    return out
+
+
+def _clutch_angle(M: np.ndarray, p: dict) -> np.ndarray:
+    """Inverse of the piecewise-linear clutch spring (2.48) (without the end stop)."""
+    k1, k2, t1 = p["k_c1"], p["k_c2"], p["theta_c1"]
+    m1 = k1 * t1
+    a = np.abs(M)
+    x = np.where(a <= m1, a / k1, t1 + (a - m1) / k2)
+    return np.sign(M) * x
+
+
+@dataclass
+class Candidate:
+    """One effect tested in one step."""
+
+    effect: str
+    model_name: str | None
+    stage: Stage | None = None
+    q: int = 0                      # free parameters added
+    statistic: float = float("nan")
+    p_value: float = float("nan")
+    n_eff: float = float("nan")
+    reduction_percent: float = float("nan")
+    significant: bool = False
+    reason: str = ""
+    wall_s: float = 0.0
+
+    @property
+    def gap(self) -> float:
+        return self.stage.gap if self.stage is not None else float("nan")
+
+
+def autocorrelation_time(e: np.ndarray, max_lag: int = 1000) -> float:
+    """Integrated autocorrelation time 1 + 2 sum rho_k of a residual series, in
+    samples (the sum stops at the first rho_k < 0.05)."""
+    e = np.asarray(e, dtype=float) - np.mean(e)
+    v = float(np.dot(e, e))
+    n = len(e)
+    if v <= 0 or n < 10:
+        return 1.0
+    f = np.fft.rfft(e, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: min(max_lag, n - 1) + 1] / v
+    tau = 1.0
+    for k in range(1, len(ac)):
+        if ac[k] < 0.05:
+            break
+        tau += 2.0 * ac[k]
+    return float(tau)
+
+
+def effective_samples(stages: Sequence[Stage]) -> tuple[float, float]:
+    """(N_eff, tau): validation samples over the largest energy-weighted integrated
+    autocorrelation time of the stages' weighted residuals."""
+    taus = []
+    for st in stages:
+        num = den = 0.0
+        for r in st.weighted_residuals():
+            for c in range(3):
+                w = float(np.sum(r[:, c] ** 2))
+                num += autocorrelation_time(r[:, c]) * w
+                den += w
+        taus.append(num / den if den > 0 else 1.0)
+    tau = max(taus) if taus else 1.0
+    n = stages[0].n
+    return n / tau, tau
+
+
+def f_test(c0: float, c1: float, q: int, n_eff: float) -> tuple[float, float]:
+    """F statistic and p-value of the cost reduction c0 -> c1 by q parameters."""
+    q = max(1, int(q))
+    d2 = max(1.0, n_eff - q)
+    if not (np.isfinite(c0) and np.isfinite(c1)) or c1 <= 0:
+        return float("nan"), float("nan")
+    F = ((c0 - c1) / q) / (c1 / d2)
+    p = float(stats.f.sf(F, q, d2)) if F > 0 else 1.0
+    return float(F), p
+
+
+# --------------------------------------------------------------------------------------
+# locating the disagreement
+# --------------------------------------------------------------------------------------
+@dataclass
+class ChannelWindows:
+    """Residual energy per window of one channel of one log."""
+
+    channel: str
+    edges: np.ndarray                # (W, 2) window start/end [s]
+    energy: np.ndarray               # (W,) sum of squared residuals [rad^2/s^2 s]
+    flagged: np.ndarray              # (W,) bool
+
+    @property
+    def flagged_windows(self) -> list[list[float]]:
+        return [[round(float(a), 2), round(float(b), 2)]
+                for (a, b), f in zip(self.edges, self.flagged, strict=True) if f]
+
+
+@dataclass
+class Location:
+    """Where a model disagrees with one log's validation part."""
+
+    log: str
+    t: np.ndarray
+    residual: np.ndarray                          # (N, 3) y - y_hat
+    channel_share: dict[str, float]               # share of the cost (3.2) per channel
+    channels: dict[str, ChannelWindows]
+    conditions: dict[str, dict]                   # name -> {window: (W,) bool, text, score}
+
+    def main_channel(self) -> str:
+        return max(self.channel_share, key=self.channel_share.get)
+
+
+def _windows(t: np.ndarray, window_s: float) -> np.ndarray:
+    t0, t1 = float(t[0]), float(t[-1])
+    n = max(1, int(math.floor((t1 - t0) / window_s + 1e-9)))
+    w = (t1 - t0) / n
+    return np.array([[t0 + k * w, t0 + (k + 1) * w] for k in range(n)])
+
+
+def _window_index(t: np.ndarray, edges: np.ndarray) -> list[np.ndarray]:
+    out = []
+    for k, (a, b) in enumerate(edges):
+        last = k == len(edges) - 1
+        out.append(np.nonzero((t >= a) & ((t <= b) if last else (t < b)))[0])
+    return out
+
+
+def _drive_shaft_torque(ev: Evaluation, model: DrivelineModel, values: dict) -> np.ndarray:
+    names = ev.state_names
+    phi = ev.states[:, names.index("drive_shaft_torsion")]
+    dt = float(ev.t[1] - ev.t[0])
+    dphi = np.gradient(phi, dt)
+    k = values.get("k_d", values.get("k"))
+    c = values.get("c_d", values.get("c"))
+    return k * phi + c * dphi
+
+
+def _clutch_torque(ev: Evaluation, vehicle: Vehicle) -> np.ndarray:
+    """Torque through the clutch, u - J_m d(omega_m)/dt from the measured engine speed."""
+    dt = float(ev.t[1] - ev.t[0])
+    return ev.u - float(vehicle.physical["J_m"]) * np.gradient(ev.y[:, 0], dt)
+
+
+def _model_resonances(model: DrivelineModel, values: dict) -> list[float]:
+    """Frequencies [Hz] of the model's oscillatory modes (linearised)."""
+    try:
+        A = model.linearise(values)[0]
+        lam = np.linalg.eigvals(A)
+    except (DrvidError, np.linalg.LinAlgError, RuntimeError):
+        return []
+    f = sorted({round(abs(x.imag) / (2 * math.pi), 3) for x in lam if x.imag > 1e-6})
+    return f
+
+
+def _enrichment(flags: np.ndarray, cond: np.ndarray) -> tuple[int, int, float]:
+    """(flagged windows with the condition, flagged windows, share of all windows with it)."""
+    nf = int(np.sum(flags))
+    return int(np.sum(flags & cond)), nf, float(np.mean(cond)) if cond.size else 0.0
+
+
+def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle,
+           window_s: float = 2.0, flag_factor: float = 2.0) -> Location:
+    """Locate the disagreement of a simulated model with one log's validation part.
+
+    Residuals per channel and per window; windows above ``flag_factor`` times
+    the median energy are flagged; the operating conditions of DESIGN section 7
+    are evaluated per window (see the module docstring) and described with how
+    often they hold in the flagged windows against all windows.
+    """
+    t, y, yh = ev.t, ev.y, ev.y_hat
+    r = y - yh
+    w = cost_weights(ev.i_t, ev.i_f)
+    share_raw = np.sum(r * r, axis=0) * w
+    share = dict(zip(OUTPUT_NAMES, (share_raw / max(share_raw.sum(), 1e-300)).tolist(),
+                     strict=True))
+    edges = _windows(t, window_s)
+    idx = _window_index(t, edges)
+    channels = {}
+    for c, name in enumerate(OUTPUT_NAMES):
+        en = np.array([float(np.sum(r[i, c] ** 2)) * ev_dt(ev) for i in idx])
+        med = float(np.median(en)) if en.size else 0.0
+        channels[name] = ChannelWindows(name, edges, en, en > flag_factor * med)
+    dt = ev_dt(ev)
+    conds: dict[str, dict] = {}
+
+    # drive-shaft torque near zero / changing sign (backlash)
+    if "drive_shaft_torsion" in ev.state_names:
+        Md = _drive_shaft_torque(ev, model, values)
+        scale = max(float(np.percentile(np.abs(Md), 95)), 1e-9)
+        win = np.array([bool(np.any(np.abs(Md[i]) < 0.05 * scale) or
+                             (np.min(Md[i]) < 0 < np.max(Md[i]))) for i in idx])
+        conds["drive_shaft_torque_zero"] = {
+            "window": win, "channel": "wheel_speed",
+            "what": "drive-shaft torque near zero or changing sign",
+        }
+    # clutch torque in the soft stage (clutch nonlinearity)
+    Mc = _clutch_torque(ev, vehicle)
+    ph = vehicle.physical
+    m_soft = float(ph.get("k_c1", 1500.0) * ph.get("theta_c1", 0.04))
+    win = np.array([bool(np.any(np.abs(Mc[i]) < m_soft)) for i in idx])
+    conds["clutch_torque_low"] = {
+        "window": win, "channel": "engine_speed",
+        "what": f"clutch torque below {m_soft:.0f} Nm (soft stage of the clutch spring, "
+                f"k_c1 theta_c1)",
+    }
+    # phase lag of the transmission channel (sensor lag)
+    dyt = np.gradient(yh[:, 1], dt)
+    den = float(np.dot(dyt, dyt))
+    lag = float(-np.dot(r[:, 1], dyt) / den) if den > 0 else 0.0
+    rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if np.std(r[:, 1]) > 0 and np.std(dyt) > 0 \
+        else 0.0
+    thr = float(np.percentile(np.abs(dyt), 67))
+    win = np.array([bool(np.mean(np.abs(dyt[i])) > thr) for i in idx])
+    level = float(np.mean(r[:, 1]) / max(np.std(y[:, 1]), 1e-9))
+    conds["phase_lag"] = {
+        "window": win, "channel": "transmission_speed", "lag_s": lag, "correlation": rr,
+        "level_offset": level,
+        "what": (f"transmission residual follows -d/dt of the transmission speed "
+                 f"(r = {rr:.2f}): the measurement lags the model by about {lag:.3f} s, "
+                 f"levels matched (mean residual {level:+.2f} std)"),
+    }
+    # residual growing with wheel speed squared (air drag)
+    ws = y[:, 2]
+    X = np.column_stack([np.ones_like(ws), ws])
+    q2 = ws**2 - X @ np.linalg.lstsq(X, ws**2, rcond=None)[0]
+    rw = r[:, 2]
+    rq = float(np.corrcoef(rw, q2)[0, 1]) if np.std(q2) > 0 and np.std(rw) > 0 else 0.0
+    hi = float(np.percentile(ws, 67))
+    win = np.array([bool(np.mean(ws[i]) > hi) for i in idx])
+    conds["high_speed"] = {
+        "window": win, "channel": "wheel_speed", "correlation": rq,
+        "what": (f"wheel residual against wheel speed squared (beyond a linear drag): "
+                 f"r = {rq:+.2f}; high speed above {hi:.1f} rad/s"),
+    }
+    # a second resonance in the residual spectrum (another flexibility)
+    res_hz = _model_resonances(model, values)
+    peaks = {}
+    fs = 1.0 / dt
+    for c, name in enumerate(OUTPUT_NAMES):
+        nper = min(len(r), int(round(8.0 * fs)))
+        if nper < 16:
+            continue
+        f, P = sps.welch(r[:, c] - r[:, c].mean(), fs=fs, nperseg=nper)
+        band = (f > 0.3) & (f < (ev_filter_hz(ev) or 6.0))
+        if np.any(band):
+            k = int(np.argmax(np.where(band, P, -1)))
+            peaks[name] = float(f[k])
+    peak = peaks.get("engine_speed", float("nan"))
+    far = bool(res_hz) and np.isfinite(peak) and min(abs(peak - f0) for f0 in res_hz) > 0.5
+    conds["second_resonance"] = {
+        "window": np.zeros(len(edges), dtype=bool), "channel": "engine_speed",
+        "peaks_hz": peaks, "model_resonances_hz": res_hz, "separate": far,
+        "what": ("residual spectrum peaks at " + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz"
+                                                          for n, v in peaks.items())
+                 + " (model resonance " + ", ".join(f"{v:.2f}" for v in res_hz) + " Hz)"
+                 + ("; a second resonance" if far else "")),
+    }
+    for cname, cd in conds.items():
+        ch = channels[cd["channel"]]
+        k, nf, base = _enrichment(ch.flagged, cd["window"])
+        cd["flagged_with"] = k
+        cd["flagged"] = nf
+        cd["base_share"] = base
+        if cname not in ("second_resonance",):
+            cd["text"] = (f"{cd['what']}; holds in {k} of {nf} flagged {cd['channel']} windows "
+                          f"(in {100 * base:.0f} % of all windows)")
+        else:
+            cd["text"] = cd["what"]
+    return Location(ev_name(ev), t, r, share, channels, conds)
+
+
+def ev_dt(ev: Evaluation) -> float:
+    return float(ev.t[1] - ev.t[0])
+
+
+def ev_filter_hz(ev: Evaluation) -> float | None:
+    return getattr(ev, "filter_hz", None)
+
+
+def ev_name(ev: Evaluation) -> str:
+    return str(getattr(ev, "name", "log"))
+
+
+# --------------------------------------------------------------------------------------
+# findings and the loop
+# --------------------------------------------------------------------------------------
+@dataclass
+class Finding:
+    """An effect added in one step."""
+
+    step: int
+    effect: str
+    alternatives: list[str]
+    alternatives_reason: str
+    evidence: dict
+    candidate: Candidate
+    before: Stage
+    after: Stage
+    parameters: dict
+
+    @property
+    def gap_before(self) -> float:
+        return self.before.gap
+
+    @property
+    def gap_after(self) -> float:
+        return self.after.gap
+
+    @property
+    def reduction_percent(self) -> float:
+        return 100.0 * (1.0 - self.gap_after / self.gap_before) if self.gap_before > 0 else 0.0
+
+
+@dataclass
+class Step:
+    """One round of the loop: the model, where it disagrees, every candidate tested."""
+
+    step: int
+    stage: Stage
+    locations: list[Location]
+    candidates: list[Candidate]
+    chosen: Candidate | None = None
+
+
+@dataclass
+class Diagnosis:
+    """Outcome of :func:`diagnose`."""
+
+    start_model: str
+    start: Stage
+    final: Stage
+    findings: list[Finding]
+    steps: list[Step]
+    options: DiagnoseOptions
+    n_eff_note: str = ""
+    wall_s: float = 0.0
+    log_names: list[str] = field(default_factory=list)
+
+    @property
+    def final_model(self) -> str:
+        return self.final.model_name
+
+    @property
+    def rejected(self) -> list[Candidate]:
+        """Candidates of the last round that were not added."""
+        if not self.steps:
+            return []
+        last = self.steps[-1]
+        return [c for c in last.candidates if c is not last.chosen]
+
+
+def _say(opts: DiagnoseOptions, msg: str) -> None:
+    if opts.progress is not None:
+        opts.progress(msg)
+
+
+def _added_free(before: Stage, after: Stage) -> int:
+    return max(0, len(after.fit.free_names) - len(before.fit.free_names))
+
+
+def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Sequence[Dataset],
+                   vehicle: Vehicle, opts: DiagnoseOptions,
+                   ratios: Sequence[dict] | None = None) -> Candidate:
+    """Refit ``current`` plus ``effect`` and test the validation-gap reduction."""
+    name = extended_name(current.model_name, effect)
+    cand = Candidate(effect, name)
+    if name is None:
+        cand.reason = "already in the model"
+        return cand
+    t0 = time.perf_counter()
+    try:
+        after_m = build_model(name, gear=est[0].gear, vehicle=vehicle,
+                              i_t=current.model.i_t, i_f=current.model.i_f)
+        init = warm_start(current.model, current.values, after_m, vehicle)
+        d0 = after_m.default_values()
+        fix = dict(current.fixed)
+        for n in opts.candidate_fix.get(effect, ()):
+            if n in after_m.param_names:
+                fix[n] = init.get(n, d0[n])
+    except DrvidError as exc:
+        cand.reason = f"cannot build the extended model: {exc}"
+        return cand
+    best: FitResult | None = None
+    errors = []
+    for start in opts.candidate_starts.get(effect, ({},)):
+        ini = {**init, **start}
+        X0 = None
+        if opts.warm_states:
+            X0 = [warm_states(current.fit.models[d], current.fit.values[d], current.fit.states[d],
+                              current.fit.y_hat[d], ds.u, ds.dt, after_m, {**ini, **fix})
+                  for d, ds in enumerate(current.fit.datasets)]
+        try:
+            res = fit_model(name, est, vehicle, ini, opts, ratios, fix, X0)
+        except (DrvidError, RuntimeError) as exc:
+            errors.append(str(exc))
+            continue
+        if best is None or res.cost < best.cost:
+            best = res
+    if best is None:
+        cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
+        cand.wall_s = time.perf_counter() - t0
+        return cand
+    try:
+        st = validate_fit(best, val, vehicle, opts, fix)
+    except (DrvidError, RuntimeError) as exc:
+        cand.reason = f"simulation on the validation part failed: {exc}"
+        cand.wall_s = time.perf_counter() - t0
+        return cand
+    cand.stage = st
+    cand.wall_s = time.perf_counter() - t0
+    cand.q = _added_free(current, st)
+    n_eff, _tau = effective_samples([current, st])
+    cand.n_eff = n_eff
+    cand.statistic, cand.p_value = f_test(current.cost, st.cost, cand.q, n_eff)
+    cand.reduction_percent = 100.0 * (1.0 - st.gap / current.gap) if current.gap > 0 else 0.0
+    stat_ok = np.isfinite(cand.p_value) and cand.p_value < opts.alpha_level
+    prac_ok = cand.reduction_percent >= opts.min_reduction_percent
+    cand.significant = bool(stat_ok and prac_ok)
+    if not stat_ok:
+        cand.reason = f"not significant (p = {cand.p_value:.3g} >= {opts.alpha_level:g})"
+    elif not prac_ok:
+        cand.reason = (f"gap shrinks only {cand.reduction_percent:.1f} % "
+                       f"(< {opts.min_reduction_percent:g} %)")
+    else:
+        cand.reason = "significant"
+    if effect == "propeller_shaft_flexibility" and not cand.significant:
+        cand.reason += "; " + PROPELLER_NOTE
+    return cand
+
+
+def _effect_parameters(effect: str, st: Stage) -> dict:
+    m = st.model
+    out = {}
+    for n in EFFECT_PARAMETERS[effect]:
+        if n in m.param_names:
+            out[n] = {"value": float(st.values[n]), "std": float(st.fit.std[0].get(n, 0.0)),
+                      "unit": m.spec(n).unit}
+            if n in st.fit.fixed_names:
+                out[n]["fixed"] = True
+    return out
+
+
+def _evidence(effect: str, before: Step, after: Stage, opts: DiagnoseOptions) -> dict:
+    """Where the added effect showed: channel with the largest cost drop, the windows
+    it cleared, the operating condition."""
+    cb, ca_ = before.stage.channel_cost, after.channel_cost
+    channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
+    # the log where the gap shrank most
+    best_d, best_drop = 0, -np.inf
+    for d, (e0, e1) in enumerate(zip(before.stage.evaluations, after.evaluations, strict=True)):
+        drop = e0.cost - e1.cost
+        if drop > best_drop:
+            best_d, best_drop = d, drop
+    loc = before.locations[best_d]
+    ev1 = after.evaluations[best_d]
+    cw = loc.channels[channel]
+    c = OUTPUT_NAMES.index(channel)
+    r1 = ev1.y - ev1.y_hat
+    idx = _window_index(ev1.t, cw.edges)
+    e1 = np.array([float(np.sum(r1[i, c] ** 2)) * ev_dt(ev1) for i in idx])
+    drop = cw.energy - e1
+    cleared = cw.flagged & (e1 < 0.5 * cw.energy)
+    if not np.any(cleared):
+        order = np.argsort(-drop)[:3]
+        cleared = np.zeros_like(cw.flagged)
+        cleared[order[drop[order] > 0]] = True
+    windows = [[round(float(a), 2), round(float(b), 2)]
+               for (a, b), f in zip(cw.edges, cleared, strict=True) if f]
+    cond = loc.conditions.get(EFFECT_CONDITION[effect], {})
+    text = cond.get("text", "")
+    if effect == "transmission_sensor_lag":
+        pl = loc.conditions["phase_lag"]
+        text = (f"phase lag vs engine speed: {pl['text']}")
+    ev = {"channel": channel, "windows_s": windows, "condition": text}
+    if len(before.stage.evaluations) > 1:
+        ev["log"] = loc.log
+    ev["channel_gap_before"] = round(cb[channel], 6)
+    ev["channel_gap_after"] = round(ca_[channel], 6)
+    return ev
+
+
+def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, vehicle: Vehicle,
+             *, init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+             ratios: Sequence[dict] | None = None) -> Diagnosis:
+    """Run the missing-effect workflow from ``start_model``.
+
+    Parameters
+    ----------
+    est, val
+        Estimation and validation parts of each log (same order).
+    start_model
+        The model to start from, e.g. ``model1``.
+    vehicle
+        Vehicle config.
+    init
+        Starting values of the start model (e.g. a params file's).
+    options
+        :class:`DiagnoseOptions`.
+    ratios
+        Per log ``{"i_t", "i_f"}`` (a params file's), overriding the vehicle's.
+
+    Raises
+    ------
+    SolverError
+        The start model itself could not be fitted.
+    """
+    opts = options or DiagnoseOptions()
+    t_all = time.perf_counter()
+    start_model = parse_model_name(start_model).canonical
+    _say(opts, f"fitting the start model {start_model} ...")
+    current = fit_stage(start_model, est, val, vehicle, init, opts, ratios,
+                        max_iter=opts.max_iter_start)
+    _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
+               f"({current.wall_s:.1f} s)")
+    start = current
+    findings: list[Finding] = []
+    steps: list[Step] = []
+    for k in range(1, opts.max_steps + 2):
+        locs = [locate(ev, current.model, current.fit.values[d], vehicle, opts.window_s,
+                       opts.flag_factor) for d, ev in enumerate(current.evaluations)]
+        step = Step(k, current, locs, [])
+        steps.append(step)
+        if k > opts.max_steps:
+            break
+        todo = [e for e in opts.candidates if extended_name(current.model_name, e) is not None]
+        if not todo:
+            break
+        _say(opts, f"step {k}: testing {len(todo)} effects on {current.model_name}")
+        for e in todo:
+            c = test_candidate(e, current, est, val, vehicle, opts, ratios)
+            step.candidates.append(c)
+            if c.stage is not None:
+                _say(opts, f"  {e:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
+                           f"p = {c.p_value:.2g}  {'significant' if c.significant else '-'}"
+                           f"  ({c.wall_s:.1f} s)")
+            else:
+                _say(opts, f"  {e:<28} {c.reason} ({c.wall_s:.1f} s)")
+        sig = sorted((c for c in step.candidates if c.significant),
+                     key=lambda c: -c.reduction_percent)
+        if not sig:
+            break
+        best = sig[0]
+        step.chosen = best
+        alts = [c.effect for c in sig[1:]
+                if c.reduction_percent > opts.indistinct_ratio * best.reduction_percent]
+        reason = ""
+        if alts:
+            reason = ("the data cannot tell these apart: gap reductions "
+                      + ", ".join(f"{c.effect} {c.reduction_percent:.1f} %"
+                                  for c in sig if c.effect in [best.effect, *alts])
+                      + f" (within {100 * (1 - opts.indistinct_ratio):.0f} % of each other)")
+        if best.effect == "propeller_shaft_flexibility":
+            reason = (reason + "; " if reason else "") + PROPELLER_NOTE.replace(
+                "the drive-shaft k and c of the current model absorb it",
+                "a different drive-shaft k, c may explain the same data")
+        assert best.stage is not None
+        fnd = Finding(k, best.effect, alts, reason, _evidence(best.effect, step, best.stage, opts),
+                      best, current, best.stage, _effect_parameters(best.effect, best.stage))
+        findings.append(fnd)
+        _say(opts, f"  -> adding {best.effect}: gap {current.gap:.4g} -> {best.gap:.4g} "
+                   f"({best.reduction_percent:.1f} %)")
+        current = best.stage
+    # an alternative that a later step added was a separate effect
+    added = {f.effect for f in findings}
+    for f in findings:
+        if any(a in added for a in f.alternatives):
+            f.alternatives = [a for a in f.alternatives if a not in added]
+            if not f.alternatives:
+                f.alternatives_reason = ""
+    return Diagnosis(start_model, start, current, findings, steps, opts,
+                     wall_s=time.perf_counter() - t_all)
+
+
+# --------------------------------------------------------------------------------------
+# documents and the account
+# --------------------------------------------------------------------------------------
+def _r(v: float, n: int = 6) -> float:
+    if v is None or not np.isfinite(v):
+        return float("nan")
+    return float(f"{v:.{n}g}")
+
+
+def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
+    """The ``drvid.diagnosis/1`` YAML form (DESIGN section 7) as a dict."""
+    findings = []
+    for f in diag.findings:
+        c = f.candidate
+        e = {
+            "effect": f.effect,
+            "alternatives": list(f.alternatives),
+            "evidence": f.evidence,
+            "test": {"name": "F_test_validation", "statistic": _r(c.statistic),
+                     "p_value": _r(c.p_value, 4), "q": c.q, "n_eff": round(c.n_eff, 1)},
+            "gap_before": _r(f.gap_before),
+            "gap_after": _r(f.gap_after),
+            "reduction_percent": round(f.reduction_percent, 2),
+            "parameters": f.parameters,
+            "model_before": f.before.model_name,
+            "model_after": f.after.model_name,
+        }
+        if f.alternatives_reason:
+            e["alternatives_reason"] = f.alternatives_reason
+        findings.append(e)
+    rejected = []
+    for c in diag.rejected:
+        rejected.append({"effect": c.effect, "reduction_percent": round(c.reduction_percent, 2)
+                         if np.isfinite(c.reduction_percent) else None,
+                         "p_value": _r(c.p_value, 4) if np.isfinite(c.p_value) else None,
+                         "reason": c.reason})
+    steps = []
+    for s in diag.steps:
+        steps.append({
+            "step": s.step, "model": s.stage.model_name, "gap": _r(s.stage.gap),
+            "fit_percent": {k: round(v, 2) for k, v in s.stage.fit_percent.items()},
+            "channel_gap": {k: _r(v) for k, v in s.stage.channel_cost.items()},
+            "flagged_windows_s": {ch: s.locations[0].channels[ch].flagged_windows
+                                  for ch in OUTPUT_NAMES} if s.locations else {},
+            "candidates": [{"effect": c.effect, "model": c.model_name, "gap": _r(c.gap),
+                            "reduction_percent": round(c.reduction_percent, 2)
+                            if np.isfinite(c.reduction_percent) else None,
+                            "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
+                            "q": c.q, "significant": c.significant, "reason": c.reason,
+                            "wall_s": round(c.wall_s, 2)} for c in s.candidates],
+            "added": s.chosen.effect if s.chosen is not None else None,
+        })
+    o = diag.options
+    doc = {
+        "schema": SCHEMA,
+        "start_model": diag.start_model,
+        "final_model": diag.final_model,
+        "findings": findings,
+        "rejected": rejected,
+        "gap": {"start": _r(diag.start.gap), "final": _r(diag.final.gap),
+                "reduction_percent": round(100 * (1 - diag.final.gap / diag.start.gap), 2)
+                if diag.start.gap > 0 else 0.0,
+                "unit": "validation cost (3.2) per sample"},
+        "test": {
+            "name": "F_test_validation",
+            "description": "F = ((C0 - C1)/q) / (C1/(N_eff - q)) on the validation costs (3.2), "
+                           "N_eff = N_val / tau (integrated autocorrelation time of the "
+                           "weighted residuals); significant if p < alpha_level and the gap "
+                           "shrinks by at least min_reduction_percent",
+            "alpha_level": o.alpha_level, "min_reduction_percent": o.min_reduction_percent,
+            "indistinct_ratio": o.indistinct_ratio,
+        },
+        "locate": {"window_s": o.window_s, "flag_factor": o.flag_factor},
+        "steps": steps,
+        "wall_s": round(diag.wall_s, 1),
+    }
+    if sources:
+        doc["data"] = sources
+    return doc
+
+
+def account(diag: Diagnosis) -> str:
+    """A readable account: where the disagreement is, which effect explains it, how
+    much the gap shrank, what is left."""
+    lines = []
+    s0 = diag.steps[0]
+    st = s0.stage
+    lines.append(f"start model {diag.start_model}: validation gap {st.gap:.4g} per sample "
+                 f"(cost (3.2)), fit % " + _fp(st.fit_percent))
+    lines.append("where the disagreement is:")
+    lines += ["  " + x for x in _where(s0)]
+    if not diag.findings:
+        lines.append("no significant missing effect was found "
+                     f"(F-test p < {diag.options.alpha_level:g} and a gap reduction of at least "
+                     f"{diag.options.min_reduction_percent:g} % required).")
+    for f in diag.findings:
+        lines.append("")
+        alt = (f" or {' or '.join(f.alternatives)}" if f.alternatives else "")
+        lines.append(f"step {f.step}: {f.effect}{alt} explains it "
+                     f"(F = {f.candidate.statistic:.3g}, p = {f.candidate.p_value:.2g})")
+        if f.alternatives_reason:
+            lines.append(f"  note: {f.alternatives_reason}")
+        ev = f.evidence
+        lines.append(f"  showed in {ev['channel']}"
+                     + (f", windows {_fmt_windows(ev['windows_s'])}" if ev["windows_s"] else ""))
+        if ev.get("condition"):
+            lines.append(f"  condition: {ev['condition']}")
+        lines.append(f"  gap {f.gap_before:.4g} -> {f.gap_after:.4g} per sample "
+                     f"({f.reduction_percent:.1f} % smaller); fit % " + _fp(f.after.fit_percent))
+        for n, p in f.parameters.items():
+            fx = " (fixed)" if p.get("fixed") else f" +- {p['std']:.3g}"
+            lines.append(f"  {n} = {p['value']:.4g}{fx} {p['unit']}")
+    lines.append("")
+    lines.append(_table(diag))
+    lines.append("")
+    last = diag.steps[-1]
+    lines.append(f"what is left with {diag.final_model}: gap {diag.final.gap:.4g} per sample, "
+                 f"fit % " + _fp(diag.final.fit_percent))
+    lines += ["  " + x for x in _where(last)]
+    rej = diag.rejected
+    if rej:
+        lines.append("not added:")
+        for c in rej:
+            red = (f"{c.reduction_percent:5.1f} %" if np.isfinite(c.reduction_percent)
+                   else "   -   ")
+            lines.append(f"  {c.effect:<28} {red}  {c.reason}")
+    return "\n".join(lines)
+
+
+def _fp(fp: dict) -> str:
+    return ", ".join(f"{k.split('_')[0]} {v:.1f}" for k, v in fp.items())
+
+
+def _fmt_windows(w: list, n: int = 6) -> str:
+    s = ", ".join(f"{a:g}-{b:g} s" for a, b in w[:n])
+    return s + (f" (+{len(w) - n} more)" if len(w) > n else "")
+
+
+def _where(step: Step) -> list[str]:
+    out = []
+    for loc in step.locations:
+        head = f"{loc.log}: " if len(step.locations) > 1 else ""
+        share = ", ".join(f"{k.split('_')[0]} {100 * v:.0f} %"
+                          for k, v in loc.channel_share.items())
+        out.append(f"{head}share of the gap per channel: {share}")
+        ch = loc.main_channel()
+        fw = loc.channels[ch].flagged_windows
+        out.append(f"{head}{ch}: {len(fw)} flagged windows (> "
+                   f"{step.stage and 2:g}x median energy)"
+                   + (f": {_fmt_windows(fw)}" if fw else ""))
+        for key in ("phase_lag", "drive_shaft_torque_zero", "clutch_torque_low", "high_speed",
+                    "second_resonance"):
+            if key in loc.conditions:
+                out.append(f"{head}- {loc.conditions[key]['text']}")
+    return out
+
+
+def _table(diag: Diagnosis) -> str:
+    rows = [f"{'step':<5} {'model':<58} {'gap':>10} {'change':>8}  fit % (engine, trans, wheel)"]
+    prev = None
+    for s in diag.steps:
+        g = s.stage.gap
+        ch = f"{100 * (g / prev - 1):+7.1f}%" if prev else " " * 8
+        fp = s.stage.fit_percent
+        rows.append(f"{s.step - 1:<5} {s.stage.model_name:<58} {g:10.4g} {ch}  "
+                    f"{fp['engine_speed']:5.1f} {fp['transmission_speed']:5.1f} "
+                    f"{fp['wheel_speed']:5.1f}")
+        prev = g
+    return "\n".join(rows)
