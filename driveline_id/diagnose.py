@@ -89,7 +89,7 @@ from scipy import signal as sps
 from scipy import stats
 
 from .errors import DrvidError
-from .estimate import Dataset, FitOptions, FitResult, cost_weights, fit
+from .estimate import Dataset, FitOptions, FitResult, autocorrelation_time, cost_weights, fit
 from .models import EFFECTS, OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
 from .pipeline import Evaluation, evaluate
 from .vehicle import Vehicle
@@ -455,24 +455,6 @@ class Candidate:
         return self.stage.gap if self.stage is not None else float("nan")
 
 
-def autocorrelation_time(e: np.ndarray, max_lag: int = 1000) -> float:
-    """Integrated autocorrelation time 1 + 2 sum rho_k of a residual series, in
-    samples (the sum stops at the first rho_k < 0.05)."""
-    e = np.asarray(e, dtype=float) - np.mean(e)
-    v = float(np.dot(e, e))
-    n = len(e)
-    if v <= 0 or n < 10:
-        return 1.0
-    f = np.fft.rfft(e, 2 * n)
-    ac = np.fft.irfft(f * np.conj(f))[: min(max_lag, n - 1) + 1] / v
-    tau = 1.0
-    for k in range(1, len(ac)):
-        if ac[k] < 0.05:
-            break
-        tau += 2.0 * ac[k]
-    return float(tau)
-
-
 def effective_samples(stages: Sequence[Stage]) -> tuple[float, float]:
     """(N_eff, tau): validation samples over the largest energy-weighted integrated
     autocorrelation time of the stages' weighted residuals."""
@@ -482,7 +464,7 @@ def effective_samples(stages: Sequence[Stage]) -> tuple[float, float]:
         for r in st.weighted_residuals():
             for c in range(3):
                 w = float(np.sum(r[:, c] ** 2))
-                num += autocorrelation_time(r[:, c]) * w
+                num += autocorrelation_time(r[:, c], max_lag=1000) * w
                 den += w
         taus.append(num / den if den > 0 else 1.0)
     tau = max(taus) if taus else 1.0

@@ -863,7 +863,7 @@ def _advice(status: str, iters: int) -> str:
     return f"estimation failed: IPOPT status {status} after {iters} iterations; {tip}"
 
 
-def _autocorrelation_time(e: np.ndarray, max_lag: int = 400) -> float:
+def autocorrelation_time(e: np.ndarray, max_lag: int = 400) -> float:
     """Integrated autocorrelation time 1 + 2 sum rho_k (Sokal's window, rho < 0.05 stop)."""
     e = e - e.mean()
     v = float(np.dot(e, e))
@@ -943,7 +943,7 @@ def _covariance_kkt(deriv: dict, wopt: np.ndarray, n_g: int, n_theta: int, model
         res.append(e)
         n_res += e.size
         for c in range(3):
-            kappas.append((_autocorrelation_time(e[:, c]), float(np.sum(e[:, c] ** 2))))
+            kappas.append((autocorrelation_time(e[:, c]), float(np.sum(e[:, c] ** 2))))
     ssq = sum(float(np.sum(e * e)) for e in res)
     N_total = sum(len(ds.t) for ds in datasets)
     s2 = ssq / max(1, n_res - len(idx))
@@ -992,7 +992,7 @@ def _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th
         resid.append(rv)
         Rm = rv.reshape(N, 3)
         for c in range(3):
-            kappas.append((_autocorrelation_time(Rm[:, c]), float(np.sum(Rm[:, c] ** 2))))
+            kappas.append((autocorrelation_time(Rm[:, c]), float(np.sum(Rm[:, c] ** 2))))
     J = np.vstack(blocks)
     r = np.concatenate(resid)
     dof = max(1, len(r) - n_cols)
