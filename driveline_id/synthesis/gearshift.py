@@ -31,6 +31,7 @@ from .closedloop import (
     observer_guess,
     simulate,
 )
+from .lqg import LoopDesign
 
 #: the thesis's design values (Example 6.1, (6.50), (6.54)-(6.55))
 DEFAULT_ETA = 0.03
@@ -159,7 +160,7 @@ def unconstrained_gain(zo: TorqueOutput) -> np.ndarray:
 
 
 @dataclass
-class ShiftDesign:
+class ShiftDesign(LoopDesign):
     """A designed gear-shift controller with its analysis (sections 6.5-6.6)."""
 
     dm: DesignModel
@@ -179,17 +180,6 @@ class ShiftDesign:
     zeros_um: np.ndarray
     zeros_uz: np.ndarray
     loop: control.StateSpace = field(repr=False)
-
-    @property
-    def sensor(self) -> str:
-        return self.observer.sensor
-
-    @property
-    def rho(self) -> float:
-        return self.observer.rho
-
-    def operating_point(self) -> tuple[np.ndarray, float]:
-        return self.dm.stationary.point(self.wheel_speed, self.load)
 
     def feedforward(self, load: float) -> float:
         """``K0 x30 + Kl l`` of (6.47)/(6.51) (without ``Kl l`` for the load estimator)."""

@@ -445,3 +445,19 @@ def ltr_observer(A: np.ndarray, B: np.ndarray, H: np.ndarray, C3: np.ndarray, se
     W_extra[n, n] = load_noise * rho
     Kf = ltr_kalman_gain(A_l, B_l, C_l, rho, W_extra=W_extra)
     return Observer(sensor, float(rho), A_l, B_l, C_l, Kf, True, float(load_noise))
+
+
+class LoopDesign:
+    """What speed and gear-shift designs share: the observer's sensor and rho, and
+    the operating point (needs ``observer``, ``dm``, ``wheel_speed`` and ``load``)."""
+
+    @property
+    def sensor(self) -> str:
+        return self.observer.sensor
+
+    @property
+    def rho(self) -> float:
+        return self.observer.rho
+
+    def operating_point(self) -> tuple[np.ndarray, float]:
+        return self.dm.stationary.point(self.wheel_speed, self.load)

@@ -33,6 +33,7 @@ from .closedloop import (
     simulate,
     stationary_state,
 )
+from .lqg import LoopDesign
 
 #: the thesis's design values (Example 5.1, (5.25), (5.32)-(5.33))
 DEFAULT_ETA = 5e-8
@@ -139,7 +140,7 @@ def dynamic_output_ratio(dm: DesignModel) -> control.TransferFunction:
 
 
 @dataclass
-class SpeedDesign:
+class SpeedDesign(LoopDesign):
     """A designed speed controller with its analysis (sections 5.3-5.4)."""
 
     dm: DesignModel
@@ -158,17 +159,6 @@ class SpeedDesign:
     zeros_um: np.ndarray
     zeros_uw: np.ndarray
     loop: control.StateSpace = field(repr=False)
-
-    @property
-    def sensor(self) -> str:
-        return self.observer.sensor
-
-    @property
-    def rho(self) -> float:
-        return self.observer.rho
-
-    def operating_point(self) -> tuple[np.ndarray, float]:
-        return self.dm.stationary.point(self.wheel_speed, self.load)
 
     def feedforward(self, r: np.ndarray | float, load: float, beta_l: float | None = None
                     ) -> np.ndarray:
