@@ -79,6 +79,8 @@ the reason.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -88,7 +90,7 @@ import numpy as np
 from scipy import signal as sps
 from scipy import stats
 
-from .errors import DrvidError
+from .errors import DrvidError, SolverError
 from .estimate import Dataset, FitOptions, FitResult, autocorrelation_time, cost_weights, fit
 from .models import EFFECTS, OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
 from .pipeline import Evaluation, evaluate
@@ -160,6 +162,9 @@ class DiagnoseOptions:
         and a wide start, since a dead zone makes the cost multimodal in it.
     max_iter_start
         IPOPT iteration limit of the start model's fit.
+    candidate_time_s
+        Time limit of one candidate refit [s] (0: none); a refit stopped by it is
+        rejected with that reason.
     warm_states
         Start the refit's state trajectory from the current fit's (mapped to
         the new states, :func:`warm_states`).
@@ -185,6 +190,7 @@ class DiagnoseOptions:
         default_factory=lambda: {"drive_shaft_backlash": ({"alpha_b": 0.005},
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
+    candidate_time_s: float = 60.0
     warm_states: bool = True
     filter_hz: float | None = 6.0
     progress: Callable[[str], None] | None = None
@@ -259,20 +265,42 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
-              max_iter: int | None = None) -> FitResult:
+              max_iter: int | None = None, time_s: float | None = None) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
-    parameters ``fix`` held)."""
+    parameters ``fix`` held), stopped after ``time_s`` seconds (default the
+    options' ``candidate_time_s``; 0 for no limit)."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
                     i_f=ratios[0]["i_f"] if ratios else None)
     init = {k: float(v) for k, v in (init or {}).items() if k in m.param_names and k != "l"}
     fix = {k: float(v) for k, v in (fix or {}).items() if k in m.param_names and k != "l"}
+    t0 = time.perf_counter()
+    budget = time_s if time_s is not None else opts.candidate_time_s
+
+    def watch(it: int, cost: float, viol: float) -> None:
+        # IPOPT calls this every iteration; an exception stops it (User_Requested_Stop)
+        if budget and time.perf_counter() - t0 > budget:
+            raise _OverTimeError(f"stopped after {budget:g} s")
+
     fo = FitOptions(discretisation=opts.discretisation, init=init, fix=fix,
-                    max_iter=max_iter or opts.max_iter,
+                    max_iter=max_iter or opts.max_iter, progress=watch,
                     initial_states=list(initial_states) if initial_states else None)
-    return fit(model_name, list(est), vehicle=vehicle, options=fo,
-               ratios=list(ratios) if ratios else None)
+    # CasADi prints the traceback of a stopped callback on stderr: keep it out of
+    # the user's terminal
+    with contextlib.redirect_stderr(io.StringIO()):
+        try:
+            return fit(model_name, list(est), vehicle=vehicle, options=fo,
+                       ratios=list(ratios) if ratios else None)
+        except SolverError as exc:
+            if budget and time.perf_counter() - t0 > budget:
+                raise SolverError(f"estimation stopped after the time limit of {budget:g} s "
+                                  f"({exc})") from None
+            raise
+
+
+class _OverTimeError(Exception):
+    """Raised in the IPOPT iteration callback when a refit runs over its time limit."""
 
 
 def validate_fit(res: FitResult, val: Sequence[Dataset], vehicle: Vehicle,
@@ -294,7 +322,8 @@ def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], v
               max_iter: int | None = None) -> Stage:
     """Fit ``model_name`` on ``est`` and simulate it on ``val``."""
     t0 = time.perf_counter()
-    res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter)
+    res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter,
+                    time_s=0)
     return validate_fit(res, val, vehicle, options, fix, time.perf_counter() - t0)
 
 
@@ -410,14 +439,17 @@ def warm_states(before: DrivelineModel, values: dict[str, float], X: np.ndarray,
         elif n == "propeller_torsion":
             out[:, j] = M_d / (after.i_f * p["k_p"])
         elif n == "clutch_torsion":
-            if "clutch_torsion" in col:
+            if "clutch_torsion" in col and before.base == after.base:
                 out[:, j] = col["clutch_torsion"]
+                continue
+            if "clutch_torsion" in col and "k_c" in values:
+                Mc = values["k_c"] * col["clutch_torsion"]
             else:
                 Mc = u[:N] - p["J1"] * np.gradient(wm, dt)
-                kc = p.get("k_c", p.get("k_c2", 15000.0))
-                out[:, j] = Mc / kc
-                if after.base == "model3":
-                    out[:, j] = _clutch_angle(Mc, p)
+            if after.base == "model3":
+                out[:, j] = _clutch_angle(Mc, p)
+            else:
+                out[:, j] = Mc / p["k_c"]
         elif n == "transmission_sensor":
             out[:, j] = col.get("transmission_sensor", y_hat[:N, 1])
         elif n in col:
@@ -558,23 +590,56 @@ def _model_resonances(model: DrivelineModel, values: dict) -> list[float]:
     return f
 
 
-def _enrichment(flags: np.ndarray, cond: np.ndarray) -> tuple[int, int, float]:
-    """(flagged windows with the condition, flagged windows, share of all windows with it)."""
-    nf = int(np.sum(flags))
-    return int(np.sum(flags & cond)), nf, float(np.mean(cond)) if cond.size else 0.0
+def _dilate(mask: np.ndarray, n: int) -> np.ndarray:
+    """``mask`` widened by ``n`` samples on either side."""
+    if n <= 0 or not np.any(mask):
+        return mask
+    k = np.ones(2 * n + 1)
+    return np.convolve(mask.astype(float), k, mode="same") > 0
+
+
+def _condition(name: str, mask: np.ndarray, channel: str, what: str, r: np.ndarray,
+               idx: list[np.ndarray], channels: dict, **extra) -> dict:
+    """Summary of an operating condition: how much of the time it holds, how much
+    larger the channel's residual energy is while it holds, and in how many of
+    the flagged windows it holds."""
+    c = OUTPUT_NAMES.index(channel)
+    e2 = r[:, c] ** 2
+    share = float(np.mean(mask)) if mask.size else 0.0
+    if 0 < share < 1:
+        ratio = float(np.mean(e2[mask]) / max(np.mean(e2[~mask]), 1e-300))
+    else:
+        ratio = float("nan")
+    win = np.array([bool(np.any(mask[i])) for i in idx])
+    flags = channels[channel].flagged
+    k, nf = int(np.sum(flags & win)), int(np.sum(flags))
+    text = what
+    if np.isfinite(ratio):
+        text += (f" ({100 * share:.0f} % of the time): {channel} residual energy there "
+                 f"{ratio:.1f}x the rest")
+    if nf:
+        text += f"; in {k} of {nf} flagged {channel} windows"
+    out = {"name": name, "channel": channel, "time_share": share, "energy_ratio": ratio,
+           "window": win, "flagged_with": k, "flagged": nf, "text": text}
+    out.update(extra)
+    return out
 
 
 def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle,
-           window_s: float = 2.0, flag_factor: float = 2.0) -> Location:
+           window_s: float = 2.0, flag_factor: float = 2.0, name: str = "log",
+           filter_hz: float | None = 6.0) -> Location:
     """Locate the disagreement of a simulated model with one log's validation part.
 
-    Residuals per channel and per window; windows above ``flag_factor`` times
-    the median energy are flagged; the operating conditions of DESIGN section 7
-    are evaluated per window (see the module docstring) and described with how
-    often they hold in the flagged windows against all windows.
+    Residuals per channel and per window (``window_s``); windows above
+    ``flag_factor`` times the channel's median energy are flagged. The operating
+    conditions of DESIGN section 7 are evaluated per sample (widened by 0.25 s,
+    since a misfit follows its cause) and described by the share of the time
+    they hold, the ratio of the residual energy while they hold to the rest,
+    and the flagged windows they hold in (see the module docstring).
     """
     t, y, yh = ev.t, ev.y, ev.y_hat
     r = y - yh
+    dt = ev_dt(ev)
     w = cost_weights(ev.i_t, ev.i_f)
     share_raw = np.sum(r * r, axis=0) * w
     share = dict(zip(OUTPUT_NAMES, (share_raw / max(share_raw.sum(), 1e-300)).tolist(),
@@ -582,109 +647,89 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
     edges = _windows(t, window_s)
     idx = _window_index(t, edges)
     channels = {}
-    for c, name in enumerate(OUTPUT_NAMES):
-        en = np.array([float(np.sum(r[i, c] ** 2)) * ev_dt(ev) for i in idx])
+    for c, ch in enumerate(OUTPUT_NAMES):
+        en = np.array([float(np.sum(r[i, c] ** 2)) * dt for i in idx])
         med = float(np.median(en)) if en.size else 0.0
-        channels[name] = ChannelWindows(name, edges, en, en > flag_factor * med)
-    dt = ev_dt(ev)
+        channels[ch] = ChannelWindows(ch, edges, en, en > flag_factor * med)
+    widen = int(round(0.25 / dt))
     conds: dict[str, dict] = {}
 
     # drive-shaft torque near zero / changing sign (backlash)
     if "drive_shaft_torsion" in ev.state_names:
         Md = _drive_shaft_torque(ev, model, values)
         scale = max(float(np.percentile(np.abs(Md), 95)), 1e-9)
-        win = np.array([bool(np.any(np.abs(Md[i]) < 0.05 * scale) or
-                             (np.min(Md[i]) < 0 < np.max(Md[i]))) for i in idx])
-        conds["drive_shaft_torque_zero"] = {
-            "window": win, "channel": "wheel_speed",
-            "what": "drive-shaft torque near zero or changing sign",
-        }
-    # clutch torque in the soft stage (clutch nonlinearity)
+        near = np.abs(Md) < 0.1 * scale
+        cross = np.zeros_like(near)
+        cross[1:] = np.sign(Md[1:]) != np.sign(Md[:-1])
+        mask = _dilate(near | cross, widen)
+        conds["drive_shaft_torque_zero"] = _condition(
+            "drive_shaft_torque_zero", mask, "wheel_speed",
+            f"drive-shaft torque near zero (< {0.1 * scale:.0f} Nm) or changing sign", r, idx,
+            channels)
+    # clutch torque in the soft stage of the clutch spring (clutch nonlinearity)
     Mc = _clutch_torque(ev, vehicle)
     ph = vehicle.physical
     m_soft = float(ph.get("k_c1", 1500.0) * ph.get("theta_c1", 0.04))
-    win = np.array([bool(np.any(np.abs(Mc[i]) < m_soft)) for i in idx])
-    conds["clutch_torque_low"] = {
-        "window": win, "channel": "engine_speed",
-        "what": f"clutch torque below {m_soft:.0f} Nm (soft stage of the clutch spring, "
-                f"k_c1 theta_c1)",
-    }
-    # phase lag of the transmission channel (sensor lag)
+    mask = _dilate(np.abs(Mc) < m_soft, widen)
+    conds["clutch_torque_low"] = _condition(
+        "clutch_torque_low", mask, "engine_speed",
+        f"clutch torque below {m_soft:.0f} Nm, the soft stage k_c1 theta_c1 of the clutch "
+        f"spring", r, idx, channels)
+    # phase lag of the transmission channel: e_t ~ -alpha dy_t/dt (sensor lag)
     dyt = np.gradient(yh[:, 1], dt)
     den = float(np.dot(dyt, dyt))
     lag = float(-np.dot(r[:, 1], dyt) / den) if den > 0 else 0.0
-    rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if np.std(r[:, 1]) > 0 and np.std(dyt) > 0 \
-        else 0.0
-    thr = float(np.percentile(np.abs(dyt), 67))
-    win = np.array([bool(np.mean(np.abs(dyt[i])) > thr) for i in idx])
-    level = float(np.mean(r[:, 1]) / max(np.std(y[:, 1]), 1e-9))
-    conds["phase_lag"] = {
-        "window": win, "channel": "transmission_speed", "lag_s": lag, "correlation": rr,
-        "level_offset": level,
-        "what": (f"transmission residual follows -d/dt of the transmission speed "
-                 f"(r = {rr:.2f}): the measurement lags the model by about {lag:.3f} s, "
-                 f"levels matched (mean residual {level:+.2f} std)"),
-    }
-    # residual growing with wheel speed squared (air drag)
+    ok = np.std(r[:, 1]) > 0 and np.std(dyt) > 0
+    rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if ok else 0.0
+    level = float(np.mean(r[:, 1]) / max(np.std(r[:, 1]), 1e-12))
+    mask = np.abs(dyt) > float(np.percentile(np.abs(dyt), 67))
+    conds["phase_lag"] = _condition(
+        "phase_lag", mask, "transmission_speed",
+        f"transmission residual against -d/dt of the transmission speed: r = {rr:+.2f}, "
+        f"i.e. the measurement lags the model by {lag:.3f} s with levels matched (mean "
+        f"residual {level:+.2f} std); fast changes", r, idx, channels,
+        lag_s=lag, correlation=rr, level_offset=level)
+    # wheel residual growing with wheel speed squared (quadratic air drag)
     ws = y[:, 2]
     X = np.column_stack([np.ones_like(ws), ws])
     q2 = ws**2 - X @ np.linalg.lstsq(X, ws**2, rcond=None)[0]
     rw = r[:, 2]
     rq = float(np.corrcoef(rw, q2)[0, 1]) if np.std(q2) > 0 and np.std(rw) > 0 else 0.0
     hi = float(np.percentile(ws, 67))
-    win = np.array([bool(np.mean(ws[i]) > hi) for i in idx])
-    conds["high_speed"] = {
-        "window": win, "channel": "wheel_speed", "correlation": rq,
-        "what": (f"wheel residual against wheel speed squared (beyond a linear drag): "
-                 f"r = {rq:+.2f}; high speed above {hi:.1f} rad/s"),
-    }
+    conds["high_speed"] = _condition(
+        "high_speed", ws > hi, "wheel_speed",
+        f"wheel residual against wheel speed squared beyond a linear drag: r = {rq:+.2f}; "
+        f"wheel speed above {hi:.1f} rad/s", r, idx, channels, correlation=rq)
     # a second resonance in the residual spectrum (another flexibility)
     res_hz = _model_resonances(model, values)
     peaks = {}
     fs = 1.0 / dt
-    for c, name in enumerate(OUTPUT_NAMES):
+    top = filter_hz or 6.0
+    for c, ch in enumerate(OUTPUT_NAMES):
         nper = min(len(r), int(round(8.0 * fs)))
         if nper < 16:
             continue
         f, P = sps.welch(r[:, c] - r[:, c].mean(), fs=fs, nperseg=nper)
-        band = (f > 0.3) & (f < (ev_filter_hz(ev) or 6.0))
+        band = (f > 0.3) & (f < top)
         if np.any(band):
             k = int(np.argmax(np.where(band, P, -1)))
-            peaks[name] = float(f[k])
+            peaks[ch] = float(f[k])
     peak = peaks.get("engine_speed", float("nan"))
-    far = bool(res_hz) and np.isfinite(peak) and min(abs(peak - f0) for f0 in res_hz) > 0.5
-    conds["second_resonance"] = {
-        "window": np.zeros(len(edges), dtype=bool), "channel": "engine_speed",
-        "peaks_hz": peaks, "model_resonances_hz": res_hz, "separate": far,
-        "what": ("residual spectrum peaks at " + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz"
-                                                          for n, v in peaks.items())
-                 + " (model resonance " + ", ".join(f"{v:.2f}" for v in res_hz) + " Hz)"
-                 + ("; a second resonance" if far else "")),
-    }
-    for cname, cd in conds.items():
-        ch = channels[cd["channel"]]
-        k, nf, base = _enrichment(ch.flagged, cd["window"])
-        cd["flagged_with"] = k
-        cd["flagged"] = nf
-        cd["base_share"] = base
-        if cname not in ("second_resonance",):
-            cd["text"] = (f"{cd['what']}; holds in {k} of {nf} flagged {cd['channel']} windows "
-                          f"(in {100 * base:.0f} % of all windows)")
-        else:
-            cd["text"] = cd["what"]
-    return Location(ev_name(ev), t, r, share, channels, conds)
+    far = bool(res_hz) and bool(np.isfinite(peak)) and \
+        min(abs(peak - f0) for f0 in res_hz) > 0.5
+    text = ("residual spectrum peaks at "
+            + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz" for n, v in peaks.items())
+            + " (model resonance " + ", ".join(f"{v:.2f}" for v in res_hz) + " Hz)"
+            + ("; a second resonance in the engine residual" if far else ""))
+    conds["second_resonance"] = {"name": "second_resonance", "channel": "engine_speed",
+                                 "window": np.zeros(len(edges), dtype=bool), "peaks_hz": peaks,
+                                 "model_resonances_hz": res_hz, "separate": far,
+                                 "text": text}
+    return Location(name, t, r, share, channels, conds)
 
 
 def ev_dt(ev: Evaluation) -> float:
     return float(ev.t[1] - ev.t[0])
-
-
-def ev_filter_hz(ev: Evaluation) -> float | None:
-    return getattr(ev, "filter_hz", None)
-
-
-def ev_name(ev: Evaluation) -> str:
-    return str(getattr(ev, "name", "log"))
 
 
 # --------------------------------------------------------------------------------------
@@ -923,7 +968,8 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     steps: list[Step] = []
     for k in range(1, opts.max_steps + 2):
         locs = [locate(ev, current.model, current.fit.values[d], vehicle, opts.window_s,
-                       opts.flag_factor) for d, ev in enumerate(current.evaluations)]
+                       opts.flag_factor, val[d].name, opts.filter_hz)
+                for d, ev in enumerate(current.evaluations)]
         step = Step(k, current, locs, [])
         steps.append(step)
         if k > opts.max_steps:
