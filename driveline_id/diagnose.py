@@ -165,6 +165,10 @@ class DiagnoseOptions:
     candidate_time_s
         Time limit of one candidate refit [s] (0: none); a refit stopped by it is
         rejected with that reason.
+    state_curvature_tries
+        Constraint-curvature settings tried in turn for a refit until one
+        converges (``FitOptions.state_curvature``): Gauss-Newton first, which
+        converges fast for the nonlinear clutch, then the estimator's default.
     warm_states
         Start the refit's state trajectory from the current fit's (mapped to
         the new states, :func:`warm_states`).
@@ -191,6 +195,7 @@ class DiagnoseOptions:
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
     candidate_time_s: float = 60.0
+    state_curvature_tries: tuple[bool | None, ...] = (False, None)
     warm_states: bool = True
     filter_hz: float | None = 6.0
     progress: Callable[[str], None] | None = None
@@ -265,7 +270,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
-              max_iter: int | None = None, time_s: float | None = None) -> FitResult:
+              max_iter: int | None = None, time_s: float | None = None,
+              state_curvature: bool | None = None) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped after ``time_s`` seconds (default the
     options' ``candidate_time_s``; 0 for no limit)."""
@@ -285,6 +291,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
 
     fo = FitOptions(discretisation=opts.discretisation, init=init, fix=fix,
                     max_iter=max_iter or opts.max_iter, progress=watch,
+                    state_curvature=state_curvature,
                     initial_states=list(initial_states) if initial_states else None)
     # CasADi prints the traceback of a stopped callback on stderr: keep it out of
     # the user's terminal
@@ -840,13 +847,16 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
             X0 = [warm_states(current.fit.models[d], current.fit.values[d], current.fit.states[d],
                               current.fit.y_hat[d], ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(current.fit.datasets)]
-        try:
-            res = fit_model(name, est, vehicle, ini, opts, ratios, fix, X0)
-        except (DrvidError, RuntimeError) as exc:
-            errors.append(str(exc))
-            continue
-        if best is None or res.cost < best.cost:
-            best = res
+        for curv in opts.state_curvature_tries:
+            try:
+                res = fit_model(name, est, vehicle, ini, opts, ratios, fix, X0,
+                                state_curvature=curv)
+            except (DrvidError, RuntimeError) as exc:
+                errors.append(str(exc))
+                continue
+            if best is None or res.cost < best.cost:
+                best = res
+            break
     if best is None:
         cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
         cand.wall_s = time.perf_counter() - t0
