@@ -86,17 +86,32 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
+from scipy import optimize, stats
 from scipy import signal as sps
-from scipy import stats
 
 from .errors import DrvidError, SolverError
-from .estimate import Dataset, FitOptions, FitResult, autocorrelation_time, cost_weights, fit
+from .estimate import (
+    Dataset,
+    FitOptions,
+    FitResult,
+    autocorrelation_time,
+    cost_32,
+    cost_weights,
+    fit,
+)
 from .models import EFFECTS, OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
-from .pipeline import Evaluation, evaluate
+from .pipeline import Evaluation
+from .simulate import discrete_step, simulate, stable_substeps
 from .vehicle import Vehicle
 
 SCHEMA = "drvid.diagnosis/1"
+#: iterations of the multiple-shooting validation simulation (only x0 is free: a few
+#: suffice when it converges at all)
+VALIDATION_MAX_ITER = 60
+#: parameters held in the first stage of a fit that does not converge in one go
+STAGED_HOLD = ("c", "c_d")
 
 #: parameters that belong to each effect (reported with a finding)
 EFFECT_PARAMETERS = {
@@ -274,7 +289,12 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               state_curvature: bool | None = None) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped after ``time_s`` seconds (default the
-    options' ``candidate_time_s``; 0 for no limit)."""
+    options' ``candidate_time_s``; 0 for no limit).
+
+    A fit that does not converge is repeated in two stages: with the
+    drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
+    with everything free from that solution (in the top gears the damping is
+    poorly conditioned and IPOPT otherwise wanders around the optimum)."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
@@ -289,16 +309,32 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
         if budget and time.perf_counter() - t0 > budget:
             raise _OverTimeError(f"stopped after {budget:g} s")
 
-    fo = FitOptions(discretisation=opts.discretisation, init=init, fix=fix,
-                    max_iter=max_iter or opts.max_iter, progress=watch,
-                    state_curvature=state_curvature,
-                    initial_states=list(initial_states) if initial_states else None)
+    def run(ini: dict, fx: dict, states) -> FitResult:
+        fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
+                        max_iter=max_iter or opts.max_iter, progress=watch,
+                        state_curvature=state_curvature,
+                        initial_states=list(states) if states else None)
+        return fit(model_name, list(est), vehicle=vehicle, options=fo,
+                   ratios=list(ratios) if ratios else None)
+
     # CasADi prints the traceback of a stopped callback on stderr: keep it out of
     # the user's terminal
     with contextlib.redirect_stderr(io.StringIO()):
         try:
-            return fit(model_name, list(est), vehicle=vehicle, options=fo,
-                       ratios=list(ratios) if ratios else None)
+            try:
+                return run(init, fix, initial_states)
+            except SolverError:
+                if budget and time.perf_counter() - t0 > budget:
+                    raise
+                # staged start: the drive-shaft damping, poorly conditioned in the top
+                # gears, held first, then freed from that solution
+                held = {n: init.get(n, m.default_values()[n]) for n in STAGED_HOLD
+                        if n in m.param_names and n not in fix}
+                if not held:
+                    raise
+                first = run(init, {**fix, **held}, initial_states)
+                ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
+                return run(ini2, fix, first.states)
         except SolverError as exc:
             if budget and time.perf_counter() - t0 > budget:
                 raise SolverError(f"estimation stopped after the time limit of {budget:g} s "
@@ -312,15 +348,105 @@ class _OverTimeError(Exception):
 
 def validate_fit(res: FitResult, val: Sequence[Dataset], vehicle: Vehicle,
                  options: DiagnoseOptions | None = None, fix: dict[str, float] | None = None,
-                 wall_s: float = 0.0) -> Stage:
-    """Simulate a fit on the validation parts ``val`` (output error, x0 re-estimated)."""
+                 wall_s: float = 0.0, est: Sequence[Dataset] | None = None) -> Stage:
+    """Simulate a fit on the validation parts ``val`` (output error, x0 re-estimated).
+
+    If the multiple-shooting evaluation fails and the estimation parts ``est``
+    (which the validation parts follow) are given, the state at the end of the
+    estimation fit is carried over and refined by single shooting."""
     opts = options or DiagnoseOptions()
     t0 = time.perf_counter()
-    evals = [evaluate(res.model_name, res.values[d], ds, vehicle=vehicle,
-                      ratios=res.models[d].ratios, discretisation=opts.discretisation)
-             for d, ds in enumerate(val)]
+    evals = []
+    for d, ds in enumerate(val):
+        try:
+            ev = simulate_validation(res.model_name, res.values[d], ds, vehicle,
+                                     res.models[d].ratios, opts)
+        except SolverError:
+            if est is None:
+                raise
+            x0 = _state_at_start(res, d, est[d], ds, opts.discretisation)
+            ev = simulate_single_shooting(res.models[d], res.values[d], ds, x0,
+                                          opts.discretisation)
+        evals.append(ev)
     return Stage(res.model_name, res, evals, wall_s + time.perf_counter() - t0,
                  dict(fix or {}))
+
+
+def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
+                        vehicle: Vehicle, ratios: dict[str, float] | None = None,
+                        options: DiagnoseOptions | None = None) -> Evaluation:
+    """Output-error simulation of a fitted model on validation data, as
+    :func:`driveline_id.pipeline.evaluate` (parameters and load fixed, the
+    initial state re-estimated), with the first constraint-curvature setting of
+    ``state_curvature_tries`` (the nonlinear clutch needs Gauss-Newton)."""
+    opts = options or DiagnoseOptions()
+    m = build_model(model_name, gear=ds.gear, vehicle=vehicle,
+                    i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
+    fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
+    load = float(values.get("l", vehicle.load_from_slope(0.0)))
+    fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
+                    fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
+                    max_iter=VALIDATION_MAX_ITER)
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            res = fit(model_name, [ds], vehicle=vehicle, options=fo,
+                      ratios=[ratios] if ratios else None)
+    except (DrvidError, RuntimeError) as exc:
+        raise SolverError(f"simulation of {model_name} on {ds.name} failed: {exc}") from None
+    d = res.datasets[0]
+    return Evaluation(d.t, d.y, res.y_hat[0], res.states[0], m.state_names, d.u,
+                      res.cost_per_log[0], res.states[0][0], res.loads[0], m.i_t, m.i_f)
+
+
+def simulate_single_shooting(model: DrivelineModel, values: dict[str, float], ds: Dataset,
+                             x_guess: np.ndarray, discretisation: str = "rk4") -> Evaluation:
+    """Output-error simulation on ``ds`` by single shooting: the initial state is
+    refined from ``x_guess`` by Gauss-Newton on the weighted residuals (3.2),
+    parameters and load fixed. The fallback of :func:`simulate_validation` when
+    the multiple-shooting evaluation does not converge (the nonlinear clutch)."""
+    p = model.parameter_vector(values)
+    N = len(ds.t)
+    sub = stable_substeps(model, p, ds.dt, discretisation, np.asarray(x_guess))
+    F = discrete_step(model, discretisation, ds.dt, sub).mapaccum("val", N - 1)
+    x0 = ca.MX.sym("x0", model.n_states)
+    X = ca.horzcat(x0, F(x0, ca.DM(ds.u[:-1]).T, ca.DM(ds.u[1:]).T, ca.DM(p)))
+    Y = model.g.map(N)(X, ca.DM(p))
+    sw = np.sqrt(cost_weights(model.i_t, model.i_f)).reshape(3, 1)
+    R = ca.vec((ca.DM(ds.y.T) - Y) * ca.repmat(ca.DM(sw), 1, N))
+    fr = ca.Function("r", [x0], [R, ca.jacobian(R, x0), X, Y])
+    scale = np.maximum(np.abs(np.asarray(x_guess, dtype=float)), 1e-3)
+
+    def fun(z):
+        return np.asarray(fr(z * scale)[0]).ravel()
+
+    def jac(z):
+        return np.asarray(fr(z * scale)[1]) * scale
+
+    sol = optimize.least_squares(fun, np.asarray(x_guess, dtype=float) / scale, jac=jac,
+                                 method="lm", max_nfev=200)
+    xo = sol.x * scale
+    _, _, Xs, Ys = fr(xo)
+    Xs, Ys = np.asarray(Xs).T, np.asarray(Ys).T
+    if not (np.all(np.isfinite(Xs)) and np.all(np.isfinite(Ys))):
+        raise SolverError(f"simulation of {model.name} on {ds.name} diverged")
+    c = cost_32(ds.y, Ys, model.i_t, model.i_f)
+    return Evaluation(ds.t, ds.y, Ys, Xs, model.state_names, ds.u, c, xo,
+                      float(values.get("l", p[-1])), model.i_t, model.i_f)
+
+
+def _state_at_start(res: FitResult, d: int, est: Dataset, val: Dataset,
+                    discretisation: str) -> np.ndarray:
+    """The fitted state carried from the end of the estimation part to the start
+    of the validation part (which follows it) by simulation."""
+    m = res.models[d]
+    p = m.parameter_vector(res.values[d])
+    n_used = len(res.datasets[d].t)
+    x = res.states[d][-1]
+    u = np.concatenate([est.u[n_used - 1:], val.u[:1]])
+    if len(u) >= 2:
+        t = est.t[0] + est.dt * np.arange(len(u))
+        x = simulate(m, p, t, u, x, method=discretisation).x[-1]
+    return x
 
 
 def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], vehicle: Vehicle,
@@ -331,7 +457,7 @@ def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], v
     t0 = time.perf_counter()
     res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter,
                     time_s=0)
-    return validate_fit(res, val, vehicle, options, fix, time.perf_counter() - t0)
+    return validate_fit(res, val, vehicle, options, fix, time.perf_counter() - t0, est)
 
 
 # --------------------------------------------------------------------------------------
@@ -610,6 +736,16 @@ def _condition(name: str, mask: np.ndarray, channel: str, what: str, r: np.ndarr
     """Summary of an operating condition: how much of the time it holds, how much
     larger the channel's residual energy is while it holds, and in how many of
     the flagged windows it holds."""
+    out = {"name": name, "channel": channel, "what": what, "mask": mask,
+           "window": np.array([bool(np.any(mask[i])) for i in idx])}
+    out.update(extra)
+    out.update(_condition_on(out, channel, r, channels))
+    return out
+
+
+def _condition_on(cond: dict, channel: str, r: np.ndarray, channels: dict) -> dict:
+    """Figures and text of a condition measured on ``channel``'s residual."""
+    mask = cond["mask"]
     c = OUTPUT_NAMES.index(channel)
     e2 = r[:, c] ** 2
     share = float(np.mean(mask)) if mask.size else 0.0
@@ -617,19 +753,16 @@ def _condition(name: str, mask: np.ndarray, channel: str, what: str, r: np.ndarr
         ratio = float(np.mean(e2[mask]) / max(np.mean(e2[~mask]), 1e-300))
     else:
         ratio = float("nan")
-    win = np.array([bool(np.any(mask[i])) for i in idx])
     flags = channels[channel].flagged
-    k, nf = int(np.sum(flags & win)), int(np.sum(flags))
-    text = what
+    k, nf = int(np.sum(flags & cond["window"])), int(np.sum(flags))
+    text = cond["what"]
     if np.isfinite(ratio):
         text += (f" ({100 * share:.0f} % of the time): {channel} residual energy there "
                  f"{ratio:.1f}x the rest")
     if nf:
         text += f"; in {k} of {nf} flagged {channel} windows"
-    out = {"name": name, "channel": channel, "time_share": share, "energy_ratio": ratio,
-           "window": win, "flagged_with": k, "flagged": nf, "text": text}
-    out.update(extra)
-    return out
+    return {"time_share": share, "energy_ratio": ratio, "flagged_with": k, "flagged": nf,
+            "text": text}
 
 
 def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle,
@@ -862,7 +995,7 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
         cand.wall_s = time.perf_counter() - t0
         return cand
     try:
-        st = validate_fit(best, val, vehicle, opts, fix)
+        st = validate_fit(best, val, vehicle, opts, fix, est=est)
     except (DrvidError, RuntimeError) as exc:
         cand.reason = f"simulation on the validation part failed: {exc}"
         cand.wall_s = time.perf_counter() - t0
@@ -928,10 +1061,12 @@ def _evidence(effect: str, before: Step, after: Stage, opts: DiagnoseOptions) ->
     windows = [[round(float(a), 2), round(float(b), 2)]
                for (a, b), f in zip(cw.edges, cleared, strict=True) if f]
     cond = loc.conditions.get(EFFECT_CONDITION[effect], {})
-    text = cond.get("text", "")
+    if "mask" in cond:
+        text = _condition_on(cond, channel, loc.residual, loc.channels)["text"]
+    else:
+        text = cond.get("text", "")
     if effect == "transmission_sensor_lag":
-        pl = loc.conditions["phase_lag"]
-        text = (f"phase lag vs engine speed: {pl['text']}")
+        text = "phase lag vs engine speed: " + text
     ev = {"channel": channel, "windows_s": windows, "condition": text}
     if len(before.stage.evaluations) > 1:
         ev["log"] = loc.log
@@ -942,7 +1077,8 @@ def _evidence(effect: str, before: Step, after: Stage, opts: DiagnoseOptions) ->
 
 def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, vehicle: Vehicle,
              *, init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
-             ratios: Sequence[dict] | None = None) -> Diagnosis:
+             ratios: Sequence[dict] | None = None,
+             fix: dict[str, float] | None = None) -> Diagnosis:
     """Run the missing-effect workflow from ``start_model``.
 
     Parameters
@@ -959,6 +1095,9 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
         :class:`DiagnoseOptions`.
     ratios
         Per log ``{"i_t", "i_f"}`` (a params file's), overriding the vehicle's.
+    fix
+        Parameters held at these values throughout (e.g. those a params file
+        marks ``fixed``).
 
     Raises
     ------
@@ -969,7 +1108,13 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     t_all = time.perf_counter()
     start_model = parse_model_name(start_model).canonical
     _say(opts, f"fitting the start model {start_model} ...")
-    current = fit_stage(start_model, est, val, vehicle, init, opts, ratios,
+    m0 = build_model(start_model, gear=est[0].gear, vehicle=vehicle,
+                     i_t=ratios[0]["i_t"] if ratios else None,
+                     i_f=ratios[0]["i_f"] if ratios else None)
+    default_fixed = {sp.name for sp in m0.parameters if sp.fixed_by_default}
+    fix = {k: float(v) for k, v in (fix or {}).items() if k in m0.param_names
+           and k not in default_fixed and k != "l"}
+    current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
                         max_iter=opts.max_iter_start)
     _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
                f"({current.wall_s:.1f} s)")
@@ -1077,6 +1222,8 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "channel_gap": {k: _r(v) for k, v in s.stage.channel_cost.items()},
             "flagged_windows_s": {ch: s.locations[0].channels[ch].flagged_windows
                                   for ch in OUTPUT_NAMES} if s.locations else {},
+            "conditions": {k: _cond_doc(c) for k, c in s.locations[0].conditions.items()}
+            if s.locations else {},
             "candidates": [{"effect": c.effect, "model": c.model_name, "gap": _r(c.gap),
                             "reduction_percent": round(c.reduction_percent, 2)
                             if np.isfinite(c.reduction_percent) else None,
@@ -1114,6 +1261,17 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
     return doc
 
 
+def _cond_doc(c: dict) -> dict:
+    out = {}
+    for k, v in c.items():
+        if k in ("mask", "window", "what", "name"):
+            continue
+        if isinstance(v, float):
+            v = _r(v, 4)
+        out[k] = v
+    return out
+
+
 def account(diag: Diagnosis) -> str:
     """A readable account: where the disagreement is, which effect explains it, how
     much the gap shrank, what is left."""
@@ -1123,7 +1281,7 @@ def account(diag: Diagnosis) -> str:
     lines.append(f"start model {diag.start_model}: validation gap {st.gap:.4g} per sample "
                  f"(cost (3.2)), fit % " + _fp(st.fit_percent))
     lines.append("where the disagreement is:")
-    lines += ["  " + x for x in _where(s0)]
+    lines += ["  " + x for x in _where(s0, diag.options.flag_factor)]
     if not diag.findings:
         lines.append("no significant missing effect was found "
                      f"(F-test p < {diag.options.alpha_level:g} and a gap reduction of at least "
@@ -1151,7 +1309,7 @@ def account(diag: Diagnosis) -> str:
     last = diag.steps[-1]
     lines.append(f"what is left with {diag.final_model}: gap {diag.final.gap:.4g} per sample, "
                  f"fit % " + _fp(diag.final.fit_percent))
-    lines += ["  " + x for x in _where(last)]
+    lines += ["  " + x for x in _where(last, diag.options.flag_factor)]
     rej = diag.rejected
     if rej:
         lines.append("not added:")
@@ -1171,7 +1329,7 @@ def _fmt_windows(w: list, n: int = 6) -> str:
     return s + (f" (+{len(w) - n} more)" if len(w) > n else "")
 
 
-def _where(step: Step) -> list[str]:
+def _where(step: Step, flag_factor: float) -> list[str]:
     out = []
     for loc in step.locations:
         head = f"{loc.log}: " if len(step.locations) > 1 else ""
@@ -1181,7 +1339,7 @@ def _where(step: Step) -> list[str]:
         ch = loc.main_channel()
         fw = loc.channels[ch].flagged_windows
         out.append(f"{head}{ch}: {len(fw)} flagged windows (> "
-                   f"{step.stage and 2:g}x median energy)"
+                   f"{flag_factor:g}x the median window energy)"
                    + (f": {_fmt_windows(fw)}" if fw else ""))
         for key in ("phase_lag", "drive_shaft_torque_zero", "clutch_torque_low", "high_speed",
                     "second_resonance"):
@@ -1202,3 +1360,145 @@ def _table(diag: Diagnosis) -> str:
                     f"{fp['wheel_speed']:5.1f}")
         prev = g
     return "\n".join(rows)
+
+
+# --------------------------------------------------------------------------------------
+# report: plots and an HTML page
+# --------------------------------------------------------------------------------------
+def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -> list[str]:
+    """Plots (PNG) and ``index.html`` in ``out_dir``: the gap per step, and per
+    finding the measured signal with the model before and after, and the residual
+    before and after with the flagged windows shaded. Returns the files written."""
+    import html
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[str] = []
+
+    # the gap per step, split by channel
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    labels = [f"{s.step - 1}: " + _short(s.stage.model_name) for s in diag.steps]
+    bottom = np.zeros(len(diag.steps))
+    for ch in OUTPUT_NAMES:
+        v = np.array([s.stage.channel_cost[ch] for s in diag.steps])
+        ax.bar(range(len(v)), v, bottom=bottom, label=ch.replace("_", " "))
+        bottom += v
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=15, ha="right", fontsize=8)
+    ax.set_ylabel("validation cost (3.2) / sample")
+    ax.set_title("validation gap per step")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    f = out / "gap.png"
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(str(f))
+
+    figs = []
+    if diag.findings:
+        for fnd in diag.findings:
+            ch = fnd.evidence["channel"]
+            name = f"step{fnd.step}_{fnd.effect}.png"
+            step = diag.steps[fnd.step - 1]
+            _plot_before_after(plt, step, fnd.before, fnd.after, ch, out / name,
+                               f"step {fnd.step}: {fnd.effect} ({ch.replace('_', ' ')})",
+                               fnd.evidence.get("windows_s", []))
+            files.append(str(out / name))
+            figs.append((name, f"step {fnd.step}: {fnd.effect}"))
+    else:
+        step = diag.steps[0]
+        for ch in OUTPUT_NAMES:
+            name = f"residual_{ch}.png"
+            _plot_before_after(plt, step, step.stage, None, ch, out / name,
+                               f"{step.stage.model_name}: {ch.replace('_', ' ')}", [])
+            files.append(str(out / name))
+            figs.append((name, f"{ch.replace('_', ' ')}: no significant missing effect"))
+
+    doc = diagnosis_document(diag)
+    rows = "".join(
+        f"<tr><td>{s['step'] - 1}</td><td>{html.escape(s['model'])}</td><td>{s['gap']:.4g}</td>"
+        f"<td>{s['fit_percent']['engine_speed']:.1f}</td>"
+        f"<td>{s['fit_percent']['transmission_speed']:.1f}</td>"
+        f"<td>{s['fit_percent']['wheel_speed']:.1f}</td>"
+        f"<td>{html.escape(str(s['added'] or ''))}</td></tr>" for s in doc["steps"])
+    cands = ""
+    for s in doc["steps"]:
+        for c in s["candidates"]:
+            red = "" if c["reduction_percent"] is None else f"{c['reduction_percent']:.1f}"
+            pv = "" if c["p_value"] is None or not np.isfinite(c["p_value"]) \
+                else f"{c['p_value']:.2g}"
+            cands += (f"<tr><td>{s['step']}</td><td>{html.escape(c['effect'])}</td><td>{red}</td>"
+                      f"<td>{pv}</td><td>{'yes' if c['significant'] else ''}</td>"
+                      f"<td>{html.escape(c['reason'])}</td></tr>")
+    imgs = "".join(f"<h3>{html.escape(t)}</h3><img src='{n}' alt='{html.escape(t)}'>"
+                   for n, t in figs)
+    page = f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;font-size:90%}}
+pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}</style>
+</head><body><h1>{html.escape(title)}</h1>
+<p>start model <b>{html.escape(diag.start_model)}</b>, final model
+<b>{html.escape(diag.final_model)}</b>; validation gap {diag.start.gap:.4g} &rarr;
+{diag.final.gap:.4g} per sample (cost (3.2)).</p>
+<h2>Steps</h2><table><tr><th>step</th><th>model</th><th>gap</th><th>fit % engine</th>
+<th>fit % transmission</th><th>fit % wheel</th><th>effect added next</th></tr>{rows}</table>
+<img src="gap.png" alt="gap per step">
+<h2>Candidates</h2><table><tr><th>step</th><th>effect</th><th>gap reduction %</th>
+<th>p</th><th>significant</th><th>reason</th></tr>{cands}</table>
+<h2>Plots</h2>{imgs}
+<h2>Account</h2><pre>{html.escape(account(diag))}</pre>
+</body></html>
+"""
+    f = out / "index.html"
+    tmp = out / ".index.html.tmp"
+    tmp.write_text(page, encoding="utf-8")
+    tmp.replace(f)
+    files.append(str(f))
+    return files
+
+
+def _short(name: str) -> str:
+    return name.replace("model1+", "m1+").replace("transmission_sensor_lag", "lag") \
+        .replace("drive_shaft_backlash", "backlash").replace("quadratic_air_drag", "drag") \
+        .replace("propeller_shaft_flexibility", "propeller")
+
+
+def _plot_before_after(plt, step: Step, before: Stage, after: Stage | None, channel: str,
+                       path, title: str, highlight: list) -> None:
+    """Measured, before and after (top); residuals with flagged windows shaded (bottom),
+    for the first log."""
+    c = OUTPUT_NAMES.index(channel)
+    e0 = before.evaluations[0]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    a1.plot(e0.t, e0.y[:, c], color="k", lw=1.0, label="measured")
+    a1.plot(e0.t, e0.y_hat[:, c], color="tab:red", lw=1.0, ls="--",
+            label=f"before: {_short(before.model_name)}")
+    a2.plot(e0.t, e0.y[:, c] - e0.y_hat[:, c], color="tab:red", lw=0.9, label="before")
+    if after is not None:
+        e1 = after.evaluations[0]
+        a1.plot(e1.t, e1.y_hat[:, c], color="tab:blue", lw=1.0,
+                label=f"after: {_short(after.model_name)}")
+        a2.plot(e1.t, e1.y[:, c] - e1.y_hat[:, c], color="tab:blue", lw=0.9, label="after")
+    if step.locations:
+        cw = step.locations[0].channels[channel]
+        for (a, b), fl in zip(cw.edges, cw.flagged, strict=True):
+            if fl:
+                a2.axvspan(a, b, color="orange", alpha=0.25, lw=0)
+    for a, b in highlight:
+        a1.axvspan(a, b, color="orange", alpha=0.15, lw=0)
+    a1.set_ylabel(f"{channel.replace('_', ' ')} [rad/s]")
+    a2.set_ylabel("residual [rad/s]")
+    a2.set_xlabel("time [s] (validation part; shaded: flagged windows)")
+    a1.legend(fontsize=8, loc="best")
+    a2.legend(fontsize=8, loc="best")
+    a1.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,205 @@
+"""``drvid diagnose``: find the physical effect a fitted model is missing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from driveline_id.diagnose import (
+    DiagnoseOptions,
+    account,
+    diagnosis_document,
+    write_report,
+)
+from driveline_id.diagnose import diagnose as run_diagnose
+from driveline_id.errors import InputError
+from driveline_id.models import EFFECTS, describe_models
+from driveline_id.params import read_params, write_yaml_atomic
+from driveline_id.pipeline import Settings, dataset, params_document, prepare_logs
+from driveline_id.vehicle import load_vehicle
+
+from .common import columns_option, gear_option, handle_errors, vehicle_option
+
+DEFAULT_PARAMS = "params.yaml"
+
+
+def _is_params(path: str) -> bool:
+    return Path(path).suffix.lower() in (".yaml", ".yml")
+
+
+def _resolve_log(path: str, params_path: str) -> str:
+    """A log named in a params file: as written, else relative to the params file."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return str(p)
+    alt = Path(params_path).parent / p
+    return str(alt) if alt.exists() else str(p)
+
+
+@click.command("diagnose")
+@click.argument("inputs", nargs=-1, type=click.Path(dir_okay=False), metavar="[PARAMS] [LOG]...")
+@click.option("--model", "model", default=None,
+              help="Fit this model first instead of reading PARAMS (all INPUTS are logs). "
+                   + describe_models())
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--split", type=click.FloatRange(0.05, 0.95), default=None,
+              help="Fraction of each log used for estimation; the rest validates "
+                   "[default: the params file's, else 0.5].")
+@click.option("--split-time", type=float, default=None, help="Split at this time [s].")
+@click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=None,
+              help="Uniform grid rate [Hz] [default: the params file's, else 100].")
+@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=None,
+              help="Zero-phase low-pass cutoff [Hz] [default: the params file's, else 6].")
+@click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
+              show_default=True)
+@click.option("--max-steps", type=click.IntRange(1, len(EFFECTS)), default=3, show_default=True,
+              help="Most effects added.")
+@click.option("--effects", "effects", default=None, metavar="E1,E2,...",
+              help="Effects to test (comma-separated) [default: all of DESIGN section 3].")
+@click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=20.0,
+              show_default=True,
+              help="Smallest validation-gap reduction [%] that counts as a finding.")
+@click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
+              show_default=True, help="Significance level of the F-test.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default="diagnosis.yaml",
+              show_default=True, help="Diagnosis YAML (drvid.diagnosis/1) to write.")
+@click.option("--out-params", "out_params", type=click.Path(dir_okay=False),
+              default="diagnosis_params.yaml", show_default=True,
+              help="Params file of the final model.")
+@click.option("--report-dir", "report_dir", type=click.Path(file_okay=False),
+              default="diagnosis_report", show_default=True,
+              help="Folder for the HTML report and plots.")
+@click.option("--no-report", is_flag=True, help="Write no plots.")
+@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@handle_errors
+def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
+             discretisation, max_steps, effects, min_reduction, alpha_level, out, out_params,
+             report_dir, no_report, quiet):
+    """Find the physical effect a model is missing, add it, and show the gap shrink.
+
+    Locates where the model disagrees with the validation part of each log
+    (channel, 2 s windows, operating condition), refits the model with every
+    effect it lacks (transmission_sensor_lag, propeller_shaft_flexibility,
+    clutch_flexibility, clutch_nonlinearity, drive_shaft_backlash,
+    quadratic_air_drag), keeps the best one whose validation gap shrinks
+    significantly (F-test on the validation residuals with an effective
+    sample size, and at least --min-reduction %), and repeats. A log with
+    nothing missing gives no finding.
+
+    Without INPUTS it reads params.yaml and the logs and split recorded there;
+    with --model it fits that model to the LOGs first.
+
+    \b
+    Examples:
+      drvid diagnose                                # params.yaml and its logs
+      drvid diagnose params.yaml trial2.csv         # another log for the same truck
+      drvid diagnose --model model1 trial1.csv      # fit Model 1 first
+      drvid diagnose --model model1 t1.csv --gear 12 --max-steps 2 --out diag.yaml
+    """
+    inputs = list(inputs)
+    init: dict[str, float] = {}
+    ratios = None
+    fixed: dict[str, float] = {}
+    defaults = {"split": 0.5, "split_time": None, "rate": 100.0, "filter": 6.0,
+                "columns": None}
+    vehicle_name = vehicle
+    if model is not None:
+        if not inputs:
+            raise click.UsageError("--model needs at least one LOG to fit")
+        if any(_is_params(p) for p in inputs):
+            raise click.UsageError("with --model all INPUTS are logs; drop the params file "
+                                   "or --model")
+        logs, start_model, source = inputs, model, None
+    else:
+        if inputs and _is_params(inputs[0]):
+            params_path, logs = inputs[0], inputs[1:]
+        elif inputs:
+            params_path, logs = None, inputs
+        else:
+            params_path, logs = DEFAULT_PARAMS, []
+        if params_path is None:
+            start_model, source = "model1", None
+            if not quiet:
+                click.echo("no params file given: starting from model1", err=True)
+        else:
+            pf = read_params(params_path)
+            source = params_path
+            start_model = pf.model_name
+            init = {k: v for k, v in pf.values.items() if k != "l"}
+            fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values}
+            ratios = pf.ratios
+            data = pf.data or {}
+            if not logs:
+                logs = [_resolve_log(f, params_path) for f in (data.get("files") or [])]
+                if not logs:
+                    raise InputError(f"params file {params_path} names no logs (data.files); "
+                                     f"give the LOG on the command line")
+            for k, key in (("split", "split"), ("split_time", "split_time"),
+                           ("rate", "resample_hz"), ("filter", "filter_hz"),
+                           ("columns", "columns")):
+                if data.get(key) is not None:
+                    defaults[k] = data[key]
+            if gear is None and pf.gear:
+                gear = pf.gear
+            if vehicle_name is None and pf.vehicle:
+                vehicle_name = pf.vehicle
+    sp = split if split is not None else float(defaults["split"])
+    if split is None and split_time is None and sp >= 1.0:
+        sp = 0.5
+    settings = Settings(model=start_model, gear=gear, vehicle=vehicle_name,
+                        discretisation=discretisation, split=sp,
+                        split_time=split_time if split_time is not None else (
+                            defaults["split_time"] if split is None else None),
+                        rate_hz=float(rate_hz if rate_hz is not None else defaults["rate"]),
+                        filter_hz=(filter_hz if filter_hz is not None else defaults["filter"])
+                        or None,
+                        columns=columns_file or defaults["columns"])
+    try:
+        veh = load_vehicle(settings.vehicle)
+    except InputError:
+        if vehicle is not None or settings.vehicle is None:
+            raise
+        veh = load_vehicle(None)
+        settings.vehicle = None
+    prepared = prepare_logs(list(logs), settings, veh)
+    if any(lg.validation is None for lg in prepared):
+        raise InputError("diagnose needs a validation part: use --split below 1 or --split-time")
+    cands = tuple(EFFECTS)
+    if effects:
+        cands = tuple(e.strip() for e in effects.split(",") if e.strip())
+        bad = [e for e in cands if e not in EFFECTS]
+        if bad:
+            raise click.UsageError(f"unknown effect {bad[0]!r} in --effects; known: "
+                                   f"{', '.join(EFFECTS)}")
+    progress = None if quiet else (lambda msg: click.echo(msg, err=True))
+    opts = DiagnoseOptions(max_steps=max_steps, candidates=cands, discretisation=discretisation,
+                           min_reduction_percent=min_reduction, alpha_level=alpha_level,
+                           filter_hz=settings.filter_hz, progress=progress)
+    if not quiet:
+        for lg in prepared:
+            for w in lg.warnings:
+                click.echo(f"warning: {w}", err=True)
+    est = [dataset(lg.estimation) for lg in prepared]
+    val = [dataset(lg.validation) for lg in prepared]
+    diag = run_diagnose(est, val, start_model, veh, init=init, options=opts,
+                        ratios=[ratios] * len(est) if ratios else None, fix=fixed)
+    sources = {"params_file": source, "files": [lg.path for lg in prepared],
+               "sha256": [lg.sha256 for lg in prepared], "split": settings.split,
+               "split_time": settings.split_time, "resample_hz": settings.rate_hz,
+               "filter_hz": settings.filter_hz}
+    doc = diagnosis_document(diag, sources)
+    doc["params_file"] = out_params
+    write_yaml_atomic(out, doc, header=f"drvid diagnose: {diag.start_model} -> "
+                                       f"{diag.final_model}")
+    settings.model = diag.final_model
+    pdoc = params_document(diag.final.fit, prepared, diag.final.evaluations, veh, settings)
+    write_yaml_atomic(out_params, pdoc, header=f"drvid diagnose: final model "
+                                               f"{diag.final_model}")
+    files = [] if no_report else write_report(diag, report_dir)
+    if not quiet:
+        click.echo(account(diag))
+        click.echo(f"wrote {out}, {out_params}"
+                   + (f", {Path(report_dir) / 'index.html'}" if files else ""))
