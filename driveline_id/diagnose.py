@@ -178,8 +178,8 @@ class DiagnoseOptions:
     max_iter_start
         IPOPT iteration limit of the start model's fit.
     candidate_time_s
-        Time limit of one candidate refit [s] (0: none); a refit stopped by it is
-        rejected with that reason.
+        Time limit of one candidate's refits [s] (0: none), checked at every
+        IPOPT iteration; a candidate stopped by it is rejected with that reason.
     state_curvature_tries
         Constraint-curvature settings tried in turn for a refit until one
         converges (``FitOptions.state_curvature``): Gauss-Newton first, which
@@ -285,11 +285,11 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
-              max_iter: int | None = None, time_s: float | None = None,
+              max_iter: int | None = None, deadline: float | None = None,
               state_curvature: bool | None = None) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
-    parameters ``fix`` held), stopped after ``time_s`` seconds (default the
-    options' ``candidate_time_s``; 0 for no limit).
+    parameters ``fix`` held), stopped at ``deadline`` (a ``time.perf_counter()``
+    value; None for no limit).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -301,13 +301,13 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                     i_f=ratios[0]["i_f"] if ratios else None)
     init = {k: float(v) for k, v in (init or {}).items() if k in m.param_names and k != "l"}
     fix = {k: float(v) for k, v in (fix or {}).items() if k in m.param_names and k != "l"}
-    t0 = time.perf_counter()
-    budget = time_s if time_s is not None else opts.candidate_time_s
+    def late() -> bool:
+        return deadline is not None and time.perf_counter() > deadline
 
     def watch(it: int, cost: float, viol: float) -> None:
         # IPOPT calls this every iteration; an exception stops it (User_Requested_Stop)
-        if budget and time.perf_counter() - t0 > budget:
-            raise _OverTimeError(f"stopped after {budget:g} s")
+        if late():
+            raise _OverTimeError("time limit")
 
     def run(ini: dict, fx: dict, states) -> FitResult:
         fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
@@ -324,7 +324,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
             try:
                 return run(init, fix, initial_states)
             except SolverError:
-                if budget and time.perf_counter() - t0 > budget:
+                if late():
                     raise
                 # staged start: the drive-shaft damping, poorly conditioned in the top
                 # gears, held first, then freed from that solution
@@ -336,9 +336,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                 ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
                 return run(ini2, fix, first.states)
         except SolverError as exc:
-            if budget and time.perf_counter() - t0 > budget:
-                raise SolverError(f"estimation stopped after the time limit of {budget:g} s "
-                                  f"({exc})") from None
+            if late():
+                raise SolverError(f"estimation stopped at the time limit ({exc})") from None
             raise
 
 
@@ -455,8 +454,7 @@ def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], v
               max_iter: int | None = None) -> Stage:
     """Fit ``model_name`` on ``est`` and simulate it on ``val``."""
     t0 = time.perf_counter()
-    res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter,
-                    time_s=0)
+    res = fit_model(model_name, est, vehicle, init, options, ratios, fix, max_iter=max_iter)
     return validate_fit(res, val, vehicle, options, fix, time.perf_counter() - t0, est)
 
 
@@ -682,10 +680,17 @@ class Location:
 
 
 def _windows(t: np.ndarray, window_s: float) -> np.ndarray:
+    """Windows of ``window_s`` from the first sample on; a remainder shorter than half
+    a window joins the last one."""
     t0, t1 = float(t[0]), float(t[-1])
     n = max(1, int(math.floor((t1 - t0) / window_s + 1e-9)))
-    w = (t1 - t0) / n
-    return np.array([[t0 + k * w, t0 + (k + 1) * w] for k in range(n)])
+    edges = [[t0 + k * window_s, t0 + (k + 1) * window_s] for k in range(n)]
+    rest = t1 - edges[-1][1]
+    if rest >= 0.5 * window_s:
+        edges.append([edges[-1][1], t1])
+    else:
+        edges[-1][1] = t1
+    return np.array(edges)
 
 
 def _window_index(t: np.ndarray, edges: np.ndarray) -> list[np.ndarray]:
@@ -710,6 +715,28 @@ def _clutch_torque(ev: Evaluation, vehicle: Vehicle) -> np.ndarray:
     """Torque through the clutch, u - J_m d(omega_m)/dt from the measured engine speed."""
     dt = float(ev.t[1] - ev.t[0])
     return ev.u - float(vehicle.physical["J_m"]) * np.gradient(ev.y[:, 0], dt)
+
+
+def _sensor_lag(y: np.ndarray, y_hat: np.ndarray, dt: float, max_s: float = 0.5) -> float:
+    """Time constant [s] of the first-order filter 1/(1 + alpha s) that, applied to
+    the model output ``y_hat``, best matches the measurement ``y`` (least squares,
+    bounded scalar search); 0 when the measurement does not lag."""
+    y0 = float(y_hat[0])
+
+    def sse(alpha: float) -> float:
+        if alpha <= 1e-6:
+            f = y_hat
+        else:
+            a = math.exp(-dt / alpha)
+            f = sps.lfilter([1.0 - a], [1.0, -a], y_hat - y0) + y0
+        e = y - f
+        e = e - e.mean()
+        return float(np.dot(e, e))
+
+    res = optimize.minimize_scalar(sse, bounds=(0.0, max_s), method="bounded",
+                                   options={"xatol": 1e-4})
+    a = float(res.x)
+    return a if sse(a) < sse(0.0) else 0.0
 
 
 def _model_resonances(model: DrivelineModel, values: dict) -> list[float]:
@@ -817,8 +844,7 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
         f"spring", r, idx, channels)
     # phase lag of the transmission channel: e_t ~ -alpha dy_t/dt (sensor lag)
     dyt = np.gradient(yh[:, 1], dt)
-    den = float(np.dot(dyt, dyt))
-    lag = float(-np.dot(r[:, 1], dyt) / den) if den > 0 else 0.0
+    lag = _sensor_lag(y[:, 1], yh[:, 1], dt)
     ok = np.std(r[:, 1]) > 0 and np.std(dyt) > 0
     rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if ok else 0.0
     level = float(np.mean(r[:, 1]) / max(np.std(r[:, 1]), 1e-12))
@@ -973,7 +999,11 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
         return cand
     best: FitResult | None = None
     errors = []
+    deadline = t0 + opts.candidate_time_s if opts.candidate_time_s else None
     for start in opts.candidate_starts.get(effect, ({},)):
+        if deadline is not None and time.perf_counter() > deadline:
+            errors.append(f"time limit of {opts.candidate_time_s:g} s reached")
+            break
         ini = {**init, **start}
         X0 = None
         if opts.warm_states:
@@ -981,9 +1011,11 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
                               current.fit.y_hat[d], ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(current.fit.datasets)]
         for curv in opts.state_curvature_tries:
+            if deadline is not None and time.perf_counter() > deadline:
+                break
             try:
                 res = fit_model(name, est, vehicle, ini, opts, ratios, fix, X0,
-                                state_curvature=curv)
+                                deadline=deadline, state_curvature=curv)
             except (DrvidError, RuntimeError) as exc:
                 errors.append(str(exc))
                 continue
@@ -1258,7 +1290,24 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
     }
     if sources:
         doc["data"] = sources
-    return doc
+    return _plain(doc)
+
+
+def _plain(obj):
+    """Plain Python types (numpy scalars and arrays, tuples) for YAML."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    return obj
 
 
 def _cond_doc(c: dict) -> dict:

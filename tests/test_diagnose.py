@@ -1,0 +1,313 @@
+"""The missing-effect workflow (`drvid diagnose`, DESIGN section 7).
+
+The fast part checks the pieces (warm starts, the test, the locating) and runs
+the workflow on short logs with few candidates; the slow part hides one effect
+(or two) in 60 s synthetic logs, starts from Model 1 with every candidate of
+DESIGN section 3, and checks that the workflow names it, that the validation
+gap shrinks and that the effect's parameter is recovered, and that a log with
+nothing missing gives no finding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+from scipy.signal import lfilter
+
+from cli.main import main
+from driveline_id import diagnose as dg
+from driveline_id.models import EFFECTS, build_model
+from driveline_id.pipeline import Evaluation, Settings, dataset, prepare_logs
+from driveline_id.synthetic import DriveSpec, synthesize, write_log
+from driveline_id.vehicle import load_vehicle
+
+
+def _log(tmp_path_factory, name, **spec):
+    spec.setdefault("duration", 60.0)
+    df, truth = synthesize(DriveSpec(**spec))
+    path = tmp_path_factory.mktemp("diag") / f"{name}.csv"
+    write_log(path, df)
+    return str(path), truth
+
+
+def _parts(path):
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)
+    return [dataset(x.estimation) for x in lg], [dataset(x.validation) for x in lg], veh
+
+
+def _run(path, **opts):
+    est, val, veh = _parts(path)
+    return dg.diagnose(est, val, "model1", veh, options=dg.DiagnoseOptions(**opts))
+
+
+# --------------------------------------------------------------------------------------
+# pieces
+# --------------------------------------------------------------------------------------
+def test_extended_names_follow_design_vocabulary():
+    assert dg.extended_name("model1", "clutch_flexibility") == "model2"
+    assert dg.extended_name("model1", "clutch_nonlinearity") == "model3"
+    assert dg.extended_name("model2", "clutch_nonlinearity") == "model3"
+    assert dg.extended_name("model3", "clutch_flexibility") is None
+    assert dg.extended_name("model1+transmission_sensor_lag", "transmission_sensor_lag") is None
+    assert dg.extended_name("model1+drive_shaft_backlash", "transmission_sensor_lag") == \
+        "model1+transmission_sensor_lag+drive_shaft_backlash"
+
+
+def test_warm_start_splits_model1_at_the_clutch():
+    veh = load_vehicle()
+    m1 = build_model("model1", gear=5, vehicle=veh)
+    m2 = build_model("model2", gear=5, vehicle=veh)
+    v = {"J1": 4.8, "J2": 7100.0, "k": 65000.0, "c": 7000.0, "b1": 0.6, "b2": 210.0}
+    init = dg.warm_start(m1, v, m2, veh)
+    it = m2.i_t
+    jm = veh.physical["J_m"]
+    assert init["J1"] == pytest.approx(jm)
+    assert init["J2"] == pytest.approx((4.8 - jm) * it**2)
+    assert init["J3"] == 7100.0 and init["k_d"] == 65000.0 and init["c_d"] == 7000.0
+    assert init["b2"] == pytest.approx(0.6 * it**2) and init["b3"] == 210.0
+    assert "k" not in init and "b1" not in init
+
+
+def test_warm_start_propeller_keeps_the_series_stiffness():
+    """(3.4): the drive shaft starts where it and the propeller shaft in series act
+    as the current drive shaft."""
+    veh = load_vehicle()
+    m1 = build_model("model1", gear=1, vehicle=veh)
+    mp = build_model("model1+propeller_shaft_flexibility", gear=1, vehicle=veh)
+    v = {"J1": 4.1, "J2": 7260.0, "k": 70000.0, "c": 7300.0, "b1": 0.43, "b2": 200.0}
+    init = dg.warm_start(m1, v, mp, veh)
+    kp = mp.default_values()["k_p"] * mp.i_f**2
+    series = kp * init["k"] / (kp + init["k"])
+    assert series == pytest.approx(70000.0, rel=1e-9)
+
+
+def test_warm_states_carry_the_torque_through_new_shafts():
+    veh = load_vehicle()
+    m1 = build_model("model1", gear=1, vehicle=veh)
+    mb = build_model("model1+drive_shaft_backlash", gear=1, vehicle=veh)
+    v = m1.default_values()
+    X = np.column_stack([np.full(5, 0.01), np.full(5, 120.0), np.full(5, 2.0)])
+    Xb = dg.warm_states(m1, v, X, np.zeros((5, 3)), np.zeros(5), 0.01, mb, {"alpha_b": 0.02})
+    assert Xb[:, 0] == pytest.approx(0.03)         # torsion widened by the half width
+    assert Xb[:, 1:] == pytest.approx(X[:, 1:])
+
+
+def test_f_test_is_calibrated_at_both_ends():
+    F, p = dg.f_test(1.0, 1.0, 1, 300.0)
+    assert p == 1.0
+    F, p = dg.f_test(1.0, 0.5, 1, 300.0)
+    assert F == pytest.approx(0.5 / (0.5 / 299.0)) and p < 1e-20
+    # q = 0 (a structure with fixed parameters) counts as one added parameter
+    assert dg.f_test(1.0, 0.9, 0, 100.0) == dg.f_test(1.0, 0.9, 1, 100.0)
+
+
+def _fake_eval(t, y, y_hat, u=None):
+    n = len(t)
+    st = np.column_stack([np.full(n, 0.01), y_hat[:, 0], y_hat[:, 2]])
+    return Evaluation(t, y, y_hat, st, ["drive_shaft_torsion", "theta_m_dot", "theta_w_dot"],
+                      np.full(n, 300.0) if u is None else u, 0.0, st[0], 500.0, 16.41, 3.63)
+
+
+def test_locate_reads_a_sensor_lag_and_flags_its_windows():
+    rng = np.random.default_rng(5)
+    dt = 0.01
+    t = np.arange(0, 30, dt)
+    wt = 7.0 + 0.8 * np.sin(2 * np.pi * 0.4 * t) + 0.3 * np.sin(2 * np.pi * 1.1 * t)
+    y_hat = np.column_stack([16.41 * wt, wt, wt / 3.63])
+    a = np.exp(-dt / 0.1)
+    lagged = lfilter([1 - a], [1, -a], wt - wt[0]) + wt[0]
+    y = y_hat.copy()
+    y[:, 1] = lagged + rng.normal(0, 0.002, len(t))
+    y[:, 0] += rng.normal(0, 0.01, len(t))
+    y[:, 2] += rng.normal(0, 0.001, len(t))
+    burst = (t > 20) & (t < 22)
+    y[burst, 0] += 0.5 * np.sin(2 * np.pi * 3 * t[burst])
+    veh = load_vehicle()
+    m = build_model("model1", gear=1, vehicle=veh)
+    loc = dg.locate(_fake_eval(t, y, y_hat), m, m.default_values(), veh, name="fake")
+    pl = loc.conditions["phase_lag"]
+    assert pl["lag_s"] == pytest.approx(0.1, rel=0.1)
+    assert pl["correlation"] > 0.85
+    assert loc.channels["engine_speed"].flagged_windows == [[20.0, 22.0]]
+    assert loc.main_channel() == "transmission_speed"
+
+
+def test_locate_relates_a_wheel_residual_to_speed_squared():
+    dt = 0.01
+    t = np.arange(0, 30, dt)
+    w = 40.0 + 4.0 * np.sin(2 * np.pi * t / 15.0)
+    y_hat = np.column_stack([3.63 * w, w, w])
+    y = y_hat.copy()
+    q = w**2
+    X = np.column_stack([np.ones_like(w), w])
+    y[:, 2] += 1e-3 * (q - X @ np.linalg.lstsq(X, q, rcond=None)[0])
+    veh = load_vehicle()
+    m = build_model("model1", gear=14, vehicle=veh)
+    loc = dg.locate(_fake_eval(t, y, y_hat), m, m.default_values(), veh)
+    assert loc.conditions["high_speed"]["correlation"] > 0.99
+
+
+# --------------------------------------------------------------------------------------
+# the workflow on short logs, few candidates
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def short_lag(tmp_path_factory):
+    return _log(tmp_path_factory, "short_lag", model="model1+transmission_sensor_lag", gear=1,
+                duration=30.0, seed=31, values={"alpha": 0.11})
+
+
+def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
+    path, _ = short_lag
+    d = _run(path, candidates=("transmission_sensor_lag", "quadratic_air_drag"), max_steps=2)
+    assert [f.effect for f in d.findings] == ["transmission_sensor_lag"]
+    f = d.findings[0]
+    assert f.evidence["channel"] == "transmission_speed"
+    assert f.reduction_percent > 50
+    assert f.parameters["alpha"]["value"] == pytest.approx(0.11, rel=0.15)
+    doc = dg.diagnosis_document(d)
+    assert doc["schema"] == "drvid.diagnosis/1"
+    assert doc["final_model"] == "model1+transmission_sensor_lag"
+    e = doc["findings"][0]
+    for key in ("effect", "alternatives", "evidence", "test", "gap_before", "gap_after",
+                "reduction_percent", "parameters"):
+        assert key in e
+    assert set(e["test"]) >= {"name", "statistic", "p_value"}
+    assert set(e["evidence"]) >= {"channel", "windows_s", "condition"}
+    assert [r["effect"] for r in doc["rejected"]] == ["quadratic_air_drag"]
+    yaml.safe_dump(doc)                               # plain types only
+    text = dg.account(d)
+    assert "transmission_sensor_lag explains it" in text and "what is left" in text
+
+
+def test_cli_help_has_examples():
+    r = CliRunner().invoke(main, ["diagnose", "--help"])
+    assert r.exit_code == 0
+    assert "drvid diagnose --model model1" in r.output
+
+
+def test_cli_usage_errors(tmp_path, short_lag):
+    path, _ = short_lag
+    r = CliRunner().invoke(main, ["diagnose", "--model", "model1", path, "--effects", "gravity"])
+    assert r.exit_code == 2 and "unknown effect 'gravity'" in r.output
+    r = CliRunner().invoke(main, ["diagnose", "--model", "model1"])
+    assert r.exit_code == 2
+    with CliRunner().isolated_filesystem(temp_dir=tmp_path):
+        r = CliRunner().invoke(main, ["diagnose"])
+        assert r.exit_code == 1 and "params.yaml not found" in r.output
+        assert "Traceback" not in r.output
+
+
+def test_cli_from_params_file_writes_all_outputs(tmp_path, short_lag):
+    """`drvid fit` then `drvid diagnose` with the defaults: params.yaml and the log and
+    split recorded in it."""
+    path, _ = short_lag
+    runner = CliRunner()
+    with runner.isolated_filesystem(temp_dir=tmp_path):
+        r = runner.invoke(main, ["fit", path, "--model", "model1", "--quiet"])
+        assert r.exit_code == 0, r.output
+        r = runner.invoke(main, ["diagnose", "--effects", "transmission_sensor_lag",
+                                 "--max-steps", "1"])
+        assert r.exit_code == 0, r.output
+        doc = yaml.safe_load(open("diagnosis.yaml"))
+        assert doc["schema"] == "drvid.diagnosis/1" and doc["start_model"] == "model1"
+        assert doc["findings"][0]["effect"] == "transmission_sensor_lag"
+        pdoc = yaml.safe_load(open("diagnosis_params.yaml"))
+        assert pdoc["effects"] == ["transmission_sensor_lag"] and "alpha" in pdoc["parameters"]
+        import os
+        assert os.path.exists("diagnosis_report/index.html")
+        assert os.path.exists("diagnosis_report/gap.png")
+        assert "explains it" in r.output and "gap" in r.output
+
+
+# --------------------------------------------------------------------------------------
+# hidden effects, every candidate (slow)
+# --------------------------------------------------------------------------------------
+def _effects(d):
+    return [f.effect for f in d.findings]
+
+
+@pytest.mark.slow
+def test_clean_model1_log_gives_no_finding(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "clean", model="model1", gear=1, seed=22)
+    d = _run(path)
+    assert d.findings == [], dg.account(d)
+    assert "no significant missing effect was found" in dg.account(d)
+    assert {c.effect for c in d.rejected} == set(EFFECTS)
+
+
+@pytest.mark.slow
+def test_hidden_sensor_lag_is_named_and_alpha_recovered(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "lag", model="model1+transmission_sensor_lag", gear=1,
+                   seed=21, values={"alpha": 0.085})
+    d = _run(path, max_steps=1)
+    assert _effects(d) == ["transmission_sensor_lag"], dg.account(d)
+    f = d.findings[0]
+    assert f.reduction_percent > 60
+    assert f.parameters["alpha"]["value"] == pytest.approx(0.085, rel=0.15)
+    assert f.evidence["channel"] == "transmission_speed"
+    assert f.candidate.p_value < 1e-4
+
+
+@pytest.mark.slow
+def test_hidden_backlash_is_named_and_width_recovered(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "bl", model="model1+drive_shaft_backlash", gear=1,
+                   seed=23, values={"alpha_b": 0.025})
+    d = _run(path, max_steps=1)
+    assert _effects(d) == ["drive_shaft_backlash"], dg.account(d)
+    f = d.findings[0]
+    assert f.reduction_percent > 50
+    assert f.parameters["alpha_b"]["value"] == pytest.approx(0.025, rel=0.15)
+    assert "drive-shaft torque near zero" in f.evidence["condition"]
+
+
+@pytest.mark.slow
+def test_hidden_nonlinear_clutch_is_named(tmp_path_factory):
+    """Model 3 truth in gear 12 (the soft clutch stage's mode lies inside the 6 Hz
+    band there), engine friction small enough that a released pedal leaves the
+    clutch in its soft stage. The linear clutch explains a similar share, so it
+    may be reported as the alternative."""
+    path, _ = _log(tmp_path_factory, "clutch", model="model3", gear=12, seed=24,
+                   friction=(20.0, 0.1))
+    d = _run(path, max_steps=1)
+    assert len(d.findings) == 1, dg.account(d)
+    f = d.findings[0]
+    named = {f.effect, *f.alternatives}
+    assert "clutch_nonlinearity" in named and named <= {"clutch_nonlinearity",
+                                                         "clutch_flexibility"}
+    assert f.reduction_percent > 15
+    assert f.evidence["channel"] == "engine_speed"
+
+
+@pytest.mark.slow
+def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
+    """At plausible sizes the propeller shaft hides in the drive shaft's k, c (3.4)-(3.5):
+    no finding, or the propeller shaft itself, never another effect."""
+    path, _ = _log(tmp_path_factory, "prop", model="model1+propeller_shaft_flexibility",
+                   gear=1, seed=26, values={"k_p": 30000.0})
+    d = _run(path, max_steps=1)
+    assert set(_effects(d)) <= {"propeller_shaft_flexibility"}, dg.account(d)
+    if not d.findings:
+        prop = [c for c in d.rejected if c.effect == "propeller_shaft_flexibility"]
+        assert prop and "(3.4)-(3.5)" in prop[0].reason
+
+
+@pytest.mark.slow
+def test_two_hidden_effects_are_found_in_two_steps(tmp_path_factory):
+    path, _ = _log(tmp_path_factory, "two",
+                   model="model1+transmission_sensor_lag+drive_shaft_backlash", gear=1,
+                   seed=27, values={"alpha": 0.11, "alpha_b": 0.035})
+    d = _run(path, max_steps=3)
+    assert sorted(_effects(d)) == ["drive_shaft_backlash", "transmission_sensor_lag"], \
+        dg.account(d)
+    assert d.final_model == "model1+transmission_sensor_lag+drive_shaft_backlash"
+    gaps = [s.stage.gap for s in d.steps]
+    assert gaps[0] > gaps[1] > gaps[2]
+    assert d.final.gap < 0.2 * d.start.gap
+    by = {f.effect: f for f in d.findings}
+    assert by["transmission_sensor_lag"].parameters["alpha"]["value"] == \
+        pytest.approx(0.11, rel=0.15)
+    assert by["drive_shaft_backlash"].parameters["alpha_b"]["value"] == \
+        pytest.approx(0.035, rel=0.15)
