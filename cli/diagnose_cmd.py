@@ -59,7 +59,7 @@ def _resolve_log(path: str, params_path: str) -> str:
               help="Most effects added.")
 @click.option("--effects", "effects", default=None, metavar="E1,E2,...",
               help="Effects to test (comma-separated) [default: all of DESIGN section 3].")
-@click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=20.0,
+@click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=10.0,
               show_default=True,
               help="Smallest validation-gap reduction [%] that counts as a finding.")
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,

@@ -8,34 +8,51 @@ then the clutch because the misfit sits where the clutch torque is near zero
 1. **Fit** the current model on the estimation part of each log (the start
    model too, warm-started from a params file if there is one, so that the
    gaps before and after a step come from the same procedure) and
-   **simulate** it on the validation part (:func:`driveline_id.pipeline.evaluate`:
-   output error, parameters fixed, initial state re-estimated). The *gap* is
-   the validation cost (3.2) per sample.
+   **simulate** it on the validation part (:func:`simulate_validation`, the
+   output-error simulation of :func:`driveline_id.pipeline.evaluate`:
+   parameters and load fixed, initial state re-estimated). The *gap* is the
+   validation cost (3.2) per sample.
 2. **Locate** the disagreement (:func:`locate`): residual per channel and per
-   time window (``window_s``, 2 s), windows whose residual energy exceeds
-   ``flag_factor`` (2) times the channel's median are *flagged*, and each
-   flagged window is related to operating conditions that tell effects apart:
+   time window (``window_s``, 2 s); windows whose residual energy exceeds
+   ``flag_factor`` (2) times the channel's median are *flagged*. Operating
+   conditions that tell effects apart are evaluated per sample and reported
+   with the share of the time they hold, the ratio of the residual energy
+   while they hold to the rest, and the flagged windows they hold in:
 
    =============================  ===================================================
    condition                      effect it points to
    =============================  ===================================================
-   drive-shaft torque near zero   ``drive_shaft_backlash`` (2.53): the fitted
-   or changing sign               ``drive_shaft_torsion`` state times k, c
+   drive-shaft torque near zero   ``drive_shaft_backlash`` (2.53): k, c times the
+   or changing sign               fitted ``drive_shaft_torsion`` state
    clutch torque in the soft      ``clutch_nonlinearity`` (fig. 3.15): u - J_m
    stage of the clutch spring     d(omega_m)/dt below k_c1 theta_c1
    transmission residual follows  ``transmission_sensor_lag`` (fig. 3.12): a lag
-   -d/dt of the transmission      alpha makes e_t ~ -alpha dy_t/dt; the level
-   speed                          (mean residual) stays matched
-   residual grows with wheel      ``quadratic_air_drag`` (2.52)
-   speed squared
+   -d/dt of the transmission      alpha makes e_t ~ -alpha dy_t/dt with the levels
+   speed                          matched; alpha read by fitting 1/(1 + alpha s)
+                                  to the model output
+   residual grows with wheel      ``quadratic_air_drag`` (2.52): correlation of the
+   speed squared                  wheel residual with the part of w^2 a linear drag
+                                  and the load cannot take
    a second peak in the residual  another flexibility (``propeller_shaft_flexibility``,
-   spectrum                       ``clutch_flexibility``)
+   spectrum                       ``clutch_flexibility``), against the model's own
+                                  resonances
    =============================  ===================================================
 
-3. **Test** every effect of DESIGN section 3 not yet in the model: refit the
-   extended model on the estimation part, warm-started from the current fit
-   (:func:`warm_start`), and measure its gap on the validation part.
-4. **Add** the best significant effect and repeat, until no candidate is
+3. **Test** every effect of DESIGN section 3 not yet in the model
+   (:func:`test_candidate`): refit the extended model on the estimation part,
+   warm-started from the current fit (values: :func:`warm_start`; state
+   trajectory: :func:`warm_states`), and measure its gap on the validation
+   part. Refits are made robust and bounded in time: the backlash width is
+   started narrow and wide (the dead zone makes the cost multimodal in it),
+   Gauss-Newton in the states is tried before the estimator's exact state
+   curvature, a fit that does not converge is repeated with the drive-shaft
+   damping held first, and a candidate's refits stop after
+   ``candidate_time_s``. The propeller shaft is tested with k_p, c_p at the
+   vehicle's values (J_f, b_f are fixed anyway): below 6 Hz only its series
+   connection with the drive shaft is identifiable.
+4. **Add** the best significant effect, say where it showed (the channel whose
+   part of the cost fell most, the flagged windows the effect cleared, the
+   operating condition on that channel), and repeat until no candidate is
    significant or ``max_steps`` effects have been added.
 
 The significance test
@@ -55,11 +72,14 @@ A candidate is significant when both hold:
   conservative). Validation data were not used in the refit, so a candidate
   with more freedom gains nothing there by fitting noise.
 * **Practical:** the gap must shrink by at least ``min_reduction_percent``
-  (20 %). Real logs, and the cog-wheel sensors of the synthetic logger, always
-  carry small unmodelled effects (quantisation, the sensor averaging over one
-  cog interval, which looks like a short transmission-sensor lag) that an
-  F-test on thousands of samples calls significant; an effect worth adding to
-  the model must explain a visible part of the disagreement.
+  (10 %). Real logs, and the cog-wheel sensors of the synthetic logger, always
+  carry small unmodelled effects (quantisation, the averaging of a sensor over
+  one cog interval, the smoothing of the resampling) that an F-test on
+  thousands of samples may call significant; an effect worth adding must
+  explain a visible part of the disagreement. On 60 s synthetic logs without a
+  missing effect no candidate shrank the gap by more than about 1 %; the
+  weakest hidden effect of the tests, the nonlinear clutch, shrinks it by
+  15-30 %.
 
 Effects the data cannot tell apart
 ----------------------------------
@@ -67,11 +87,15 @@ When two significant candidates reduce the gap by similar amounts (the
 smaller reduction more than ``indistinct_ratio`` (80 %) of the larger), the
 finding names the best one and lists the other under ``alternatives`` with the
 reason; if a later step adds that alternative too, it was a separate effect
-and is taken off the list. A flexible propeller shaft is, by construction,
-hard to tell from the drive shaft's own k and c: with a small final-drive
-inertia the two shafts act as one spring and one damper in series, (3.4)-(3.5),
-so the current model's k, c absorb it and its refit usually gains nothing;
-the account says so when ``propeller_shaft_flexibility`` is rejected or found.
+and is taken off the list. This is the usual answer for a nonlinear clutch:
+``clutch_nonlinearity`` brings the flexible clutch with it (Model 3 is
+Model 2 plus the two-stage spring), and the linear clutch alone explains most
+of what the nonlinear one does. A flexible propeller shaft is, by
+construction, hard to tell from the drive shaft's own k and c: with a small
+final-drive inertia the two shafts act as one spring and one damper in
+series, (3.4)-(3.5), so the current model's k, c absorb it and its refit
+gains nothing; the account says so when ``propeller_shaft_flexibility`` is
+rejected, and names the series equivalence as the caveat if it is found.
 
 A candidate whose refit fails (solver error) is recorded as rejected with
 the reason.
@@ -198,7 +222,7 @@ class DiagnoseOptions:
     window_s: float = 2.0
     flag_factor: float = 2.0
     alpha_level: float = 0.01
-    min_reduction_percent: float = 20.0
+    min_reduction_percent: float = 10.0
     indistinct_ratio: float = 0.8
     candidates: Sequence[str] = EFFECTS
     discretisation: str = "rk4"
@@ -959,11 +983,18 @@ class Diagnosis:
 
     @property
     def rejected(self) -> list[Candidate]:
-        """Candidates of the last round that were not added."""
-        if not self.steps:
+        """Candidates of the last round that tested any, not added to the final model."""
+        tested = [s for s in self.steps if s.candidates]
+        if not tested:
             return []
-        last = self.steps[-1]
-        return [c for c in last.candidates if c is not last.chosen]
+        last = tested[-1]
+        have = set(parse_model_name(self.final_model).effects)
+        fm = parse_model_name(self.final_model).base
+        if fm in ("model2", "model3"):
+            have.add("clutch_flexibility")
+        if fm == "model3":
+            have.add("clutch_nonlinearity")
+        return [c for c in last.candidates if c is not last.chosen and c.effect not in have]
 
 
 def _say(opts: DiagnoseOptions, msg: str) -> None:
