@@ -136,6 +136,8 @@ SCHEMA = "drvid.diagnosis/1"
 VALIDATION_MAX_ITER = 60
 #: parameters held in the first stage of a fit that does not converge in one go
 STAGED_HOLD = ("c", "c_d")
+#: a residual spectrum peak counts as a resonance above this times the band's median
+PEAK_PROMINENCE = 10.0
 
 #: parameters that belong to each effect (reported with a finding)
 EFFECT_PARAMETERS = {
@@ -892,7 +894,8 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
         f"wheel speed above {hi:.1f} rad/s", r, idx, channels, correlation=rq)
     # a second resonance in the residual spectrum (another flexibility)
     res_hz = _model_resonances(model, values)
-    peaks = {}
+    peaks: dict[str, float] = {}
+    prominence: dict[str, float] = {}
     fs = 1.0 / dt
     top = filter_hz or 6.0
     for c, ch in enumerate(OUTPUT_NAMES):
@@ -904,8 +907,12 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
         if np.any(band):
             k = int(np.argmax(np.where(band, P, -1)))
             peaks[ch] = float(f[k])
+            prominence[ch] = float(P[k] / max(np.median(P[band]), 1e-300))
     peak = peaks.get("engine_speed", float("nan"))
+    # a peak stands out of the residual spectrum (not the top of a noise floor) and lies
+    # away from the model's own resonances
     far = bool(res_hz) and bool(np.isfinite(peak)) and \
+        prominence.get("engine_speed", 0.0) > PEAK_PROMINENCE and \
         min(abs(peak - f0) for f0 in res_hz) > 0.5
     text = ("residual spectrum peaks at "
             + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz" for n, v in peaks.items())
@@ -913,6 +920,7 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
             + ("; a second resonance in the engine residual" if far else ""))
     conds["second_resonance"] = {"name": "second_resonance", "channel": "engine_speed",
                                  "window": np.zeros(len(edges), dtype=bool), "peaks_hz": peaks,
+                                 "prominence": prominence,
                                  "model_resonances_hz": res_hz, "separate": far,
                                  "text": text}
     return Location(name, t, r, share, channels, conds)
@@ -1389,7 +1397,7 @@ def account(diag: Diagnosis) -> str:
     last = diag.steps[-1]
     lines.append(f"what is left with {diag.final_model}: gap {diag.final.gap:.4g} per sample, "
                  f"fit % " + _fp(diag.final.fit_percent))
-    lines += ["  " + x for x in _where(last, diag.options.flag_factor)]
+    lines += ["  " + x for x in _where(last, diag.options.flag_factor, only_standing_out=True)]
     rej = diag.rejected
     if rej:
         lines.append("not added:")
@@ -1409,7 +1417,19 @@ def _fmt_windows(w: list, n: int = 6) -> str:
     return s + (f" (+{len(w) - n} more)" if len(w) > n else "")
 
 
-def _where(step: Step, flag_factor: float) -> list[str]:
+def _stands_out(c: dict) -> bool:
+    """A condition worth printing in the summary of what is left."""
+    if c.get("name") == "phase_lag":
+        return abs(c.get("correlation", 0.0)) >= 0.5
+    if c.get("name") == "high_speed":
+        return abs(c.get("correlation", 0.0)) >= 0.5
+    if c.get("name") == "second_resonance":
+        return bool(c.get("separate"))
+    r = c.get("energy_ratio", float("nan"))
+    return bool(np.isfinite(r) and r >= 2.0)
+
+
+def _where(step: Step, flag_factor: float, only_standing_out: bool = False) -> list[str]:
     out = []
     for loc in step.locations:
         head = f"{loc.log}: " if len(step.locations) > 1 else ""
@@ -1421,10 +1441,16 @@ def _where(step: Step, flag_factor: float) -> list[str]:
         out.append(f"{head}{ch}: {len(fw)} flagged windows (> "
                    f"{flag_factor:g}x the median window energy)"
                    + (f": {_fmt_windows(fw)}" if fw else ""))
+        shown = 0
         for key in ("phase_lag", "drive_shaft_torque_zero", "clutch_torque_low", "high_speed",
                     "second_resonance"):
-            if key in loc.conditions:
-                out.append(f"{head}- {loc.conditions[key]['text']}")
+            c = loc.conditions.get(key)
+            if c is None or (only_standing_out and not _stands_out(c)):
+                continue
+            out.append(f"{head}- {c['text']}")
+            shown += 1
+        if only_standing_out and not shown:
+            out.append(f"{head}- no operating condition stands out")
     return out
 
 
