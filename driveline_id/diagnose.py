@@ -68,9 +68,13 @@ A candidate is significant when both hold:
   residuals are oversampled (100 Hz grid from ~12 Hz logs) and low-pass
   filtered (6 Hz), so neighbouring samples are far from independent:
   ``N_eff = N_val / tau`` with tau the integrated autocorrelation time of the
-  cost-weighted validation residuals (the larger of before and after, which is
-  conservative). Validation data were not used in the refit, so a candidate
-  with more freedom gains nothing there by fitting noise.
+  cost-weighted validation residuals of the *extended* model (under the null
+  hypothesis both models leave the same noise; under the alternative the
+  current model's residual also holds the misfit under test, a slow drift
+  whose correlation would count the noise as far fewer samples than it is:
+  on a log with a hidden quadratic drag p = 0.015 that way, 1e-27 this way).
+  Validation data were not used in the refit, so a candidate with more freedom
+  gains nothing there by fitting noise.
 * **Practical:** the gap must shrink by at least ``min_reduction_percent``
   (10 %). Real logs, and the cog-wheel sensors of the synthetic logger, always
   carry small unmodelled effects (quantisation, the averaging of a sensor over
@@ -136,6 +140,11 @@ SCHEMA = "drvid.diagnosis/1"
 VALIDATION_MAX_ITER = 60
 #: parameters held in the first stage of a fit that does not converge in one go
 STAGED_HOLD = ("c", "c_d")
+#: IPOPT options of every diagnose fit: no watchdog steps (in the top gears a watchdog
+#: trial step can take the states to 1e40, after which one iteration runs for minutes)
+REFIT_IPOPT = {"watchdog_shortened_iter_trigger": 0}
+#: and of a warm-started refit
+WARM_IPOPT = {"mu_init": 1e-4}
 #: a residual spectrum peak counts as a resonance above this times the band's median
 PEAK_PROMINENCE = 10.0
 
@@ -336,10 +345,18 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
             raise _OverTimeError("time limit")
 
     def run(ini: dict, fx: dict, states) -> FitResult:
+        ip = dict(REFIT_IPOPT)
+        if states is not None:
+            # a warm start sits near the optimum: a large barrier parameter would push
+            # parameters that rest on a bound (a drag near 0) far inside and lose it
+            ip.update(WARM_IPOPT)
+        if deadline is not None:
+            # a safety net beside the per-iteration check
+            ip["max_wall_time"] = max(1.0, deadline - time.perf_counter())
         fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
                         max_iter=max_iter or opts.max_iter, progress=watch,
                         state_curvature=state_curvature,
-                        initial_states=list(states) if states else None)
+                        initial_states=list(states) if states else None, ipopt=ip)
         return fit(model_name, list(est), vehicle=vehicle, options=fo,
                    ratios=list(ratios) if ratios else None)
 
@@ -1074,7 +1091,9 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
     cand.stage = st
     cand.wall_s = time.perf_counter() - t0
     cand.q = _added_free(current, st)
-    n_eff, _tau = effective_samples([current, st])
+    # the noise's correlation from the extended model: the current model's residual
+    # also holds the misfit under test, whose slow drift is not noise
+    n_eff, _tau = effective_samples([st])
     cand.n_eff = n_eff
     cand.statistic, cand.p_value = f_test(current.cost, st.cost, cand.q, n_eff)
     cand.reduction_percent = 100.0 * (1.0 - st.gap / current.gap) if current.gap > 0 else 0.0

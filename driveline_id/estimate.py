@@ -58,6 +58,9 @@ from .vehicle import Vehicle, load_vehicle
 POORLY_DETERMINED = 0.2
 
 #: how the shooting intervals are evaluated (CasADi map): threads use both cores
+#: smallest sensor lag alpha of a free fit, in RK4 sub-steps (RK4 is stable for a
+#: first-order mode up to h / alpha = 2.78)
+ALPHA_MIN_STEPS_RK4 = 0.5
 MAP_PARALLELIZATION = "serial"
 MAP_THREADS = 2
 
@@ -474,6 +477,16 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
                        "l_guess": l_guess, "K": K, "M": M, "Fint": Fint, "useg": useg,
                        "F": F, "Xs": Xs, "ls": ls if opts.estimate_load else None, "sw": sw,
                        "model": m})
+    # a first-order sensor lag (3.6) faster than the integration step is a stiff mode
+    # the fixed-step scheme cannot follow (and below a grid step the data cannot tell
+    # it from none): keep alpha where the scheme is stable
+    if "alpha" in free_names:
+        h_sub = min(ds.dt for ds in used) / n_sub_used
+        k_a = free_names.index("alpha")
+        a_min = h_sub * (ALPHA_MIN_STEPS_RK4 if opts.discretisation == "rk4" else 1.0)
+        lbw[0][k_a] = max(lbw[0][k_a], a_min / scales["alpha"])
+        theta0["alpha"] = max(theta0["alpha"], 2 * a_min)
+        w0_parts[0][k_a] = theta0["alpha"] / scales["alpha"]
     w = ca.vertcat(*w_parts)
     curvature = opts.state_curvature if opts.state_curvature is not None else not m0.is_linear
     if opts.derivatives == "blocks":

@@ -282,6 +282,26 @@ def test_hidden_nonlinear_clutch_is_named(tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_hidden_quadratic_air_drag_is_named_in_the_top_gear(tmp_path_factory):
+    """Top gear on a highway: long presses and releases take the truck between about
+    20 and 45 rad/s (40-85 km/h), so w^2 differs from the line that the linear drag b2
+    and the load make of it (in a low gear, or over a narrow speed range, the two
+    absorb the drag). The default b2 of the thesis gear-1 set (203 Nm s/rad) would
+    not let the engine hold highway speed in gear 14, so b2 is a highway value."""
+    path, truth = _log(tmp_path_factory, "drag", model="model1+quadratic_air_drag", gear=14,
+                       seed=48, duration=120.0, initial_wheel_speed=30.0,
+                       speed_band=(0.6, 1.5), step_interval=(25.0, 35.0), min_step=1500.0,
+                       values={"b2": 65.0})
+    d = _run(path, max_steps=1)
+    assert _effects(d) == ["quadratic_air_drag"], dg.account(d)
+    f = d.findings[0]
+    assert f.reduction_percent > 10
+    cw = f.parameters["c_w"]
+    assert abs(cw["value"] - truth["parameters"]["c_w"]["value"]) < 3 * cw["std"] and \
+        cw["value"] == pytest.approx(truth["parameters"]["c_w"]["value"], rel=0.5), cw
+
+
+@pytest.mark.slow
 def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
     """At plausible sizes the propeller shaft hides in the drive shaft's k, c (3.4)-(3.5):
     no finding, or the propeller shaft itself, never another effect."""
