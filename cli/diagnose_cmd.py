@@ -62,6 +62,10 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=10.0,
               show_default=True,
               help="Smallest validation-gap reduction [%] that counts as a finding.")
+@click.option("--min-channel-reduction", type=click.FloatRange(0.0, 100.0), default=25.0,
+              show_default=True,
+              help="Or: smallest reduction [%] of one channel's part of the gap (with the "
+                   "total shrinking too).")
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
               show_default=True, help="Significance level of the F-test.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="diagnosis.yaml",
@@ -76,8 +80,8 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
-             discretisation, max_steps, effects, min_reduction, alpha_level, out, out_params,
-             report_dir, no_report, quiet):
+             discretisation, max_steps, effects, min_reduction, min_channel_reduction,
+             alpha_level, out, out_params, report_dir, no_report, quiet):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log
@@ -86,7 +90,8 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     clutch_flexibility, clutch_nonlinearity, drive_shaft_backlash,
     quadratic_air_drag), keeps the best one whose validation gap shrinks
     significantly (F-test on the validation residuals with an effective
-    sample size, and at least --min-reduction %), and repeats. A log with
+    sample size, and at least --min-reduction % in total or
+    --min-channel-reduction % on one channel), and repeats. A log with
     nothing missing gives no finding.
 
     Without INPUTS it reads params.yaml and the logs and split recorded there;
@@ -176,7 +181,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                                    f"{', '.join(EFFECTS)}")
     progress = None if quiet else (lambda msg: click.echo(msg, err=True))
     opts = DiagnoseOptions(max_steps=max_steps, candidates=cands, discretisation=discretisation,
-                           min_reduction_percent=min_reduction, alpha_level=alpha_level,
+                           min_reduction_percent=min_reduction,
+                           min_channel_reduction_percent=min_channel_reduction,
+                           alpha_level=alpha_level,
                            filter_hz=settings.filter_hz, progress=progress)
     if not quiet:
         for lg in prepared:

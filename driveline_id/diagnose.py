@@ -76,12 +76,18 @@ A candidate is significant when both hold:
   Validation data were not used in the refit, so a candidate with more freedom
   gains nothing there by fitting noise.
 * **Practical:** the gap must shrink by at least ``min_reduction_percent``
-  (10 %). Real logs, and the cog-wheel sensors of the synthetic logger, always
-  carry small unmodelled effects (quantisation, the averaging of a sensor over
-  one cog interval, the smoothing of the resampling) that an F-test on
-  thousands of samples may call significant; an effect worth adding must
-  explain a visible part of the disagreement. On 60 s synthetic logs without a
-  missing effect no candidate shrank the gap by more than about 1 %; the
+  (10 %), or shrink and one channel's part of it by at least
+  ``min_channel_reduction_percent`` (25 %). The total is mostly the channel
+  with the largest noise floor; in the top gears that is the engine speed (the
+  torque between logging instants), and a quadratic drag that halved the wheel
+  channel's part moved the total by 2 %. Real logs, and the cog-wheel sensors
+  of the synthetic logger, always carry small unmodelled effects
+  (quantisation, the averaging of a sensor over one cog interval, the
+  smoothing of the resampling) that an F-test on thousands of samples may call
+  significant; an effect worth adding must explain a visible part of the
+  disagreement. On synthetic logs (60-120 s) without a missing effect no candidate
+  shrank the gap by more than about 1 %, nor a channel's part by more than
+  about 10 % (the wheel channel of a top-gear log, 1 % of its gap); the
   weakest hidden effect of the tests, the nonlinear clutch, shrinks it by
   15-30 %.
 
@@ -191,6 +197,9 @@ class DiagnoseOptions:
         Significance level of the F-test.
     min_reduction_percent
         Smallest validation-gap reduction [%] that counts as a finding.
+    min_channel_reduction_percent
+        Or: smallest reduction [%] of one channel's part of the gap, with the
+        total gap shrinking too.
     indistinct_ratio
         Two significant candidates whose reductions are within this ratio
         (smaller / larger) are reported as alternatives.
@@ -234,6 +243,7 @@ class DiagnoseOptions:
     flag_factor: float = 2.0
     alpha_level: float = 0.01
     min_reduction_percent: float = 10.0
+    min_channel_reduction_percent: float = 25.0
     indistinct_ratio: float = 0.8
     candidates: Sequence[str] = EFFECTS
     discretisation: str = "rk4"
@@ -652,6 +662,8 @@ class Candidate:
     p_value: float = float("nan")
     n_eff: float = float("nan")
     reduction_percent: float = float("nan")
+    #: validation-gap reduction [%] per channel
+    channel_reduction_percent: dict[str, float] = field(default_factory=dict)
     significant: bool = False
     reason: str = ""
     wall_s: float = 0.0
@@ -1097,14 +1109,25 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
     cand.n_eff = n_eff
     cand.statistic, cand.p_value = f_test(current.cost, st.cost, cand.q, n_eff)
     cand.reduction_percent = 100.0 * (1.0 - st.gap / current.gap) if current.gap > 0 else 0.0
+    cb, ca_ = current.channel_cost, st.channel_cost
+    cand.channel_reduction_percent = {ch: 100.0 * (1.0 - ca_[ch] / cb[ch]) if cb[ch] > 0 else 0.0
+                                      for ch in OUTPUT_NAMES}
+    best_ch = max(OUTPUT_NAMES, key=lambda ch: cand.channel_reduction_percent[ch])
     stat_ok = np.isfinite(cand.p_value) and cand.p_value < opts.alpha_level
-    prac_ok = cand.reduction_percent >= opts.min_reduction_percent
+    # the total gap is mostly the channel with the largest noise floor (in the top gears
+    # the engine's, from the torque between logging instants): an effect that shows in
+    # another channel counts when it takes that channel's part down as much
+    prac_ok = cand.reduction_percent > 0 and (
+        cand.reduction_percent >= opts.min_reduction_percent
+        or cand.channel_reduction_percent[best_ch] >= opts.min_channel_reduction_percent)
     cand.significant = bool(stat_ok and prac_ok)
     if not stat_ok:
         cand.reason = f"not significant (p = {cand.p_value:.3g} >= {opts.alpha_level:g})"
     elif not prac_ok:
         cand.reason = (f"gap shrinks only {cand.reduction_percent:.1f} % "
-                       f"(< {opts.min_reduction_percent:g} %)")
+                       f"(< {opts.min_reduction_percent:g} %; on {best_ch} "
+                       f"{cand.channel_reduction_percent[best_ch]:.1f} % "
+                       f"< {opts.min_channel_reduction_percent:g} %)")
     else:
         cand.reason = "significant"
     if effect == "propeller_shaft_flexibility" and not cand.significant:
@@ -1291,6 +1314,8 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "gap_before": _r(f.gap_before),
             "gap_after": _r(f.gap_after),
             "reduction_percent": round(f.reduction_percent, 2),
+            "channel_reduction_percent": {k: round(v, 2) for k, v in
+                                          c.channel_reduction_percent.items()},
             "parameters": f.parameters,
             "model_before": f.before.model_name,
             "model_after": f.after.model_name,
@@ -1317,6 +1342,8 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "candidates": [{"effect": c.effect, "model": c.model_name, "gap": _r(c.gap),
                             "reduction_percent": round(c.reduction_percent, 2)
                             if np.isfinite(c.reduction_percent) else None,
+                            "channel_reduction_percent": {
+                                k: round(v, 2) for k, v in c.channel_reduction_percent.items()},
                             "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
                             "q": c.q, "significant": c.significant, "reason": c.reason,
                             "wall_s": round(c.wall_s, 2)} for c in s.candidates],
@@ -1338,8 +1365,10 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "description": "F = ((C0 - C1)/q) / (C1/(N_eff - q)) on the validation costs (3.2), "
                            "N_eff = N_val / tau (integrated autocorrelation time of the "
                            "weighted residuals); significant if p < alpha_level and the gap "
-                           "shrinks by at least min_reduction_percent",
+                           "shrinks by at least min_reduction_percent, or shrinks and "
+                           "one channel's part by at least min_channel_reduction_percent",
             "alpha_level": o.alpha_level, "min_reduction_percent": o.min_reduction_percent,
+            "min_channel_reduction_percent": o.min_channel_reduction_percent,
             "indistinct_ratio": o.indistinct_ratio,
         },
         "locate": {"window_s": o.window_s, "flag_factor": o.flag_factor},
@@ -1392,7 +1421,9 @@ def account(diag: Diagnosis) -> str:
     if not diag.findings:
         lines.append("no significant missing effect was found "
                      f"(F-test p < {diag.options.alpha_level:g} and a gap reduction of at least "
-                     f"{diag.options.min_reduction_percent:g} % required).")
+                     f"{diag.options.min_reduction_percent:g} % (or "
+                     f"{diag.options.min_channel_reduction_percent:g} % on one channel) "
+                     f"required).")
     for f in diag.findings:
         lines.append("")
         alt = (f" or {' or '.join(f.alternatives)}" if f.alternatives else "")

@@ -198,3 +198,18 @@ def test_block_derivatives_equal_automatic_differentiation(tmp_path_factory):
             assert a.theta[n] == pytest.approx(b.theta[n], rel=1e-6), n
             assert a.theta_std[n] == pytest.approx(b.theta_std[n], rel=0.02), n
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
+
+
+def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(tmp_path_factory):
+    """A lag-free log pulls alpha towards 0, where the filter (3.6) becomes a mode the
+    fixed-step RK4 cannot follow; the fit keeps alpha at half a sub-step or more and
+    still converges (with alpha free down to 0 it ran out of iterations on this log)."""
+    path, truth = _log(tmp_path_factory, "nolag", model="model1", gear=1, duration=30.0,
+                       seed=913)
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model=LAG), veh)[0]
+    ds = dataset(lg.estimation)
+    res = fit(LAG, [ds], vehicle=veh, options=FitOptions())
+    h_sub = ds.dt / res.substeps
+    assert 0.5 * h_sub * (1 - 1e-9) <= res.values[0]["alpha"] < 0.01
+    assert res.values[0]["k"] == pytest.approx(truth["parameters"]["k"]["value"], rel=0.05)
