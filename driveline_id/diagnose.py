@@ -1148,10 +1148,15 @@ def _effect_parameters(effect: str, st: Stage) -> dict:
 
 
 def _evidence(effect: str, before: Step, after: Stage, opts: DiagnoseOptions) -> dict:
-    """Where the added effect showed: channel with the largest cost drop, the windows
-    it cleared, the operating condition."""
+    """Where the added effect showed: channel with the largest cost drop (or, when the
+    total fell less than ``min_reduction_percent``, the channel whose part fell most),
+    the windows it cleared, the operating condition."""
     cb, ca_ = before.stage.channel_cost, after.channel_cost
-    channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
+    total = 1.0 - after.gap / before.stage.gap if before.stage.gap > 0 else 0.0
+    if 100.0 * total >= opts.min_reduction_percent:
+        channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
+    else:
+        channel = max(OUTPUT_NAMES, key=lambda c: 1.0 - ca_[c] / cb[c] if cb[c] > 0 else 0.0)
     # the log where the gap shrank most
     best_d, best_drop = 0, -np.inf
     for d, (e0, e1) in enumerate(zip(before.stage.evaluations, after.evaluations, strict=True)):

@@ -517,6 +517,10 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     ipopt_opts = {
         "print_level": 0, "max_iter": opts.max_iter, "tol": opts.tol,
         "acceptable_tol": 1e-6, "mumps_pivot_order": 6, "sb": "yes",
+        # the objective, (3.2) per sample, is 0.01-10: IPOPT's default initial barrier
+        # (0.1) outweighs it for a parameter that rests near its bound (b1 ~ 0 in the
+        # top gears), and the first steps threw the parameters tenfold off
+        "mu_init": 1e-3,
         **opts.ipopt,
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}

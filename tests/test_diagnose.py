@@ -295,7 +295,11 @@ def test_hidden_quadratic_air_drag_is_named_in_the_top_gear(tmp_path_factory):
     d = _run(path, max_steps=1)
     assert _effects(d) == ["quadratic_air_drag"], dg.account(d)
     f = d.findings[0]
-    assert f.reduction_percent > 10
+    # the engine channel's floor (torque steps of 2300 Nm between logging instants)
+    # dominates the total; the drag shows in the wheel channel
+    assert f.reduction_percent > 0
+    assert f.candidate.channel_reduction_percent["wheel_speed"] > 25
+    assert f.evidence["channel"] == "wheel_speed"
     cw = f.parameters["c_w"]
     assert abs(cw["value"] - truth["parameters"]["c_w"]["value"]) < 3 * cw["std"] and \
         cw["value"] == pytest.approx(truth["parameters"]["c_w"]["value"], rel=0.5), cw
