@@ -213,3 +213,19 @@ def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(tmp_path_factory
     h_sub = ds.dt / res.substeps
     assert 0.5 * h_sub * (1 - 1e-9) <= res.values[0]["alpha"] < 0.01
     assert res.values[0]["k"] == pytest.approx(truth["parameters"]["k"]["value"], rel=0.05)
+
+
+def test_top_gear_fit_converges_with_a_friction_near_its_bound(tmp_path_factory):
+    """Gear 14: the per-sample cost (3.2) is about 0.05 and b1 rests near 0; with IPOPT's
+    default initial barrier (0.1) the first steps threw J1 and b2 tenfold off and the
+    fit ran out of iterations."""
+    path, truth = _log(tmp_path_factory, "top", model=LAG, gear=14, duration=30.0,
+                       seed=914, initial_wheel_speed=25.0, values={"b2": 65.0, "alpha": 0.08})
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model=LAG), veh)[0]
+    res = fit(LAG, [dataset(lg.estimation)], vehicle=veh, options=FitOptions())
+    tv = _truth_values(truth)
+    assert res.values[0]["k"] == pytest.approx(tv["k"], rel=0.05)
+    # J1 is weakly determined in the top gear; the error bars say so
+    for n in ("J1", "alpha", "c"):
+        assert abs(res.values[0][n] - tv[n]) < 2.5 * res.theta_std[n], n
