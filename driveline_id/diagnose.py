@@ -91,6 +91,11 @@ A candidate is significant when both hold:
   weakest hidden effect of the tests, the nonlinear clutch, shrinks it by
   15-30 %.
 
+Beside the test each candidate gets an information criterion, the BIC change
+``N_eff ln(C1 / C0) + q ln(N_eff)`` on the validation data (:func:`delta_bic`),
+reported, not used to decide: the F-test states its error rate, the BIC does
+not.
+
 Effects the data cannot tell apart
 ----------------------------------
 When two significant candidates reduce the gap by similar amounts (the
@@ -661,6 +666,9 @@ class Candidate:
     statistic: float = float("nan")
     p_value: float = float("nan")
     n_eff: float = float("nan")
+    #: BIC(extended) - BIC(current) on the validation data with N_eff samples
+    #: (negative: the extended model is preferred); reported beside the F-test
+    delta_bic: float = float("nan")
     reduction_percent: float = float("nan")
     #: validation-gap reduction [%] per channel
     channel_reduction_percent: dict[str, float] = field(default_factory=dict)
@@ -699,6 +707,14 @@ def f_test(c0: float, c1: float, q: int, n_eff: float) -> tuple[float, float]:
     F = ((c0 - c1) / q) / (c1 / d2)
     p = float(stats.f.sf(F, q, d2)) if F > 0 else 1.0
     return float(F), p
+
+
+def delta_bic(c0: float, c1: float, q: int, n_eff: float) -> float:
+    """BIC change N_eff ln(C1 / C0) + q ln(N_eff) of adding q parameters (Gaussian
+    residuals of unknown variance; negative favours the larger model)."""
+    if not (np.isfinite(c0) and np.isfinite(c1)) or c0 <= 0 or c1 <= 0 or n_eff <= 1:
+        return float("nan")
+    return float(n_eff * math.log(c1 / c0) + max(1, int(q)) * math.log(n_eff))
 
 
 # --------------------------------------------------------------------------------------
@@ -1108,6 +1124,7 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
     n_eff, _tau = effective_samples([st])
     cand.n_eff = n_eff
     cand.statistic, cand.p_value = f_test(current.cost, st.cost, cand.q, n_eff)
+    cand.delta_bic = delta_bic(current.cost, st.cost, cand.q, n_eff)
     cand.reduction_percent = 100.0 * (1.0 - st.gap / current.gap) if current.gap > 0 else 0.0
     cb, ca_ = current.channel_cost, st.channel_cost
     cand.channel_reduction_percent = {ch: 100.0 * (1.0 - ca_[ch] / cb[ch]) if cb[ch] > 0 else 0.0
@@ -1256,7 +1273,8 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
             step.candidates.append(c)
             if c.stage is not None:
                 _say(opts, f"  {e:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
-                           f"p = {c.p_value:.2g}  {'significant' if c.significant else '-'}"
+                           f"p = {c.p_value:.2g}  dBIC {c.delta_bic:8.3g}  "
+                           f"{'significant' if c.significant else '-'}"
                            f"  ({c.wall_s:.1f} s)")
             else:
                 _say(opts, f"  {e:<28} {c.reason} ({c.wall_s:.1f} s)")
@@ -1315,7 +1333,8 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "alternatives": list(f.alternatives),
             "evidence": f.evidence,
             "test": {"name": "F_test_validation", "statistic": _r(c.statistic),
-                     "p_value": _r(c.p_value, 4), "q": c.q, "n_eff": round(c.n_eff, 1)},
+                     "p_value": _r(c.p_value, 4), "q": c.q, "n_eff": round(c.n_eff, 1),
+                     "delta_bic": _r(c.delta_bic)},
             "gap_before": _r(f.gap_before),
             "gap_after": _r(f.gap_after),
             "reduction_percent": round(f.reduction_percent, 2),
@@ -1350,7 +1369,8 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
                             "channel_reduction_percent": {
                                 k: round(v, 2) for k, v in c.channel_reduction_percent.items()},
                             "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
-                            "q": c.q, "significant": c.significant, "reason": c.reason,
+                            "delta_bic": _r(c.delta_bic), "q": c.q,
+                            "significant": c.significant, "reason": c.reason,
                             "wall_s": round(c.wall_s, 2)} for c in s.candidates],
             "added": s.chosen.effect if s.chosen is not None else None,
         })

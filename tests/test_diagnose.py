@@ -56,6 +56,14 @@ def test_extended_names_follow_design_vocabulary():
         "model1+transmission_sensor_lag+drive_shaft_backlash"
 
 
+def test_delta_bic_prices_each_added_parameter():
+    n = 400.0
+    assert dg.delta_bic(100.0, 100.0, 1, n) == pytest.approx(np.log(n))
+    assert dg.delta_bic(100.0, 50.0, 2, n) == pytest.approx(n * np.log(0.5) + 2 * np.log(n))
+    # a reduction the extra parameter pays for, and one it does not
+    assert dg.delta_bic(100.0, 97.0, 1, n) < 0 < dg.delta_bic(100.0, 99.0, 1, n)
+
+
 def test_warm_start_splits_model1_at_the_clutch():
     veh = load_vehicle()
     m1 = build_model("model1", gear=5, vehicle=veh)
@@ -174,7 +182,8 @@ def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
     for key in ("effect", "alternatives", "evidence", "test", "gap_before", "gap_after",
                 "reduction_percent", "parameters"):
         assert key in e
-    assert set(e["test"]) >= {"name", "statistic", "p_value"}
+    assert set(e["test"]) >= {"name", "statistic", "p_value", "delta_bic"}
+    assert e["test"]["delta_bic"] < 0                  # the information criterion agrees
     assert set(e["evidence"]) >= {"channel", "windows_s", "condition"}
     assert [r["effect"] for r in doc["rejected"]] == ["quadratic_air_drag"]
     yaml.safe_dump(doc)                               # plain types only
