@@ -91,6 +91,13 @@ A candidate is significant when both hold:
   weakest hidden effect of the tests, the nonlinear clutch, shrinks it by
   15-30 %.
 
+A third check guards against a gain that is not the effect's: a candidate
+whose own parameter (the sensor lag alpha, the backlash width alpha_b, the drag
+coefficient c_w) lies within ``NULL_Z`` (2) standard deviations of its
+no-effect value is rejected, since then the better refit of the other
+parameters shrank the gap (a lag-free backlash log gave a 20 % "sensor lag" at
+alpha = 0.005 +- 0.006 s that way).
+
 Beside the test each candidate gets an information criterion, the BIC change
 ``N_eff ln(C1 / C0) + q ln(N_eff)`` on the validation data (:func:`delta_bic`),
 reported, not used to decide: the F-test states its error rate, the BIC does
@@ -168,6 +175,16 @@ EFFECT_PARAMETERS = {
     "drive_shaft_backlash": ("alpha_b",),
     "quadratic_air_drag": ("c_w",),
 }
+
+#: the parameter of an effect and its value when the effect is absent: a candidate whose
+#: fitted value cannot be told from that (fewer than ``NULL_Z`` std away) did not explain
+#: the gap itself, a better refit of the other parameters did
+EFFECT_NULL = {
+    "transmission_sensor_lag": ("alpha", 0.0),
+    "drive_shaft_backlash": ("alpha_b", 0.0),
+    "quadratic_air_drag": ("c_w", 0.0),
+}
+NULL_Z = 2.0
 
 #: the operating condition that points to each effect (key into Location.conditions)
 EFFECT_CONDITION = {
@@ -1147,6 +1164,17 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
                        f"< {opts.min_channel_reduction_percent:g} %)")
     else:
         cand.reason = "significant"
+    null = EFFECT_NULL.get(effect)
+    if cand.significant and null is not None and null[0] in st.fit.free_names:
+        name_, v0 = null
+        v, sd = float(st.values[name_]), float(st.fit.std[0].get(name_, float("nan")))
+        z = abs(v - v0) / sd if sd > 0 else float("inf")
+        if np.isfinite(z) and z < NULL_Z:
+            cand.significant = False
+            cand.reason = (f"its own parameter {name_} = {v:.3g} +- {sd:.2g} "
+                           f"{st.model.spec(name_).unit} is {z:.1f} std from {v0:g} (no "
+                           f"effect): the gap fell ({cand.reduction_percent:.1f} %) through "
+                           f"the refit of the other parameters")
     if effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
     return cand
