@@ -10,6 +10,8 @@ nothing missing gives no finding.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import yaml
@@ -197,38 +199,37 @@ def test_cli_help_has_examples():
     assert "drvid diagnose --model model1" in r.output
 
 
-def test_cli_usage_errors(tmp_path, short_lag):
+def test_cli_usage_errors(tmp_path, short_lag, monkeypatch):
     path, _ = short_lag
     r = CliRunner().invoke(main, ["diagnose", "--model", "model1", path, "--effects", "gravity"])
     assert r.exit_code == 2 and "unknown effect 'gravity'" in r.output
     r = CliRunner().invoke(main, ["diagnose", "--model", "model1"])
     assert r.exit_code == 2
-    with CliRunner().isolated_filesystem(temp_dir=tmp_path):
-        r = CliRunner().invoke(main, ["diagnose"])
-        assert r.exit_code == 1 and "params.yaml not found" in r.output
-        assert "Traceback" not in r.output
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["diagnose"])
+    assert r.exit_code == 1 and "params.yaml not found" in r.output
+    assert "Traceback" not in r.output
 
 
-def test_cli_from_params_file_writes_all_outputs(tmp_path, short_lag):
+def test_cli_from_params_file_writes_all_outputs(tmp_path, short_lag, monkeypatch):
     """`drvid fit` then `drvid diagnose` with the defaults: params.yaml and the log and
     split recorded in it."""
     path, _ = short_lag
     runner = CliRunner()
-    with runner.isolated_filesystem(temp_dir=tmp_path):
-        r = runner.invoke(main, ["fit", path, "--model", "model1", "--quiet"])
-        assert r.exit_code == 0, r.output
-        r = runner.invoke(main, ["diagnose", "--effects", "transmission_sensor_lag",
-                                 "--max-steps", "1"])
-        assert r.exit_code == 0, r.output
-        doc = yaml.safe_load(open("diagnosis.yaml"))
-        assert doc["schema"] == "drvid.diagnosis/1" and doc["start_model"] == "model1"
-        assert doc["findings"][0]["effect"] == "transmission_sensor_lag"
-        pdoc = yaml.safe_load(open("diagnosis_params.yaml"))
-        assert pdoc["effects"] == ["transmission_sensor_lag"] and "alpha" in pdoc["parameters"]
-        import os
-        assert os.path.exists("diagnosis_report/index.html")
-        assert os.path.exists("diagnosis_report/gap.png")
-        assert "explains it" in r.output and "gap" in r.output
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(main, ["fit", path, "--model", "model1", "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(main, ["diagnose", "--effects", "transmission_sensor_lag",
+                             "--max-steps", "1"])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load(open("diagnosis.yaml"))
+    assert doc["schema"] == "drvid.diagnosis/1" and doc["start_model"] == "model1"
+    assert doc["findings"][0]["effect"] == "transmission_sensor_lag"
+    pdoc = yaml.safe_load(open("diagnosis_params.yaml"))
+    assert pdoc["effects"] == ["transmission_sensor_lag"] and "alpha" in pdoc["parameters"]
+    assert os.path.exists("diagnosis_report/index.html")
+    assert os.path.exists("diagnosis_report/gap.png")
+    assert "explains it" in r.output and "gap" in r.output
 
 
 # --------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -15,12 +16,15 @@ EXAMPLE = str(Path(__file__).resolve().parents[1] / "configs" / "thesis_example.
 
 
 def run(args, cwd: Path):
-    runner = CliRunner()
-    with runner.isolated_filesystem(temp_dir=cwd):
-        res = runner.invoke(main, args, catch_exceptions=False)
-        files = {p.name: p for p in Path(".").resolve().rglob("*") if p.is_file()}
+    old = os.getcwd()
+    os.chdir(cwd)
+    try:
+        res = CliRunner().invoke(main, args, catch_exceptions=False)
+        files = {p.name: p for p in cwd.resolve().rglob("*") if p.is_file()}
         docs = {n: yaml.safe_load(p.read_text()) for n, p in files.items()
                 if n.endswith(".yaml")}
+    finally:
+        os.chdir(old)
     return res, files, docs
 
 
