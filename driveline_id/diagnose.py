@@ -159,8 +159,12 @@ VALIDATION_MAX_ITER = 60
 #: parameters held in the first stage of a fit that does not converge in one go
 STAGED_HOLD = ("c", "c_d")
 #: IPOPT options of every diagnose fit: no watchdog steps (in the top gears a watchdog
-#: trial step can take the states to 1e40, after which one iteration runs for minutes)
-REFIT_IPOPT = {"watchdog_shortened_iter_trigger": 0}
+#: trial step can take the states to 1e40, after which one iteration runs for minutes);
+#: stop at an "acceptable" point once ten iterates in a row are within 1e-3 and the
+#: cost changes by less than 1e-6 (a Model 3 refit in gear 14 crawled at a cost
+#: constant to six digits for 300 iterations; the gaps compared here differ by percent)
+REFIT_IPOPT = {"watchdog_shortened_iter_trigger": 0, "acceptable_tol": 1e-3,
+               "acceptable_iter": 10, "acceptable_obj_change_tol": 1e-6}
 #: and of a warm-started refit
 WARM_IPOPT = {"mu_init": 1e-4}
 #: a residual spectrum peak counts as a resonance above this times the band's median
