@@ -1139,6 +1139,17 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
         return cand
     cand.stage = st
     cand.wall_s = time.perf_counter() - t0
+    judge(cand, current, opts)
+    if effect == "propeller_shaft_flexibility" and not cand.significant:
+        cand.reason += "; " + PROPELLER_NOTE
+    return cand
+
+
+def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions) -> None:
+    """The test of a refitted candidate against ``current`` (module docstring, "The
+    significance test"): fills in q, N_eff, F, p, delta BIC, the reductions, whether it
+    is significant and why."""
+    st = cand.stage
     cand.q = _added_free(current, st)
     # the noise's correlation from the extended model: the current model's residual
     # also holds the misfit under test, whose slow drift is not noise
@@ -1168,7 +1179,7 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
                        f"< {opts.min_channel_reduction_percent:g} %)")
     else:
         cand.reason = "significant"
-    null = EFFECT_NULL.get(effect)
+    null = EFFECT_NULL.get(cand.effect)
     if cand.significant and null is not None and null[0] in st.fit.free_names:
         name_, v0 = null
         v, sd = float(st.values[name_]), float(st.fit.std[0].get(name_, float("nan")))
@@ -1179,9 +1190,6 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
                            f"{st.model.spec(name_).unit} is {z:.1f} std from {v0:g} (no "
                            f"effect): the gap fell ({cand.reduction_percent:.1f} %) through "
                            f"the refit of the other parameters")
-    if effect == "propeller_shaft_flexibility" and not cand.significant:
-        cand.reason += "; " + PROPELLER_NOTE
-    return cand
 
 
 def _effect_parameters(effect: str, st: Stage) -> dict:
