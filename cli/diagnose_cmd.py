@@ -66,6 +66,10 @@ def _resolve_log(path: str, params_path: str) -> str:
               show_default=True,
               help="Or: smallest reduction [%] of one channel's part of the gap (with the "
                    "total shrinking too).")
+@click.option("--time-limit", "time_limit", type=click.FloatRange(0.0, None), default=240.0,
+              show_default=True,
+              help="Time for testing candidates after the first fit [s] (0: none); "
+                   "candidates not reached are listed as not tested.")
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
               show_default=True, help="Significance level of the F-test.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="diagnosis.yaml",
@@ -81,7 +85,7 @@ def _resolve_log(path: str, params_path: str) -> str:
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
-             alpha_level, out, out_params, report_dir, no_report, quiet):
+             time_limit, alpha_level, out, out_params, report_dir, no_report, quiet):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log
@@ -183,7 +187,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     opts = DiagnoseOptions(max_steps=max_steps, candidates=cands, discretisation=discretisation,
                            min_reduction_percent=min_reduction,
                            min_channel_reduction_percent=min_channel_reduction,
-                           alpha_level=alpha_level,
+                           alpha_level=alpha_level, time_budget_s=time_limit,
                            filter_hz=settings.filter_hz, progress=progress)
     if not quiet:
         for lg in prepared:

@@ -47,9 +47,11 @@ then the clutch because the misfit sits where the clutch torque is near zero
    Gauss-Newton in the states is tried before the estimator's exact state
    curvature, a fit that does not converge is repeated with the drive-shaft
    damping held first, and a candidate's refits stop after
-   ``candidate_time_s``. The propeller shaft is tested with k_p, c_p at the
-   vehicle's values (J_f, b_f are fixed anyway): below 6 Hz only its series
-   connection with the drive shaft is identifiable.
+   ``candidate_time_s``; the whole search stops after ``time_budget_s``, and
+   the candidates it did not reach are listed as not tested. The propeller
+   shaft is tested with k_p, c_p at the vehicle's values (J_f, b_f are fixed
+   anyway): below 6 Hz only its series connection with the drive shaft is
+   identifiable.
 4. **Add** the best significant effect, say where it showed (the channel whose
    part of the cost fell most, the flagged windows the effect cleared, the
    operating condition on that channel), and repeat until no candidate is
@@ -250,6 +252,11 @@ class DiagnoseOptions:
     candidate_time_s
         Time limit of one candidate's refits [s] (0: none), checked at every
         IPOPT iteration; a candidate stopped by it is rejected with that reason.
+    time_budget_s
+        Time limit of the whole diagnosis after the start model's fit [s] (0:
+        none): each candidate gets at most what is left, and candidates not
+        reached are listed as not tested (the account then says that the
+        search was incomplete).
     state_curvature_tries
         Constraint-curvature settings tried in turn for a refit until one
         converges (``FitOptions.state_curvature``): Gauss-Newton first, which
@@ -281,6 +288,7 @@ class DiagnoseOptions:
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
     candidate_time_s: float = 60.0
+    time_budget_s: float = 240.0
     state_curvature_tries: tuple[bool | None, ...] = (False, None)
     warm_states: bool = True
     filter_hz: float | None = 6.0
@@ -696,6 +704,7 @@ class Candidate:
     significant: bool = False
     reason: str = ""
     wall_s: float = 0.0
+    untested: bool = False          # not reached within the time budget
 
     @property
     def gap(self) -> float:
@@ -1056,6 +1065,11 @@ class Diagnosis:
         return self.final.model_name
 
     @property
+    def untested(self) -> list[str]:
+        """Effects not tested in some step because the time budget was spent."""
+        return sorted({c.effect for s in self.steps for c in s.candidates if c.untested})
+
+    @property
     def rejected(self) -> list[Candidate]:
         """Candidates of the last round that tested any, not added to the final model."""
         tested = [s for s in self.steps if s.candidates]
@@ -1082,8 +1096,10 @@ def _added_free(before: Stage, after: Stage) -> int:
 
 def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Sequence[Dataset],
                    vehicle: Vehicle, opts: DiagnoseOptions,
-                   ratios: Sequence[dict] | None = None) -> Candidate:
-    """Refit ``current`` plus ``effect`` and test the validation-gap reduction."""
+                   ratios: Sequence[dict] | None = None,
+                   time_limit_s: float | None = None) -> Candidate:
+    """Refit ``current`` plus ``effect`` and test the validation-gap reduction
+    (refits stopped after ``time_limit_s``, default ``opts.candidate_time_s``)."""
     name = extended_name(current.model_name, effect)
     cand = Candidate(effect, name)
     if name is None:
@@ -1104,10 +1120,11 @@ def test_candidate(effect: str, current: Stage, est: Sequence[Dataset], val: Seq
         return cand
     best: FitResult | None = None
     errors = []
-    deadline = t0 + opts.candidate_time_s if opts.candidate_time_s else None
+    limit = opts.candidate_time_s if time_limit_s is None else time_limit_s
+    deadline = t0 + limit if limit else None
     for start in opts.candidate_starts.get(effect, ({},)):
         if deadline is not None and time.perf_counter() > deadline:
-            errors.append(f"time limit of {opts.candidate_time_s:g} s reached")
+            errors.append(f"time limit of {limit:.3g} s reached")
             break
         ini = {**init, **start}
         X0 = None
@@ -1294,6 +1311,7 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
                f"({current.wall_s:.1f} s)")
     start = current
+    t_search = time.perf_counter()
     findings: list[Finding] = []
     steps: list[Step] = []
     for k in range(1, opts.max_steps + 2):
@@ -1309,7 +1327,18 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
             break
         _say(opts, f"step {k}: testing {len(todo)} effects on {current.model_name}")
         for e in todo:
-            c = test_candidate(e, current, est, val, vehicle, opts, ratios)
+            limit = None
+            if opts.time_budget_s:
+                left = opts.time_budget_s - (time.perf_counter() - t_search)
+                if left <= 0:
+                    c = Candidate(e, extended_name(current.model_name, e), untested=True,
+                                  reason=f"not tested: the time budget of "
+                                         f"{opts.time_budget_s:g} s was spent")
+                    step.candidates.append(c)
+                    _say(opts, f"  {e:<28} {c.reason}")
+                    continue
+                limit = min(opts.candidate_time_s, left) if opts.candidate_time_s else left
+            c = test_candidate(e, current, est, val, vehicle, opts, ratios, time_limit_s=limit)
             step.candidates.append(c)
             if c.stage is not None:
                 _say(opts, f"  {e:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
@@ -1421,6 +1450,7 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
         "final_model": diag.final_model,
         "findings": findings,
         "rejected": rejected,
+        "complete": not diag.untested,
         "gap": {"start": _r(diag.start.gap), "final": _r(diag.final.gap),
                 "reduction_percent": round(100 * (1 - diag.final.gap / diag.start.gap), 2)
                 if diag.start.gap > 0 else 0.0,
@@ -1489,6 +1519,10 @@ def account(diag: Diagnosis) -> str:
                      f"{diag.options.min_reduction_percent:g} % (or "
                      f"{diag.options.min_channel_reduction_percent:g} % on one channel) "
                      f"required).")
+    untested = diag.untested
+    if untested:
+        lines.append(f"incomplete: {', '.join(untested)} not tested within the time budget "
+                     f"of {diag.options.time_budget_s:g} s")
     for f in diag.findings:
         lines.append("")
         alt = (f" or {' or '.join(f.alternatives)}" if f.alternatives else "")

@@ -193,6 +193,20 @@ def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
     assert "transmission_sensor_lag explains it" in text and "what is left" in text
 
 
+def test_a_spent_time_budget_leaves_candidates_untested_and_says_so(short_lag):
+    path, _ = short_lag
+    d = _run(path, candidates=("transmission_sensor_lag", "quadratic_air_drag"),
+             time_budget_s=1e-9)
+    assert d.findings == [] and d.untested == ["quadratic_air_drag", "transmission_sensor_lag"]
+    assert all(c.stage is None and "time budget" in c.reason for c in d.rejected)
+    doc = dg.diagnosis_document(d)
+    assert doc["complete"] is False
+    assert "incomplete: quadratic_air_drag, transmission_sensor_lag not tested" in dg.account(d)
+    # with time to spare the same search is complete
+    d = _run(path, candidates=("quadratic_air_drag",), time_budget_s=600.0)
+    assert d.untested == [] and dg.diagnosis_document(d)["complete"] is True
+
+
 def test_cli_help_has_examples():
     r = CliRunner().invoke(main, ["diagnose", "--help"])
     assert r.exit_code == 0
