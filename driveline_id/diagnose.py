@@ -1221,16 +1221,16 @@ def _effect_parameters(effect: str, st: Stage) -> dict:
     return out
 
 
-def _evidence(effect: str, before: Step, after: Stage, opts: DiagnoseOptions) -> dict:
+def _evidence(cand: Candidate, before: Step, opts: DiagnoseOptions) -> dict:
     """Where the added effect showed: channel with the largest cost drop (or, when the
     total fell less than ``min_reduction_percent``, the channel whose part fell most),
     the windows it cleared, the operating condition."""
+    effect, after = cand.effect, cand.stage
     cb, ca_ = before.stage.channel_cost, after.channel_cost
-    total = 1.0 - after.gap / before.stage.gap if before.stage.gap > 0 else 0.0
-    if 100.0 * total >= opts.min_reduction_percent:
+    if cand.reduction_percent >= opts.min_reduction_percent:
         channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
     else:
-        channel = max(OUTPUT_NAMES, key=lambda c: 1.0 - ca_[c] / cb[c] if cb[c] > 0 else 0.0)
+        channel = max(OUTPUT_NAMES, key=lambda c: cand.channel_reduction_percent[c])
     # the log where the gap shrank most
     best_d, best_drop = 0, -np.inf
     for d, (e0, e1) in enumerate(zip(before.stage.evaluations, after.evaluations, strict=True)):
@@ -1366,7 +1366,7 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
                 "the drive-shaft k and c of the current model absorb it",
                 "a different drive-shaft k, c may explain the same data")
         assert best.stage is not None
-        fnd = Finding(k, best.effect, alts, reason, _evidence(best.effect, step, best.stage, opts),
+        fnd = Finding(k, best.effect, alts, reason, _evidence(best, step, opts),
                       best, current, best.stage, _effect_parameters(best.effect, best.stage))
         findings.append(fnd)
         _say(opts, f"  -> adding {best.effect}: gap {current.gap:.4g} -> {best.gap:.4g} "
