@@ -25,7 +25,8 @@ from .estimate import (
     split_parameter_info,
 )
 from .logs import read_column_map, read_log
-from .models import OUTPUT_NAMES, build_model
+from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
+from .models.library import COG_PARAMETERS
 from .params import SCHEMA
 from .preprocess import Prepared, preprocess, split
 from .vehicle import Vehicle, load_vehicle
@@ -73,7 +74,7 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
     for path in paths:
         log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
         prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
-                          cogs=vehicle.sensor_cogs if settings.cog_correction else None)
+                          cogs=data_cog_shift(settings, vehicle))
         if with_validation and (settings.split_time is not None or settings.split < 1.0):
             est, val = split(prep, fraction=settings.split, split_time=settings.split_time)
         else:
@@ -81,6 +82,25 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
         out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
                                list(log.warnings)))
     return out
+
+
+def data_cog_shift(settings: Settings, vehicle: Vehicle) -> dict[str, float] | None:
+    """Cogs per revolution the speed samples are moved back with before the resampling.
+
+    A model with the cog-wheel reading model (``cog_wheel_averaging``) estimates the
+    cogs; its data start from the config's counts (or those given by ``--fix`` or
+    ``--init``) and the fit moves them on (:func:`driveline_id.estimate.fit`).
+    Otherwise the config's counts, unless ``cog_correction`` is off.
+    """
+    if reads_through_cog_sensors(settings.model):
+        cogs = {k: float(v) for k, v in vehicle.sensor_cogs.items()}
+        given = {**settings.init, **settings.fix}
+        for out, name in COG_PARAMETERS.items():
+            if given.get(name):
+                cogs[out] = float(given[name])
+        return cogs or None
+    return dict(vehicle.sensor_cogs) if settings.cog_correction and vehicle.sensor_cogs \
+        else None
 
 
 def dataset(prep: Prepared) -> Dataset:
@@ -244,7 +264,9 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "files": [lg.path for lg in logs], "sha256": [lg.sha256 for lg in logs],
         "split": settings.split, "split_time": settings.split_time,
         "resample_hz": settings.rate_hz, "filter_hz": settings.filter_hz,
-        "columns": settings.columns, "cog_correction": settings.cog_correction,
+        "columns": settings.columns,
+        "cog_correction": bool(res.datasets[0].cog_shift),
+        "cog_shift": _cog_shift_entry(res.datasets[0].cog_shift),
     }
     doc["solver"] = {
         "method": "multiple_shooting", "discretisation": res.discretisation,
@@ -255,6 +277,10 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
     }
     doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
     return doc
+
+
+def _cog_shift_entry(cogs: dict[str, float] | None) -> dict[str, float] | None:
+    return {k: round(float(v), 4) for k, v in cogs.items()} if cogs else None
 
 
 def parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:

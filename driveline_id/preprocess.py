@@ -19,6 +19,7 @@ from scipy import signal
 
 from .errors import InputError
 from .logs import SPEEDS, Log
+from .models.components import COG_DELAY_MAX, cog_interval
 
 #: shortest estimation or validation part accepted by :func:`split` [s]
 MIN_PART_SECONDS = 2.0
@@ -123,6 +124,33 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = 6.0, order: int = 
 
 
 @dataclass(eq=False)
+class RawSamples:
+    """A log's samples as logged: the speeds at their own time stamps, u at the rows'.
+
+    Attributes
+    ----------
+    t : numpy.ndarray, shape (n,)
+        Logging instants [s].
+    y : numpy.ndarray, shape (n, 3)
+        Engine, transmission and wheel speed readings [rad/s].
+    u : numpy.ndarray, shape (n,)
+        Input u = M_m - M_fr:m [Nm].
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def between(self, t0: float, t1: float) -> RawSamples:
+        """The samples logged at ``t0 <= t <= t1`` [s]."""
+        keep = (self.t >= t0) & (self.t <= t1)
+        return RawSamples(self.t[keep], self.y[keep], self.u[keep])
+
+
+@dataclass(eq=False)
 class Prepared:
     """A log resampled onto a uniform grid and filtered: ready to fit.
 
@@ -144,6 +172,12 @@ class Prepared:
         The log file.
     sha256 : str
         SHA-256 of the log file.
+    raw : RawSamples or None
+        The whole log as logged (every part keeps the whole log, so that it can be
+        prepared again with other sensor timing, :meth:`reshifted`).
+    cog_shift : dict or None
+        Cogs per revolution the speed samples were moved back with before the
+        resampling (:func:`cog_shifted_times`), per speed; None: stamps as logged.
     """
 
     t: np.ndarray
@@ -154,6 +188,8 @@ class Prepared:
     gear: int
     source: str
     sha256: str
+    raw: RawSamples | None = None
+    cog_shift: dict[str, float] | None = None
 
     @property
     def dt(self) -> float:
@@ -185,31 +221,91 @@ class Prepared:
             )
         return self._take(keep)
 
+    def raw_part(self) -> RawSamples | None:
+        """The logged samples within this part's time range (None without raw samples)."""
+        if self.raw is None or not self.t.size:
+            return None
+        return self.raw.between(float(self.t[0]), float(self.t[-1]))
+
+    def reshifted(self, cogs: dict[str, float] | None) -> Prepared:
+        """This part prepared again from the whole log with the speed samples moved
+        back by the cog intervals of ``cogs`` (:func:`prepare_grid`).
+
+        Raises
+        ------
+        InputError
+            Without the raw samples.
+        """
+        if self.raw is None:
+            raise InputError(f"{self.source}: the logged samples are not at hand to prepare "
+                             f"the data again")
+        t, y, u = prepare_grid(self.raw, self.rate_hz, self.filter_hz, cogs, self.source)
+        i0 = int(round((self.t[0] - t[0]) * self.rate_hz))
+        idx = slice(i0, i0 + len(self.t))
+        return Prepared(t=self.t.copy(), y=np.ascontiguousarray(y[idx]),
+                        u=np.ascontiguousarray(u[idx]), rate_hz=self.rate_hz,
+                        filter_hz=self.filter_hz, gear=self.gear, source=self.source,
+                        sha256=self.sha256, raw=self.raw,
+                        cog_shift=dict(cogs) if cogs else None)
+
     def _take(self, index: np.ndarray | slice) -> Prepared:
         return Prepared(t=self.t[index].copy(), y=self.y[index].copy(), u=self.u[index].copy(),
                         rate_hz=self.rate_hz, filter_hz=self.filter_hz, gear=self.gear,
-                        source=self.source, sha256=self.sha256)
+                        source=self.source, sha256=self.sha256, raw=self.raw,
+                        cog_shift=self.cog_shift)
 
 
-#: longest cog-sensor delay corrected [s]; below the shortest logging interval, so the
-#: corrected time stamps stay increasing
-MAX_COG_DELAY = 0.045
+#: longest cog-sensor delay corrected [s], the reading model's (near standstill the last
+#: complete cog interval is arbitrarily old)
+MAX_COG_DELAY = COG_DELAY_MAX
 
 
-def cog_sensor_delay(speed: np.ndarray, cogs: int) -> np.ndarray:
+def cog_sensor_delay(speed: np.ndarray, cogs: float) -> np.ndarray:
     """Mean age [s] of an inductive cog-wheel speed reading at its logging instant.
 
     The sensor reports the mean speed over the last complete cog interval
-    T = 2 pi / (cogs |omega|); the interval's midpoint lies T/2 before its end,
-    and the end lies on average T/2 before the logging instant: the reading is
-    on average T old. Clipped to ``MAX_COG_DELAY`` (very low speeds).
+    T = 2 pi / (cogs |omega|) (:func:`driveline_id.models.components.cog_interval`):
+    on average one interval old. Clipped to ``MAX_COG_DELAY`` (very low speeds).
     """
     w = np.maximum(np.abs(np.asarray(speed, dtype=float)), 1e-6)
-    return np.minimum(2.0 * np.pi / (cogs * w), MAX_COG_DELAY)
+    return np.minimum(cog_interval(w, float(cogs)), MAX_COG_DELAY)
+
+
+def cog_shifted_times(t: np.ndarray, speed: np.ndarray, cogs: float) -> np.ndarray:
+    """The instants [s] that cog-wheel readings ``speed`` logged at ``t`` describe:
+    each moved back by its :func:`cog_sensor_delay` (sort them before interpolating:
+    where the speed falls fast the order may change)."""
+    return np.asarray(t, dtype=float) - cog_sensor_delay(speed, cogs)
+
+
+def prepare_grid(raw: RawSamples, rate_hz: float, filter_hz: float | None,
+                 cogs: dict[str, float] | None = None, source: str = "log"
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform grid ``(t, y, u)`` from logged samples: cog timing, resampling, filter.
+
+    Each speed sample is first placed at the instant it describes
+    (:func:`cog_shifted_times` with its sensor's cogs, if ``cogs`` names it), then
+    every signal is interpolated linearly onto the grid and low-pass filtered
+    (:func:`lowpass`, if ``filter_hz``).
+    """
+    x_raw = np.column_stack([raw.y, raw.u])
+    t, x = resample(raw.t, x_raw, rate_hz)
+    for c, name in enumerate(OUTPUTS):
+        n_cogs = (cogs or {}).get(name)
+        if n_cogs:
+            t_c = cog_shifted_times(raw.t, raw.y[:, c], float(n_cogs))
+            order = np.argsort(t_c, kind="stable")
+            x[:, c] = np.interp(t, t_c[order], raw.y[order, c])
+    if filter_hz:
+        try:
+            x = lowpass(x, rate_hz, float(filter_hz))
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from None
+    return t, np.ascontiguousarray(x[:, :3]), np.ascontiguousarray(x[:, 3])
 
 
 def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0,
-               cogs: dict[str, int] | None = None) -> Prepared:
+               cogs: dict[str, float] | None = None) -> Prepared:
     """Resample a log onto a uniform grid and low-pass filter it (thesis section 3.2).
 
     Parameters
@@ -223,7 +319,7 @@ def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0,
         to the speeds and to u alike; None or 0 for no filter.
     cogs : dict, optional
         Cogs per revolution of the speed sensors (``engine_speed``,
-        ``transmission_speed``, ``wheel_speed``), from the vehicle config. Each
+        ``transmission_speed``, ``wheel_speed``), e.g. from the vehicle config. Each
         speed sample is then placed at the mean instant it describes,
         :func:`cog_sensor_delay` before its time stamp, before the resampling:
         without it, a 100-cog wheel sensor at 2 rad/s lags by 30 ms and biases
@@ -244,21 +340,14 @@ def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0,
     filt = float(filter_hz) if filter_hz else None
     if filt is not None:
         _sos(rate_hz, filt, 4)  # check the cutoff before the work
-    raw = np.column_stack([log.engine_speed, log.transmission_speed, log.wheel_speed, log.u])
-    t, x = resample(log.time, raw, rate_hz)
-    for c, name in enumerate(("engine_speed", "transmission_speed", "wheel_speed")):
-        n_cogs = (cogs or {}).get(name)
-        if n_cogs:
-            t_c = log.time - cog_sensor_delay(raw[:, c], int(n_cogs))
-            x[:, c] = np.interp(t, t_c, raw[:, c])
-    if filt is not None:
-        try:
-            x = lowpass(x, rate_hz, filt)
-        except InputError as exc:
-            raise InputError(f"{log.path}: {exc}") from None
-    return Prepared(t=t, y=np.ascontiguousarray(x[:, :3]), u=np.ascontiguousarray(x[:, 3]),
-                    rate_hz=float(rate_hz), filter_hz=filt, gear=log.gear, source=log.path,
-                    sha256=log.sha256)
+    raw = RawSamples(np.asarray(log.time, dtype=float),
+                     np.column_stack([log.engine_speed, log.transmission_speed,
+                                      log.wheel_speed]).astype(float),
+                     np.asarray(log.u, dtype=float))
+    used = {k: float(v) for k, v in (cogs or {}).items() if v} or None
+    t, y, u = prepare_grid(raw, rate_hz, filt, used, log.path)
+    return Prepared(t=t, y=y, u=u, rate_hz=float(rate_hz), filter_hz=filt, gear=log.gear,
+                    source=log.path, sha256=log.sha256, raw=raw, cog_shift=used)
 
 
 def split(prep: Prepared, fraction: float = 0.5,

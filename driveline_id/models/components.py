@@ -36,6 +36,9 @@ CLUTCH_EPS = 1e-3
 END_STOP_FACTOR = 20.0
 #: speed below which the quadratic air drag is rounded off, rad/s
 DRAG_EPS = 0.05
+#: longest age of a cog-wheel reading the reading model allows [s]: near standstill the
+#: last complete cog interval is arbitrarily old, and the delay is rounded off to this
+COG_DELAY_MAX = 0.25
 
 
 def smooth_ramp(z, eps: float):
@@ -128,6 +131,29 @@ class SensorFilter:
     state: str
 
 
+def cog_interval(speed, cogs):
+    """Time [s] one cog interval of a cog wheel with ``cogs`` cogs takes at ``speed`` [rad/s].
+
+    An inductive cog-wheel sensor reports the mean speed over the last complete cog
+    interval T = 2 pi / (cogs |omega|): the interval's midpoint lies T/2 before its
+    end, and the end lies on average T/2 before the instant the reading is logged,
+    so a reading is on average one interval T old. Plain arithmetic: works on floats
+    and numpy arrays (infinite at standstill; see :func:`cog_reading_delay`).
+    """
+    return 2.0 * 3.141592653589793 / (cogs * abs(speed))
+
+
+def cog_reading_delay(speed, cogs, max_delay: float = COG_DELAY_MAX):
+    """Mean age [s] of a cog-wheel reading, :func:`cog_interval` rounded off at standstill.
+
+    ``pitch / sqrt(omega^2 + (pitch / max_delay)^2)`` with pitch = 2 pi / cogs: the cog
+    interval at speed, ``max_delay`` at standstill, smooth in between (the estimator is
+    gradient based). Works on CasADi symbols and on numpy arrays.
+    """
+    pitch = 2.0 * 3.141592653589793 / cogs
+    return pitch / (speed * speed + (pitch / max_delay) ** 2) ** 0.5
+
+
 @dataclass(frozen=True)
 class RoadLoad:
     """Road load on the last inertia: the constant load l (4.2) plus, optionally,
@@ -147,12 +173,30 @@ class RoadLoad:
 
 
 @dataclass(frozen=True)
+class CogWheelSensor:
+    """An inductive cog-wheel speed sensor on a measured speed (its reading model).
+
+    The reading is the mean speed over the last cog interval, on average one
+    interval old (:func:`cog_interval`), so to first order
+    ``reading = y - T(y) dy/dt`` with T = :func:`cog_reading_delay` and y the speed
+    the sensor sees (after a sensor filter, if the output has one).
+    """
+
+    output: str                 # which measured speed: engine_speed, ...
+    cogs: str                   # parameter name of the cogs per revolution
+
+
+@dataclass(frozen=True)
 class Output:
     """A measured speed: ``factor`` times the speed of inertia ``inertia``."""
 
     name: str                   # engine_speed, transmission_speed, wheel_speed
     inertia: str
     factor: float = 1.0
+
+
+#: the measured speeds, in the order of every output vector
+OUTPUT_ORDER = ("engine_speed", "transmission_speed", "wheel_speed")
 
 
 @dataclass(frozen=True)
@@ -164,6 +208,7 @@ class Chain:
     load: RoadLoad
     outputs: tuple[Output, ...]
     sensors: tuple[SensorFilter, ...] = field(default_factory=tuple)
+    cog_sensors: tuple[CogWheelSensor, ...] = field(default_factory=tuple)
 
     def inertia(self, key: str) -> Inertia:
         for j in self.inertias:
@@ -228,4 +273,29 @@ class Chain:
         base = len(self.shafts) + len(self.inertias)
         for n, f in enumerate(self.sensors):
             raw[f.output] = x[base + n]
-        return [raw["engine_speed"], raw["transmission_speed"], raw["wheel_speed"]]
+        return [raw[name] for name in OUTPUT_ORDER]
+
+    def readings(self, x, dx, p: dict, reference: dict | None = None) -> list:
+        """The speeds as cog-wheel sensors read them: ``y - T(y) dy/dt`` per output.
+
+        ``dx`` is the right-hand side at ``x`` (the outputs are linear in the state,
+        so dy/dt is the same combination of ``dx``). Each :class:`CogWheelSensor`
+        delays its output by T = :func:`cog_reading_delay` with its cogs parameter;
+        when the data's time stamps were already moved back by the cog interval of
+        ``reference[output]`` cogs, only the difference of the two delays is left.
+        Outputs without a cog-wheel sensor are read as they are.
+        """
+        y = self.measured_outputs(x)
+        dy = self.measured_outputs(dx)
+        ref = dict(reference or {})
+        sensor = {s.output: s.cogs for s in self.cog_sensors}
+        out = []
+        for name, yi, dyi in zip(OUTPUT_ORDER, y, dy, strict=True):
+            if name not in sensor:
+                out.append(yi)
+                continue
+            delay = cog_reading_delay(yi, p[sensor[name]])
+            if ref.get(name):
+                delay = delay - cog_reading_delay(yi, float(ref[name]))
+            out.append(yi - delay * dyi)
+        return out

@@ -17,7 +17,15 @@ clutch_nonlinearity        the clutch spring becomes piecewise linear:
 drive_shaft_backlash       dead zone of half width alpha_b in the drive shaft (2.53)
 quadratic_air_drag         0.5 c_w A_a rho_a r_w^3 omega^2 instead of the linear
                            air drag in the wheel friction (2.52)
+cog_wheel_averaging        the reading model of inductive cog-wheel sensors on
+                           every speed: the mean over the last cog interval, on
+                           average one interval 2 pi / (cogs |omega|) old, with
+                           the cogs per revolution of each sensor as parameters
 ========================== ==================================================
+
+The reading model is an output equation only (:meth:`DrivelineModel.h`): it
+changes what the sensors report, not the driveline's motion, so linearisation
+and synthesis see the same dynamics with or without it.
 """
 
 from __future__ import annotations
@@ -30,7 +38,16 @@ import numpy as np
 
 from ..errors import ModelError
 from ..vehicle import Vehicle, load_vehicle
-from .components import Chain, Inertia, Output, RoadLoad, SensorFilter, Shaft
+from .components import (
+    OUTPUT_ORDER,
+    Chain,
+    CogWheelSensor,
+    Inertia,
+    Output,
+    RoadLoad,
+    SensorFilter,
+    Shaft,
+)
 from .parameters import ParameterSpec, lumped_map, spec_for
 
 PRESETS = ("model1", "model2", "model3")
@@ -42,7 +59,15 @@ EFFECTS = (
     "clutch_nonlinearity",
     "drive_shaft_backlash",
     "quadratic_air_drag",
+    "cog_wheel_averaging",
 )
+#: the effects that are sensor reading models, not driveline physics
+SENSOR_EFFECTS = ("cog_wheel_averaging",)
+#: cog-wheel sensor parameter of each measured speed
+COG_PARAMETERS = {"engine_speed": "cogs_engine", "transmission_speed": "cogs_transmission",
+                  "wheel_speed": "cogs_wheel"}
+#: starting cogs per revolution of a sensor the vehicle config does not describe
+DEFAULT_COGS = 60
 #: what each effect needs in the model first (added automatically)
 _REQUIRES = {"clutch_nonlinearity": ("clutch_flexibility",)}
 #: parameters an effect adds that are fixed unless the user frees them
@@ -175,7 +200,10 @@ def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Cha
     sensors: tuple[SensorFilter, ...] = ()
     if "transmission_sensor_lag" in eff:
         sensors = (SensorFilter("transmission_speed", "alpha", "transmission_sensor"),)
-    return Chain(tuple(inertias), tuple(shafts), load, outputs, sensors)
+    cog_sensors: tuple[CogWheelSensor, ...] = ()
+    if "cog_wheel_averaging" in eff:
+        cog_sensors = tuple(CogWheelSensor(o, COG_PARAMETERS[o]) for o in OUTPUT_ORDER)
+    return Chain(tuple(inertias), tuple(shafts), load, outputs, sensors, cog_sensors)
 
 
 class DrivelineModel:
@@ -216,6 +244,8 @@ class DrivelineModel:
         }
         self.param_names = self._collect_param_names()
         self._defaults = self.lumped_from_physical(self.vehicle.physical)
+        for c in self.chain.cog_sensors:
+            self._defaults[c.cogs] = float(self.vehicle.sensor_cogs.get(c.output, DEFAULT_COGS))
         self._defaults["l"] = self.vehicle.load_from_slope(0.0)
         fixed = set(_CLUTCH_LINEAR_FIXED) if self.parsed.base == "model2" else set()
         if self.parsed.base == "model3":
@@ -251,8 +281,19 @@ class DrivelineModel:
 
     @property
     def is_linear(self) -> bool:
+        """Whether the dynamics f are linear (the reading model h may still not be)."""
         return self.base != "model3" and not {"drive_shaft_backlash", "quadratic_air_drag"} \
             & set(self.effects)
+
+    @property
+    def has_cog_sensors(self) -> bool:
+        """Whether the model reads its speeds through cog-wheel sensors (h depends on u)."""
+        return bool(self.chain.cog_sensors)
+
+    @property
+    def cog_parameters(self) -> dict[str, str]:
+        """Output name -> cogs parameter of the model's cog-wheel sensors."""
+        return {c.output: c.cogs for c in self.chain.cog_sensors}
 
     @property
     def ratios(self) -> dict[str, float]:
@@ -285,6 +326,8 @@ class DrivelineModel:
                 names.append(j.b)
         for f in self.chain.sensors:
             names.append(f.alpha)
+        for c in self.chain.cog_sensors:
+            names.append(c.cogs)
         if self.chain.load.quadratic_drag is not None:
             names.append(self.chain.load.quadratic_drag)
         names.append("l")
@@ -295,8 +338,9 @@ class DrivelineModel:
         """Lumped model parameters (4.5)/(4.8) from a physical set (floats or symbols)."""
         tr = truck if truck is not None else self.vehicle.truck
         out = {}
+        cogs = {c.cogs for c in self.chain.cog_sensors}
         for n in self.param_names:
-            if n == "l":
+            if n == "l" or n in cogs:
                 continue
             out[n] = lumped_map(n, self.structure)(physical, tr, self.i_t, self.i_f)
         return out
@@ -328,14 +372,37 @@ class DrivelineModel:
         u = ca.SX.sym("u")
         p = ca.SX.sym("p", len(self.param_names))
         pd = {name: p[k] for k, name in enumerate(self.param_names)}
-        dx = ca.vertcat(*self.chain.rhs(x, u, pd))
+        dx_list = self.chain.rhs(x, u, pd)
+        dx = ca.vertcat(*dx_list)
         y = ca.vertcat(*self.chain.measured_outputs(x))
         self.f = ca.Function("f", [x, u, p], [dx], ["x", "u", "p"], ["xdot"])
         self.g = ca.Function("g", [x, p], [y], ["x", "p"], ["y"])
+        self.h = self.reading_function()
         self._jac = ca.Function(
             "linearisation", [x, u, p],
             [ca.jacobian(dx, x), ca.jacobian(dx, u), ca.jacobian(dx, p[-1]), ca.jacobian(y, x)],
         )
+
+    def reading_function(self, reference: dict[str, float] | None = None) -> ca.Function:
+        """``h(x, u, p) -> y``: the speeds as the sensors read them [rad/s].
+
+        With the effect ``cog_wheel_averaging`` each speed passes the cog-wheel
+        reading model with the model's cogs parameters (relative to ``reference``,
+        the cogs the data's time stamps were already moved back with, if any);
+        without it, ``h`` is :attr:`g`. Estimation and validation compare data with
+        ``h``; linearisation and synthesis use the dynamics and :attr:`g`.
+        """
+        n = self.n_states
+        x = ca.SX.sym("x", n)
+        u = ca.SX.sym("u")
+        p = ca.SX.sym("p", len(self.param_names))
+        pd = {name: p[k] for k, name in enumerate(self.param_names)}
+        if not self.chain.cog_sensors:
+            y = ca.vertcat(*self.chain.measured_outputs(x))
+        else:
+            dx = self.chain.rhs(x, u, pd)
+            y = ca.vertcat(*self.chain.readings(x, dx, pd, reference))
+        return ca.Function("h", [x, u, p], [y], ["x", "u", "p"], ["y"])
 
     def rhs(self, x, u, p) -> np.ndarray:
         """Numeric dx/dt for state ``x``, torque ``u`` [Nm] and parameter vector ``p``."""
@@ -344,6 +411,16 @@ class DrivelineModel:
     def output(self, x, p) -> np.ndarray:
         """Numeric measured speeds (engine, transmission, wheel) [rad/s]."""
         return np.asarray(self.g(x, p)).ravel()
+
+    def readings(self, X: np.ndarray, u: np.ndarray, p,
+                 reference: dict[str, float] | None = None) -> np.ndarray:
+        """Numeric sensor readings (N, 3) [rad/s] of a trajectory ``X`` (N, n) with
+        torques ``u`` (N,) [Nm] (:meth:`reading_function`)."""
+        X = np.asarray(X, dtype=float)
+        N = X.shape[0]
+        pv = self._p(p)
+        h = self.h if not reference else self.reading_function(reference)
+        return np.asarray(h.map(N)(X.T, np.asarray(u, dtype=float).reshape(1, -1), pv)).T
 
     @cached_property
     def f_map_outputs(self) -> ca.Function:
@@ -439,6 +516,13 @@ def build_model(name: str, *, gear: int | None = None, vehicle: Vehicle | str | 
     if i_f is None:
         i_f = veh.i_f
     return DrivelineModel(name, i_t, i_f, veh, gear)
+
+
+def reads_through_cog_sensors(name: str) -> bool:
+    """Whether model ``name`` has the cog-wheel reading model (``cog_wheel_averaging``):
+    its data are then taken with their time stamps as logged, since the model itself
+    describes the age of every reading."""
+    return "cog_wheel_averaging" in parse_model_name(name).effects
 
 
 def describe_models() -> str:

@@ -39,7 +39,15 @@ PARAMETER_INFO: dict[str, tuple[str, str]] = {
     "alpha_b": ("rad", "drive-shaft backlash half width (2.53)"),
     "c_w": ("-", "air drag coefficient in the quadratic drag (2.52)"),
     "l": ("Nm", "load r_w m (c_r1 + g sin(slope)) (4.2)"),
+    "cogs_engine": ("1/rev", "cogs per revolution of the engine speed sensor"),
+    "cogs_transmission": ("1/rev", "cogs per revolution of the transmission speed sensor"),
+    "cogs_wheel": ("1/rev", "cogs per revolution of the wheel speed sensor"),
 }
+
+#: fewest and most cogs per revolution a fitted cog-wheel sensor may have: below 2 the
+#: first-order reading model means nothing; at 1e5 the reading delay is below a
+#: microsecond at walking speed, i.e. no measurable cog delay (a fine pulse wheel)
+COGS_RANGE = (2.0, 1e5)
 
 
 
@@ -56,6 +64,10 @@ class ParameterSpec:
     positive: bool
     scale: float
     fixed_by_default: bool = False
+    #: estimated through its reciprocal (scale / value): the cogs of a sensor, whose
+    #: effect, the reading delay, is proportional to 1/cogs and vanishes for a fine
+    #: pulse wheel (cogs -> infinity)
+    reciprocal: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -158,6 +170,9 @@ def spec_for(name: str, default: float, fixed: bool = False) -> ParameterSpec:
         return ParameterSpec(name, unit, desc, default, 0.0, 5.0, True, 1.0, fixed)
     if name == "alpha_b":
         return ParameterSpec(name, unit, desc, default, 0.0, 0.5, True, max(default, 1e-3), fixed)
+    if name.startswith("cogs_"):
+        return ParameterSpec(name, unit, desc, default, COGS_RANGE[0], COGS_RANGE[1], True,
+                             default, fixed, reciprocal=True)
     if name.startswith("theta_c"):
         return ParameterSpec(name, unit, desc, default, 1e-4, 1.0, True, default, fixed)
     scale = abs(default) if default != 0 else 1.0
