@@ -34,6 +34,7 @@ def lumped_parameters(model: DrivelineModel, vehicle=None, gear: int | None = No
 __all__ = [
     "Chain", "Inertia", "Output", "RoadLoad", "SensorFilter", "Shaft",
     "EFFECTS", "OUTPUT_NAMES", "PRESETS", "DrivelineModel", "ModelName",
-    "build_model", "describe_models", "parse_model_name", "reads_through_cog_sensors", "lumped_parameters",
+    "build_model", "describe_models", "parse_model_name", "reads_through_cog_sensors",
+    "lumped_parameters",
     "PARAMETER_INFO", "ParameterSpec",
 ]
