@@ -14,7 +14,7 @@ from driveline_id.report import (
 )
 from driveline_id.validate import (
     DEFAULT_LAGS,
-    DEFAULT_TEST_RATE_HZ,
+    DEFAULT_LEVEL,
     classify_paths,
     format_table,
     run_validation,
@@ -36,10 +36,9 @@ from .common import columns_option, gear_option, handle_errors, vehicle_option
 @click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
               help="Also write one self-contained HTML page (figures table and plots).")
 @click.option("--lags", type=click.IntRange(1, 1000), default=DEFAULT_LAGS, show_default=True,
-              help="Largest lag L of the residual tests, in test samples.")
-@click.option("--test-rate", "test_rate", type=click.FloatRange(0.1, 1000.0),
-              default=DEFAULT_TEST_RATE_HZ, show_default=True,
-              help="Rate [Hz] the residual is taken at for the residual tests.")
+              help="Largest lag L of the residual tests, in readings.")
+@click.option("--level", type=click.FloatRange(1e-6, 0.5), default=DEFAULT_LEVEL,
+              show_default=True, help="Significance level of each residual test.")
 @click.option("--zoom", type=click.FloatRange(0.5, 1000.0), default=ZOOM_SECONDS,
               show_default=True, help="Length [s] of the transmission-speed enlargement.")
 @gear_option
@@ -49,7 +48,7 @@ from .common import columns_option, gear_option, handle_errors, vehicle_option
               help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
-def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_rate, zoom,
+def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, zoom,
              gear, vehicle, columns_file, no_cog, quiet):
     """Validate fitted models: simulate each on held-out data (output error: the
     parameters fixed, the initial state estimated there), print fit %, RMS error,
@@ -70,15 +69,17 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_r
     side; validation.yaml then holds a models: list, one entry per file.
 
     \b
-    Residual tests (like MATLAB resid): autocorrelation of each residual at lags
-    1..L (whiteness) and its cross-correlation with u at lags -L..L
-    (independence), against the 99 % bound 2.58/sqrt(N). They are computed on
-    the residual taken at --test-rate, not on the 100 Hz grid: interpolating
-    samples logged every 0.05-0.11 s and filtering at 6 Hz correlate the
-    residual over about 0.14 s whatever the model (white sensor noise processed
-    so has a lag-1 autocorrelation of 0.21 at 10 Hz, about 0 at 7 Hz), and on
-    the 100 Hz grid the bounds would mean nothing. A test fails if more than
-    5 % of the lags lie outside the bound or any lag beyond 1.5 x the bound.
+    Residual tests (like MATLAB resid), on the residuals where the noise is: the
+    one-step prediction errors of the model's Kalman predictor at the logging
+    instants (each reading compared with the model at the instant it
+    describes, its time stamp minus its cog delay; the input as logged; a
+    torque disturbance, a load disturbance and the sensor noise fitted by
+    maximum likelihood), each divided by its predicted standard deviation.
+    Whiteness: Ljung-Box test of the autocorrelation at lags 1..L.
+    Independence: cross-correlation with the prewhitened u at lags -L..L. A
+    test fails when p < --level; a model that explains the data passes at
+    that rate. (The residual of the 100 Hz filtered grid is coloured whatever
+    the model, so it is shown but not tested.)
 
     \b
     Plots in --plot-dir, TAG = params file name without suffix
@@ -88,7 +89,8 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_r
       TAG_transmission_zoom.png  --zoom seconds of the transmission speed (3.12)
       TAG_torsion.png            drive-shaft and (Models 2/3) clutch torsion
                                  (fig. 3.13/3.14)
-      TAG_residuals.png          residuals over time
+      TAG_residuals.png          residuals over time: simulation on the grid and
+                                 at the logging instants, one-step predictions
       TAG_correlation.png        auto- and cross-correlations with the bounds
       comparison_transmission_zoom.png   several params files: all models
 
@@ -106,7 +108,7 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_r
     params = [read_params(p) for p in params_paths]
     result = run_validation(params, logs, vehicle=vehicle, gear=gear, columns=columns_file,
                             cog_correction=False if no_cog else None, lags=lags,
-                            test_rate_hz=test_rate)
+                            level=level)
     figures = render_figures(result, zoom) if (html_file or not no_plots) else {}
     per_model, comparison = plot_files(result, plot_dir) if not no_plots else ({}, {})
     doc = validation_document(result, per_model, comparison)

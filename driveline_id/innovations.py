@@ -14,7 +14,8 @@ model is compared with the samples as they were logged:
   data were moved back with, else none): exact for a delay of any length.
   The speed passes the model's sensor filter (3.6) if it has one.
 * **Input.** The model is driven by the logged u = M_m - M_fr:m, unfiltered and
-  linear between the logging instants.
+  linear between the logging instants, its samples corrected for the average
+  smoothing of linear interpolation (:func:`unsmoothed_input`).
 * **Simulation residual** (:func:`simulate_readings`): the model simulated
   from its initial state, parameters fixed (output error).
 * **One-step prediction errors** (:func:`predict_readings`): a Kalman
@@ -215,9 +216,36 @@ def measurement_events(raw: RawSamples, cogs: dict[str, float], t0: float, t1: f
     time = np.concatenate(times)
     order = np.lexsort((np.concatenate(chans), time))
     time = time[order]
-    u = np.interp(time, raw.t, raw.u)
+    u = np.interp(time, raw.t, unsmoothed_input(raw.t, raw.u))
     return Events(time, np.concatenate(logged)[order], np.concatenate(chans)[order],
                   np.concatenate(vals)[order], u, np.concatenate(idx)[order])
+
+
+def unsmoothed_input(t: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Input samples that undo, on average, the smoothing of linear interpolation.
+
+    Between samples k and k+1 (interval h) the linear interpolant of a signal with
+    curvature u'' lies above it by ``u'' (t - t_k)(t_{k+1} - t) / 2``, by ``u'' h^2 / 12``
+    on average: interpolation smears every torque ramp (it starts earlier and ends
+    later), and the model driven by it runs ahead of the driveline while the torque
+    rises, by a speed error proportional to du/dt. With samples 0.05-0.11 s apart
+    that error is visible to a precise speed sensor (a gear-8 log: the true model's
+    transmission prediction errors correlated with u at p = 2e-12). Each interior
+    sample is moved by ``-h_k^2 u''_k / 12`` (u''_k the second divided difference, h_k
+    the mean of its two intervals), which keeps the interpolant's integral over the
+    ramp and removes the average lead.
+    """
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if u.size < 3:
+        return u.copy()
+    h = np.diff(t)
+    slope = np.diff(u) / h
+    hbar = 0.5 * (h[1:] + h[:-1])
+    curvature = (slope[1:] - slope[:-1]) / hbar
+    out = u.copy()
+    out[1:-1] -= hbar * hbar * curvature / 12.0
+    return out
 
 
 def _rk4(model: DrivelineModel, x, u0, u1, p, dt, n_sub: int):

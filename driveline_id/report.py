@@ -39,11 +39,12 @@ from .errors import InputError
 from .models import OUTPUT_NAMES
 from .validate import (
     CHANNEL_LABELS,
-    VERDICT_RULE,
+    RESIDUALS_USED,
     LogValidation,
     ModelValidation,
     ValidationResult,
     format_table,
+    verdict_rule,
 )
 
 #: default length of the transmission-speed enlargement [s]
@@ -172,17 +173,27 @@ def _residuals(mv: ModelValidation, lv: LogValidation) -> bytes:
     plt = _plt()
     ev = lv.evaluation
     e = ev.y - ev.y_hat
+    rd = lv.readings
     fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     for j, ch in enumerate(OUTPUT_NAMES):
         ax = axes[j]
-        ax.plot(ev.t, e[:, j], "-", color="tab:blue", lw=0.8)
+        if rd is not None:
+            sim = rd.extra.get("simulation")
+            if sim is not None:
+                ts, es, _ = sim.channel(j, normalised=False)
+                ax.plot(ts, es, ".", color="0.6", ms=2, label="simulation, logged instants")
+            tp, ep, _ = rd.channel(j, normalised=False)
+            ax.plot(tp, ep, ".", color="tab:orange", ms=2, label="one-step prediction")
+        ax.plot(ev.t, e[:, j], "-", color="tab:blue", lw=0.8, label="simulation, 100 Hz grid")
         r = lv.rms[ch]
         ax.axhline(0.0, color="0.5", lw=0.5)
         ax.axhline(r, color="tab:red", lw=0.6, ls=":")
         ax.axhline(-r, color="tab:red", lw=0.6, ls=":")
         ax.set_ylabel(f"{CHANNEL_LABELS[ch]}\ny - y_hat [rad/s]")
+    axes[0].legend(fontsize=7, loc="upper right", ncol=3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"residuals (dotted: +- RMS), {mv.model_name} ({mv.label})", fontsize=9)
+    fig.suptitle(f"residuals (dotted: +- RMS of the grid residual), {mv.model_name} "
+                 f"({mv.label})", fontsize=9)
     fig.tight_layout()
     return _png(fig)
 
@@ -200,19 +211,20 @@ def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
         ax.stem(lags, vals, basefmt=" ")
         ax.set_ylim(min(-2 * w.bound, float(np.min(vals)) - 0.05), 1.05)
         ax.set_ylabel(f"{CHANNEL_LABELS[ch]}", fontsize=9)
-        ax.set_title(f"autocorrelation of e: {w.verdict} ({w.outside}/{w.tested} outside)",
+        ax.set_title(f"autocorrelation of e: {w.verdict} (Ljung-Box p = {w.p_value:.2g})",
                      fontsize=8)
         ax = axes[j, 1]
         ax.axhspan(-x.bound, x.bound, color="tab:blue", alpha=0.15)
         ax.stem(x.lags, x.values, basefmt=" ")
         lim = max(2 * x.bound, float(np.max(np.abs(x.values))) + 0.05)
         ax.set_ylim(-lim, lim)
-        ax.set_title(f"cross-correlation e, u: {x.verdict} ({x.outside}/{x.tested} outside)",
+        ax.set_title(f"cross-correlation e, prewhitened u: {x.verdict} (p = {x.p_value:.2g})",
                      fontsize=8)
-    axes[-1, 0].set_xlabel(f"lag [samples of 1/{lv.test_rate_hz:.3g} s]")
-    axes[-1, 1].set_xlabel("lag [samples] (> 0: e after u)")
-    fig.suptitle(f"residual tests, {mv.model_name} ({mv.label}); shaded: 99 % bound "
-                 f"2.58/sqrt(N), N = {lv.test_samples} at {lv.test_rate_hz:.3g} Hz",
+    axes[-1, 0].set_xlabel("lag [readings]")
+    axes[-1, 1].set_xlabel("lag [readings] (> 0: e after u)")
+    n = min(lv.test_samples.values())
+    fig.suptitle(f"residual tests, {mv.model_name} ({mv.label}): one-step prediction errors "
+                 f"at the logging instants, N = {n}; shaded: 95 % bound 1.96/sqrt(N)",
                  fontsize=9)
     fig.tight_layout()
     return _png(fig)
@@ -302,8 +314,8 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
                 cells.append(f"<td class='{v}'>{v}</td>")
             rows.append(f"<tr><td>{kind} {CHANNEL_LABELS[ch]}</td>{''.join(cells)}</tr>")
     parts.append("<h2>Figures</h2><table>" + "".join(rows) + "</table>")
-    parts.append(f"<p>Residual tests at {result.test_rate_hz:.3g} Hz, lags up to "
-                 f"{result.lags}; {esc(VERDICT_RULE)}.</p>")
+    parts.append(f"<p>Residual tests on the {esc(RESIDUALS_USED)}; lags up to "
+                 f"{result.lags}; {esc(verdict_rule(result.level))}.</p>")
     parts.append("<details><summary>as text</summary><pre>" + esc(format_table(result))
                  + "</pre></details>")
 

@@ -10,40 +10,30 @@ data is another log, whose road slope is unknown). The figures per channel
 * the RMS error [rad/s],
 * the cost (3.2) per sample,
 
-and the residual tests of MATLAB's ``resid``:
+and the residual tests of MATLAB's ``resid``, on the residuals where the noise
+is: the one-step prediction errors of the model's Kalman predictor at the
+logging instants (:mod:`driveline_id.innovations`: each reading compared with
+the model at the instant it describes, its time stamp minus its cog delay, the
+model driven by the logged input; a torque disturbance, a load disturbance and
+the measurement noise fitted by maximum likelihood), each divided by its
+predicted standard deviation:
 
-* **whiteness**: the normalised autocorrelation of the channel's residual
-  ``r_ee(k) = sum e(t) e(t-k) / sum e(t)^2`` for lags k = 1..L;
-* **independence**: the normalised cross-correlation with the input u,
-  ``r_eu(k) = sum e(t) u(t-k) / sqrt(sum e^2 sum u^2)`` for k = -L..L
-  (positive k: the residual after the input, i.e. input effects the model
-  missed; negative k: the residual before it, e.g. feedback);
+* **whiteness**: the Ljung-Box test of the normalised autocorrelation
+  ``r_ee(k) = sum e(t) e(t-k) / sum e(t)^2`` at lags k = 1..L,
+  ``Q = N (N + 2) sum r(k)^2 / (N - k)``, chi-square with L degrees of freedom;
+* **independence**: the cross-correlation with the input prewhitened by an
+  autoregressive model (Box and Jenkins), ``r_eu(k)`` for k = -L..L (positive
+  k: the residual after the input, i.e. input effects the model missed;
+  negative k: before it, e.g. feedback), ``Q = N sum r(k)^2``, chi-square with
+  2L + 1 degrees of freedom.
 
-both against the 99 % confidence bound ``2.58 / sqrt(N)`` of a white residual
-independent of u (for a white residual the bound of the cross-correlation
-does not depend on the colour of u). Means are removed first.
-
-Test rate
----------
-The bounds assume that neighbouring samples of a white residual are
-independent. The fitted data lies on a 100 Hz grid, interpolated linearly from
-samples logged every 0.05-0.11 s and low-pass filtered at 6 Hz: its residual
-is correlated over about 0.14 s whatever the model, so on the 100 Hz grid every
-test would fail and the bounds would mean nothing. The tests are therefore
-computed on the residual (and u) taken every ``round(rate / test_rate)``-th
-grid point, somewhat below the logging rate, where N counts those samples.
-The default ``test_rate_hz`` is 7 Hz: white noise logged at 0.05-0.11 s
-intervals, interpolated to 100 Hz and filtered at 6 Hz has a lag-1
-autocorrelation of 0.30 at 11 Hz, 0.21 at 10 Hz, 0.13 at 9.1 Hz, 0.08 at
-8.3 Hz and 0.00 at 7.1 Hz (mean of 5 seeds of 5000 samples); at 10 Hz the
-noise alone exceeds 1.5 times the bound once N > 340 (34 s of data), so a
-correct model would fail.
-
-Verdicts
---------
-With 99 % bounds about 1 % of the lags of a white residual lie outside by
-chance. A test *fails* when more than 5 % of the lags tested lie outside the
-bound, or when any lag exceeds 1.5 times the bound; otherwise it passes.
+A test fails when its p-value is below ``level`` (5 %): a model that explains
+the data passes each at that rate. The residual of the fitted 100 Hz grid is
+not used for the tests: the linear interpolation of samples logged every
+0.05-0.11 s and the 6 Hz filter correlate it whatever the model, and the
+torque between logging instants, which the interpolation only guesses, leaves
+the simulation a slow random drift (a gear-8 log: Ljung-Box p = 1e-295 for the
+true model's simulation residual, p = 0.09 for its one-step prediction errors).
 
 Settling time
 -------------
@@ -77,8 +67,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, InputError, ModelError
+from .innovations import Readings, predict_readings
 from .logs import read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model
+from .models.library import COG_PARAMETERS
 from .params import ParamsFile
 from .pipeline import Evaluation, dataset, evaluate
 from .preprocess import Prepared, preprocess, split
@@ -87,14 +79,12 @@ from .vehicle import Vehicle, load_vehicle
 SCHEMA = "drvid.validation/1"
 #: default number of lags of the residual tests
 DEFAULT_LAGS = 25
-#: default rate of the residual tests [Hz] (about the logging rate of the thesis)
-DEFAULT_TEST_RATE_HZ = 7.0
-#: two-sided 99 % quantile of the normal distribution
-Z_99 = 2.58
-#: a test fails if more than this share of the lags lies outside the bound ...
-MAX_OUTSIDE_FRACTION = 0.05
-#: ... or if any lag exceeds the bound by this factor
-HARD_FACTOR = 1.5
+#: default significance level of each residual test
+DEFAULT_LEVEL = 0.05
+#: two-sided 95 % quantile of the normal distribution (the bound drawn in the plots)
+Z_95 = 1.96
+#: highest order of the autoregressive model that prewhitens u
+PREWHITEN_MAX_ORDER = 10
 #: shortest data validated on [s]
 MIN_SECONDS = 5.0
 #: data must also cover this many time constants of the slowest driveline pole
@@ -115,7 +105,7 @@ GEAR_SPLITS = {
 # --------------------------------------------------------------------------------------
 @dataclass
 class CorrelationTest:
-    """One correlation test of a residual against its 99 % bound.
+    """A portmanteau test of a residual's correlations.
 
     Attributes
     ----------
@@ -124,9 +114,14 @@ class CorrelationTest:
     lags, values
         The lags tested and the normalised correlation at each.
     bound
-        The confidence bound ``2.58 / sqrt(N)``.
+        The 95 % bound ``1.96 / sqrt(N)`` of one correlation of a white residual
+        (for the plots).
     n
         Samples the correlation was computed from.
+    statistic, dof, p_value
+        The portmanteau statistic, its chi-square degrees of freedom, its p-value.
+    level
+        Significance level: the test fails when ``p_value < level``.
     """
 
     kind: str
@@ -134,10 +129,14 @@ class CorrelationTest:
     values: np.ndarray
     bound: float
     n: int
+    statistic: float = float("nan")
+    dof: int = 0
+    p_value: float = float("nan")
+    level: float = 0.05
 
     @property
     def outside(self) -> int:
-        """Lags whose correlation lies outside the bound."""
+        """Lags whose correlation lies outside the 95 % bound."""
         return int(np.sum(np.abs(self.values) > self.bound))
 
     @property
@@ -146,20 +145,22 @@ class CorrelationTest:
 
     @property
     def max_over_bound(self) -> float:
-        """Largest |correlation| divided by the bound."""
+        """Largest |correlation| divided by the 95 % bound."""
         return float(np.max(np.abs(self.values)) / self.bound) if self.values.size else 0.0
 
     @property
     def passed(self) -> bool:
-        return (self.outside <= MAX_OUTSIDE_FRACTION * self.tested
-                and self.max_over_bound <= HARD_FACTOR)
+        return bool(np.isfinite(self.p_value) and self.p_value >= self.level)
 
     @property
     def verdict(self) -> str:
         return "pass" if self.passed else "fail"
 
     def as_dict(self) -> dict:
-        return {"verdict": self.verdict, "outside": self.outside, "lags_tested": self.tested,
+        return {"verdict": self.verdict, "statistic": round(float(self.statistic), 3),
+                "dof": int(self.dof), "p_value": float(f"{self.p_value:.4g}"),
+                "samples": int(self.n), "lags_tested": self.tested,
+                "outside_95_percent_bound": self.outside,
                 "max_over_bound": round(self.max_over_bound, 3)}
 
 
@@ -187,18 +188,67 @@ def cross_correlation(e: np.ndarray, u: np.ndarray, max_lag: int) -> np.ndarray:
     return out
 
 
-def whiteness_test(e: np.ndarray, lags: int) -> CorrelationTest:
-    """Autocorrelation of ``e`` at lags 1..``lags`` against 2.58/sqrt(N)."""
-    r = autocorrelation(e, lags)
-    return CorrelationTest("autocorrelation", np.arange(1, lags + 1), r[1:],
-                           Z_99 / math.sqrt(len(e)), len(e))
+def prewhiten(u: np.ndarray, max_order: int = PREWHITEN_MAX_ORDER) -> np.ndarray:
+    """The innovations of an autoregressive model of ``u`` (Yule-Walker, order by AIC up
+    to ``max_order``): ``u`` made white, so that its cross-correlations with a white
+    residual are independent across lags (Box and Jenkins' prewhitening)."""
+    u = np.asarray(u, dtype=float) - np.mean(u)
+    n = u.size
+    r = autocorrelation(u, max_order) if n > max_order + 2 else np.zeros(1)
+    best, best_aic = np.zeros(0), math.inf
+    for order in range(0, min(max_order, n // 4) + 1):
+        if order == 0:
+            a, s2 = np.zeros(0), 1.0
+        else:
+            R = np.array([[r[abs(i - j)] for j in range(order)] for i in range(order)])
+            try:
+                a = np.linalg.solve(R, r[1:order + 1])
+            except np.linalg.LinAlgError:
+                break
+            s2 = 1.0 - float(np.dot(a, r[1:order + 1]))
+            if s2 <= 1e-12:
+                break
+        aic = n * math.log(s2) + 2 * order
+        if aic < best_aic:
+            best, best_aic = a, aic
+    out = u.copy()
+    for k, ak in enumerate(best, start=1):
+        out[k:] -= ak * u[:-k]
+    return out[len(best):] if len(best) else out
 
 
-def independence_test(e: np.ndarray, u: np.ndarray, lags: int) -> CorrelationTest:
-    """Cross-correlation of ``e`` with ``u`` at lags -``lags``..``lags`` against 2.58/sqrt(N)."""
-    r = cross_correlation(e, u, lags)
+def whiteness_test(e: np.ndarray, lags: int, level: float = DEFAULT_LEVEL) -> CorrelationTest:
+    """Ljung-Box test of ``e`` at lags 1..``lags``:
+    ``Q = N (N + 2) sum_k r(k)^2 / (N - k)``, chi-square with ``lags`` degrees of freedom
+    for a white residual."""
+    e = np.asarray(e, dtype=float)
+    n = e.size
+    r = autocorrelation(e, lags)[1:]
+    k = np.arange(1, lags + 1)
+    q = float(n * (n + 2) * np.sum(r * r / (n - k)))
+    return CorrelationTest("autocorrelation", k, r, Z_95 / math.sqrt(n), n, q, lags,
+                           float(_chi2_sf(q, lags)), level)
+
+
+def independence_test(e: np.ndarray, u: np.ndarray, lags: int,
+                      level: float = DEFAULT_LEVEL) -> CorrelationTest:
+    """Cross-correlation test of ``e`` with the prewhitened input (:func:`prewhiten`) at
+    lags -``lags``..``lags``: ``Q = N sum_k r(k)^2``, chi-square with ``2 lags + 1`` degrees
+    of freedom for a white residual independent of u."""
+    e = np.asarray(e, dtype=float)
+    a = prewhiten(u)
+    e = e[e.size - a.size:]
+    n = e.size
+    r = cross_correlation(e, a, lags)
+    q = float(n * np.sum(r * r))
+    dof = 2 * lags + 1
     return CorrelationTest("cross_correlation", np.arange(-lags, lags + 1), r,
-                           Z_99 / math.sqrt(len(e)), len(e))
+                           Z_95 / math.sqrt(n), n, q, dof, float(_chi2_sf(q, dof)), level)
+
+
+def _chi2_sf(q: float, dof: int) -> float:
+    from scipy.stats import chi2
+    return float(chi2.sf(q, dof))
 
 
 @dataclass
@@ -212,43 +262,35 @@ class ChannelTests:
         return {"whiteness": self.whiteness.verdict, "independence": self.independence.verdict}
 
 
-def decimation_step(rate_hz: float, test_rate_hz: float) -> int:
-    """Grid points per test sample: ``round(rate / test_rate)``, at least 1."""
-    if not test_rate_hz > 0:
-        raise InputError(f"the test rate must be positive, got {test_rate_hz} Hz")
-    return max(1, int(round(rate_hz / test_rate_hz)))
-
-
-def residual_tests(e: np.ndarray, u: np.ndarray, rate_hz: float, *, lags: int = DEFAULT_LAGS,
-                   test_rate_hz: float = DEFAULT_TEST_RATE_HZ
-                   ) -> tuple[dict[str, ChannelTests], int, float]:
-    """Residual tests of each output channel, on the residual taken at ``test_rate_hz``.
+def residual_tests(readings: Readings, *, lags: int = DEFAULT_LAGS,
+                   level: float = DEFAULT_LEVEL) -> tuple[dict[str, ChannelTests], int]:
+    """Residual tests of each speed on the one-step prediction errors at the logging
+    instants (:func:`driveline_id.innovations.predict_readings`), each divided by its
+    predicted standard deviation.
 
     Parameters
     ----------
-    e : numpy.ndarray, shape (N, 3)
-        Residuals y - y_hat of the engine, transmission and wheel speed [rad/s].
-    u : numpy.ndarray, shape (N,)
-        The input on the same grid [Nm].
-    rate_hz
-        Rate of the grid [Hz].
+    readings
+        The model's predicted readings.
     lags
-        Largest lag tested, in test samples; capped at a quarter of the test samples.
-    test_rate_hz
-        Rate the residual is decimated to before testing [Hz].
+        Largest lag tested, in readings of the channel; capped at a quarter of them.
+    level
+        Significance level of each test.
 
     Returns
     -------
-    tests, lags_used, rate_used_hz
+    tests, lags_used
     """
-    step = decimation_step(rate_hz, test_rate_hz)
-    ed = np.asarray(e)[::step]
-    ud = np.asarray(u)[::step]
-    lags_used = max(1, min(int(lags), len(ed) // 4))
-    tests = {name: ChannelTests(whiteness_test(ed[:, j], lags_used),
-                                independence_test(ed[:, j], ud, lags_used))
-             for j, name in enumerate(OUTPUT_NAMES)}
-    return tests, lags_used, rate_hz / step
+    series = [readings.channel(c) for c in range(3)]
+    n_min = min(len(e) for _, e, _ in series)
+    if n_min < 20:
+        raise InputError(f"only {n_min} logged readings of a speed to test; validate on "
+                         f"longer data")
+    lags_used = max(1, min(int(lags), n_min // 4))
+    tests = {name: ChannelTests(whiteness_test(e, lags_used, level),
+                                independence_test(e, u, lags_used, level))
+             for name, (_, e, u) in zip(OUTPUT_NAMES, series, strict=True)}
+    return tests, lags_used
 
 
 # --------------------------------------------------------------------------------------
@@ -366,12 +408,22 @@ def _data_settings(pf: ParamsFile) -> tuple[float, float | None, str | None, boo
     return float(rate), (float(filt) if filt else None), cols, cog is not False
 
 
+def _data_cogs(pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None
+               ) -> dict[str, float] | None:
+    """The cogs the speed samples are moved back with: the params file's own cogs for a
+    model with ``cog_wheel_averaging``; else the vehicle's, if the fit moved them
+    (``data.cog_correction``, overridden by ``cog_correction``)."""
+    cog_params = {out: name for out, name in COG_PARAMETERS.items() if name in pf.values}
+    if cog_params:
+        return {out: float(pf.values[name]) for out, name in cog_params.items()}
+    cog = _data_settings(pf)[3] if cog_correction is None else cog_correction
+    return dict(vehicle.sensor_cogs) if cog and vehicle.sensor_cogs else None
+
+
 def _prepare(log, pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None) -> Prepared:
-    rate, filt, _, cog = _data_settings(pf)
-    if cog_correction is not None:
-        cog = cog_correction
+    rate, filt, _, _ = _data_settings(pf)
     return preprocess(log, rate_hz=rate, filter_hz=filt,
-                      cogs=vehicle.sensor_cogs if cog else None)
+                      cogs=_data_cogs(pf, vehicle, cog_correction))
 
 
 def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
@@ -465,8 +517,8 @@ class LogValidation:
     load_estimated: bool
     tests: dict[str, ChannelTests]
     lags: int
-    test_rate_hz: float
     settling: Settling
+    readings: Readings | None = None
 
     @property
     def fit_percent(self) -> dict[str, float]:
@@ -489,8 +541,9 @@ class LogValidation:
         return {ch: t.verdicts() for ch, t in self.tests.items()}
 
     @property
-    def test_samples(self) -> int:
-        return next(iter(self.tests.values())).whiteness.n
+    def test_samples(self) -> dict[str, int]:
+        """Readings each channel's tests used."""
+        return {ch: t.whiteness.n for ch, t in self.tests.items()}
 
 
 @dataclass
@@ -542,7 +595,7 @@ class ValidationResult:
     models: list[ModelValidation]
     data: list[ValidationData]
     lags: int
-    test_rate_hz: float
+    level: float = DEFAULT_LEVEL
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -574,7 +627,7 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                    vehicle: str | None = None, gear: int | None = None,
                    columns: str | None = None, cog_correction: bool | None = None,
                    lags: int = DEFAULT_LAGS,
-                   test_rate_hz: float = DEFAULT_TEST_RATE_HZ) -> ValidationResult:
+                   level: float = DEFAULT_LEVEL) -> ValidationResult:
     """Validate each params file on the same data.
 
     Parameters
@@ -589,8 +642,8 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         Overrides of the vehicle, the gear, the column map and the cog-sensor
         time correction (default: as recorded in the first params file's
         ``data:``, else on, like ``drvid fit``).
-    lags, test_rate_hz
-        Settings of the residual tests.
+    lags, level
+        Largest lag and significance level of the residual tests.
 
     Raises
     ------
@@ -603,7 +656,8 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         raise InputError("no params file to validate")
     if lags < 1:
         raise InputError(f"--lags must be at least 1, got {lags}")
-    decimation_step(100.0, test_rate_hz)
+    if not 0.0 < level < 1.0:
+        raise InputError(f"--level must be between 0 and 1, got {level}")
     first = params[0]
     veh0 = _vehicle_for(first, vehicle)
     if logs:
@@ -653,29 +707,57 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
             disc = "rk4"
         ev = evaluate(pf.model_name, vals, dataset(d.prepared), vehicle=veh, ratios=ratios,
                       estimate_load=load is None, discretisation=disc)
-        tests, lags_used, rate_used = residual_tests(ev.y - ev.y_hat, ev.u, d.prepared.rate_hz,
-                                                     lags=lags, test_rate_hz=test_rate_hz)
+        rd = logged_readings(pf.model_name, {**vals, "l": ev.load}, d.prepared, ev.x0, veh,
+                             ratios)
+        tests, lags_used = residual_tests(rd, lags=lags, level=level)
         if lags_used < lags:
-            n_test = tests["engine_speed"].whiteness.n
-            msg = (f"{d.path}: only {n_test} test samples at {rate_used:.3g} Hz; the "
-                   f"residual tests use lags up to "
-                   f"{lags_used} instead of {lags}")
+            n_test = min(t.whiteness.n for t in tests.values())
+            msg = (f"{d.path}: only {n_test} readings of a speed; the residual tests use "
+                   f"lags up to {lags_used} instead of {lags}")
             if msg not in warns:
                 warns.append(msg)
-        lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, rate_used, st)
+        lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, st, rd)
         k = params.index(pf)
         models.setdefault(k, ModelValidation(pf, labels[k], [])).logs.append(lv)
     result_models = [models[k] for k in range(len(params))]
     lv0 = result_models[0].logs[0]
-    return ValidationResult(result_models, data, lv0.lags, lv0.test_rate_hz, warns)
+    return ValidationResult(result_models, data, lv0.lags, level, warns)
+
+
+def logged_readings(model_name: str, values: dict[str, float], prepared: Prepared,
+                    x0: np.ndarray, vehicle: Vehicle, ratios: dict[str, float]) -> Readings:
+    """One-step predictions of the logged readings of ``prepared``'s time range by the
+    model with ``values`` started at ``x0`` (:mod:`driveline_id.innovations`).
+
+    Raises
+    ------
+    InputError
+        The prepared data do not hold the logged samples.
+    """
+    raw = prepared.raw
+    if raw is None:
+        raise InputError(f"{prepared.source}: the logged samples are not at hand for the "
+                         f"residual tests")
+    m = build_model(model_name, vehicle=vehicle, i_t=ratios["i_t"], i_f=ratios["i_f"])
+    vals = {k: v for k, v in values.items() if k in m.param_names}
+    return predict_readings(m, vals, raw, x0, float(prepared.t[0]), float(prepared.t[-1]),
+                            prepared.cog_shift)
 
 
 # --------------------------------------------------------------------------------------
 # YAML document
 # --------------------------------------------------------------------------------------
-VERDICT_RULE = (f"fail if more than {100 * MAX_OUTSIDE_FRACTION:g} % of the lags tested lie "
-                f"outside the 99 % bound {Z_99}/sqrt(N), or any lag beyond {HARD_FACTOR:g} x "
-                f"the bound")
+RESIDUALS_USED = ("one-step prediction errors of the model's Kalman predictor at the logging "
+                  "instants (each reading at its time stamp minus its cog delay, the input "
+                  "as logged; noise model fitted by maximum likelihood), each divided by its "
+                  "predicted standard deviation")
+
+
+def verdict_rule(level: float) -> str:
+    """The residual tests' verdict rule, in words."""
+    return (f"fail if p < {level:g}: Ljung-Box Q of the autocorrelation at lags 1..L "
+            f"(chi-square, L dof); cross-correlation with the prewhitened u at lags -L..L, "
+            f"Q = N sum r^2 (chi-square, 2L+1 dof)")
 
 
 def _tests_dict(tests: dict[str, ChannelTests]) -> dict:
@@ -742,16 +824,14 @@ def validation_document(result: ValidationResult,
         "resample_hz": d0.rate_hz, "filter_hz": d0.filter_hz,
     }
     settings = {
-        "rate_hz": round(result.test_rate_hz, 6),
+        "residuals": RESIDUALS_USED,
         "samples": [lv.test_samples for lv in result.models[0].logs],
-        "lags": result.lags, "confidence": 0.99,
-        "bound": [round(lv.tests["engine_speed"].whiteness.bound, 5)
-                  for lv in result.models[0].logs],
-        "whiteness": "autocorrelation of the residual, lags 1..L",
-        "independence": "cross-correlation of the residual with u, lags -L..L",
-        "rule": VERDICT_RULE,
-        "note": ("computed on the residual taken at about the logging rate, not on the "
-                 "oversampled filtered grid, so that the bounds hold"),
+        "lags": result.lags, "level": result.level,
+        "whiteness": "Ljung-Box test of the autocorrelation, lags 1..L",
+        "independence": "cross-correlation with the prewhitened u, lags -L..L",
+        "rule": verdict_rule(result.level),
+        "noise_model": [lv.readings.noise.as_dict() for lv in result.models[0].logs
+                        if lv.readings is not None and lv.readings.noise is not None],
     }
     entries = [_model_entry(mv, plots.get(mv.label)) for mv in result.models]
     if len(entries) == 1:
@@ -786,11 +866,9 @@ def format_table(result: ValidationResult) -> str:
         what = "validation part" if d.part == "validation" else "whole log"
         lines.append(f"data: {d.path} ({what}, {p.t[0]:.2f}-{p.t[-1]:.2f} s, gear {d.gear}, "
                      f"{len(p)} samples at {p.rate_hz:g} Hz)")
-    lv0 = ms[0].logs[0]
-    lines.append(f"residual tests at {result.test_rate_hz:g} Hz (N = "
-                 f"{', '.join(str(lv.test_samples) for lv in ms[0].logs)}), lags up to "
-                 f"{result.lags}, 99 % bound 2.58/sqrt(N) = "
-                 f"{lv0.tests['engine_speed'].whiteness.bound:.3f}")
+    lines.append(f"residual tests on one-step prediction errors at the logging instants "
+                 f"(N = {', '.join(str(min(lv.test_samples.values())) for lv in ms[0].logs)}"
+                 f" readings per speed), lags up to {result.lags}, level {result.level:g}")
     lines.append("")
 
     def row(name: str, cells: Sequence[str]) -> str:
@@ -813,7 +891,7 @@ def format_table(result: ValidationResult) -> str:
                 v = mv.verdicts[ch][kind]
                 if len(mv.logs) == 1:
                     t = getattr(mv.logs[0].tests[ch], kind)
-                    v = f"{v} ({t.outside}/{t.tested}, {t.max_over_bound:.1f}x)"
+                    v = f"{v} (p = {t.p_value:.2g})"
                 cells.append(v)
             lines.append(row(f"{kind} {CHANNEL_LABELS[ch]}", cells))
     loads = []
@@ -822,7 +900,7 @@ def format_table(result: ValidationResult) -> str:
                      + (" (est.)" if mv.logs[0].load_estimated else " (fitted)"))
     lines.append(row("load [Nm]", loads))
     lines.append("")
-    lines.append(f"verdicts: {VERDICT_RULE}; (outside/tested, largest |r| over the bound)")
+    lines.append(f"verdicts: {verdict_rule(result.level)}")
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ import yaml
 from click.testing import CliRunner
 
 from cli.main import main
+from driveline_id.innovations import Events, Readings
 from driveline_id.models import build_model
 from driveline_id.params import read_params
 from driveline_id.simulate import simulate
@@ -28,6 +29,7 @@ from driveline_id.validate import (
     classify_paths,
     cross_correlation,
     independence_test,
+    prewhiten,
     residual_tests,
     settling,
     values_for_gear,
@@ -112,9 +114,12 @@ def test_matched_structure_fits_and_passes_residual_tests(compare_doc):
     # the residual is the sensor noise: RMS close to its standard deviation
     for ch, s in zip(("engine_speed", "transmission_speed", "wheel_speed"), NOISE, strict=True):
         assert lag["rms"][ch] < 1.5 * s
+    # six tests at 5 % fail one by chance in a quarter of the logs: the matched model
+    # must not be rejected at 0.1 % (all six pass that with probability 99.4 %), the
+    # mismatched one is rejected at 1e-6 (next test)
     for ch, tests in lag["residual_tests"].items():
-        assert tests["whiteness"] == "pass", (ch, tests)
-        assert tests["independence"] == "pass", (ch, tests)
+        assert tests["autocorrelation"]["p_value"] > 1e-3, (ch, tests)
+        assert tests["cross_correlation"]["p_value"] > 1e-3, (ch, tests)
     assert lag["logs"][0]["load"]["source"] == "fitted"
 
 
@@ -126,16 +131,18 @@ def test_missing_sensor_lag_shows_in_transmission_channel(compare_doc):
     assert m1["rms"][ch] > 2.0 * lag["rms"][ch]
     assert m1["cost_per_sample"] > 3.0 * lag["cost_per_sample"]
     t = m1["residual_tests"][ch]
-    assert t["whiteness"] == "fail" and t["independence"] == "fail"
-    assert t["autocorrelation"]["outside"] > 10
-    assert t["cross_correlation"]["max_over_bound"] > 2.0
+    assert t["whiteness"] == "fail"
+    assert t["autocorrelation"]["p_value"] < 1e-6
+    assert t["autocorrelation"]["outside_95_percent_bound"] > 5
+    assert t["autocorrelation"]["max_over_bound"] > 2.0
 
 
 def test_comparison_table_on_stdout(work):
     out = work["compare"].output
     assert "lag" in out and "m1" in out
     assert "fit % transmission" in out and "whiteness transmission" in out
-    assert "2.58/sqrt(N)" in out
+    assert "one-step prediction errors at the logging instants" in out
+    assert "Ljung-Box" in out
 
 
 # --------------------------------------------------------------------------------------
@@ -255,21 +262,56 @@ def test_residual_tests_on_known_signals():
     assert not t.passed and t.values[0] == pytest.approx(0.6, abs=0.1)
     leak = white + 0.5 * np.roll(u, 3) / np.std(u)         # e contains u 3 samples late
     x = independence_test(leak, u, 25)
-    assert not x.passed and x.lags[np.argmax(x.values)] == 3
+    # prewhitened, the held input's 10-sample blocks show at lags 3..12 after the leak
+    assert not x.passed and 3 <= x.lags[np.argmax(x.values)] <= 12
+    assert np.all(np.abs(x.values[x.lags < 0]) < 3 * x.bound)
     assert autocorrelation(white, 3)[0] == pytest.approx(1.0)
     assert cross_correlation(u, u, 0)[0] == pytest.approx(1.0)
 
 
-def test_tests_run_on_the_decimated_residual():
+def test_portmanteau_tests_hold_their_level_on_white_residuals():
+    # 400 white residuals against a held input: each test must reject at about its
+    # nominal 5 % (binomial 95 % range for 400 draws: 2.9-7.3 %)
+    rng = np.random.default_rng(11)
+    n = 300
+    rej_w = rej_x = 0
+    for _ in range(400):
+        e = rng.normal(size=n)
+        u = np.repeat(rng.normal(size=n // 6), 6) + 0.3 * rng.normal(size=n)
+        rej_w += not whiteness_test(e, 20).passed
+        rej_x += not independence_test(e, u, 20).passed
+    assert 0.025 <= rej_w / 400 <= 0.08
+    assert 0.025 <= rej_x / 400 <= 0.08
+
+
+def test_prewhitening_makes_an_autoregressive_input_white():
+    rng = np.random.default_rng(5)
+    w = rng.normal(size=3000)
+    u = np.zeros_like(w)
+    for k in range(2, w.size):
+        u[k] = 1.2 * u[k - 1] - 0.5 * u[k - 2] + w[k]
+    a = prewhiten(u)
+    assert abs(autocorrelation(u, 1)[1]) > 0.7
+    assert np.max(np.abs(autocorrelation(a, 5)[1:])) < 0.05
+
+
+def test_residual_tests_use_the_readings_at_the_logging_instants():
     rng = np.random.default_rng(4)
-    e = np.repeat(rng.normal(size=(200, 3)), 10, axis=0)   # white at 10 Hz, held at 100 Hz
-    u = rng.normal(size=2000)
-    tests, lags, rate = residual_tests(e, u, 100.0, lags=25, test_rate_hz=10.0)
-    assert rate == pytest.approx(10.0) and lags == 25
-    assert tests["engine_speed"].whiteness.n == 200
-    assert all(t.whiteness.passed for t in tests.values())
-    oversampled, _, _ = residual_tests(e, u, 100.0, lags=25, test_rate_hz=100.0)
-    assert not oversampled["engine_speed"].whiteness.passed
+    n = 600
+    t = np.sort(rng.uniform(0, 60, n))
+    ev = Events(time=np.repeat(t, 3), logged=np.repeat(t, 3), channel=np.tile([0, 1, 2], n),
+                value=rng.normal(size=3 * n), u=np.repeat(rng.normal(size=n), 3),
+                index=np.repeat(np.arange(n), 3))
+    rd = Readings(ev, np.zeros(3 * n), np.ones(3 * n), "one_step_prediction", t0=0.0)
+    tests, lags = residual_tests(rd, lags=25)
+    assert lags == 25
+    used = int(np.sum(t >= 1.0))          # the burn-in leaves out the first second
+    assert {x.whiteness.n for x in tests.values()} == {used}
+    # a residual that follows the input one reading later fails independence
+    ev.value[ev.channel == 1] = np.roll(ev.u[ev.channel == 1], 1) * 2 + rng.normal(size=n)
+    tests, _ = residual_tests(rd, lags=25)
+    assert tests["transmission_speed"].independence.p_value < 1e-6
+    assert tests["engine_speed"].independence.passed
 
 
 def test_physical_set_rebuilds_lumped_parameters(tmp_path):
