@@ -58,7 +58,7 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--max-steps", type=click.IntRange(1, len(EFFECTS)), default=3, show_default=True,
               help="Most effects added.")
 @click.option("--effects", "effects", default=None, metavar="E1,E2,...",
-              help="Effects to test (comma-separated) [default: all of DESIGN section 3].")
+              help="Effects to test (comma-separated) [default: all of the model library].")
 @click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=10.0,
               show_default=True,
               help="Smallest validation-gap reduction [%] that counts as a finding.")
@@ -71,7 +71,16 @@ def _resolve_log(path: str, params_path: str) -> str:
               help="Time for testing candidates after the first fit [s] (0: none); "
                    "candidates not reached are listed as not tested.")
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
-              show_default=True, help="Significance level of the F-test.")
+              show_default=True,
+              help="Significance level of the test of a candidate's predictive gain.")
+@click.option("--sensors", type=click.Choice(["estimate", "config"]), default="estimate",
+              show_default=True,
+              help="estimate: the speed sensors' cogs estimated before the search and "
+                   "held in it; config: the vehicle config's cogs, and "
+                   "cog_wheel_averaging tested like any effect.")
+@click.option("--one-way", is_flag=True,
+              help="Fit on the estimation part and validate on the validation part only "
+                   "(default: both ways).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="diagnosis.yaml",
               show_default=True, help="Diagnosis YAML (drvid.diagnosis/1) to write.")
 @click.option("--out-params", "out_params", type=click.Path(dir_okay=False),
@@ -85,18 +94,24 @@ def _resolve_log(path: str, params_path: str) -> str:
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
-             time_limit, alpha_level, out, out_params, report_dir, no_report, quiet):
+             time_limit, alpha_level, sensors, one_way, out, out_params, report_dir,
+             no_report, quiet):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log
     (channel, 2 s windows, operating condition), refits the model with every
     effect it lacks (transmission_sensor_lag, propeller_shaft_flexibility,
     clutch_flexibility, clutch_nonlinearity, drive_shaft_backlash,
-    quadratic_air_drag), keeps the best one whose validation gap shrinks
-    significantly (F-test on the validation residuals with an effective
-    sample size, and at least --min-reduction % in total or
-    --min-channel-reduction % on one channel), and repeats. A log with
-    nothing missing gives no finding.
+    quadratic_air_drag) on each part of every log, validates it on the other
+    part, keeps the best one that is significant and worthwhile, and repeats.
+    Significant: the one-step predictions of the readings at the logging
+    instants gain log-likelihood (one-sided t-test over 2 s windows, p <
+    --alpha-level). Worthwhile: the validation gap (cost (3.2) per sample)
+    shrinks by at least --min-reduction % in total or --min-channel-reduction
+    % on one channel. A log with nothing missing gives no finding. The speed
+    sensors' cogs are estimated first and the data prepared with them
+    (--sensors estimate), so a vehicle config with other sensors than the
+    logs' does not decide the findings; the counts are reported beside them.
 
     Without INPUTS it reads params.yaml and the logs and split recorded there;
     with --model it fits that model to the LOGs first.
@@ -188,7 +203,8 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                            min_reduction_percent=min_reduction,
                            min_channel_reduction_percent=min_channel_reduction,
                            alpha_level=alpha_level, time_budget_s=time_limit,
-                           filter_hz=settings.filter_hz, progress=progress)
+                           filter_hz=settings.filter_hz, progress=progress, sensors=sensors,
+                           cross_validate=not one_way)
     if not quiet:
         for lg in prepared:
             for w in lg.warnings:

@@ -248,73 +248,121 @@ def unsmoothed_input(t: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rk4(model: DrivelineModel, x, u0, u1, p, dt, n_sub: int):
-    """``n_sub`` RK4 steps over ``dt`` with u linear from u0 to u1 (symbolic dt)."""
+def _rk4(model: DrivelineModel, x, u0, u1, p, h: float, n_sub: int):
+    """``n_sub`` RK4 steps over ``h`` [s] with u linear from u0 to u1."""
     f = model.f
-    h = dt / n_sub
+    hs = h / n_sub
     for s in range(n_sub):
         ua = u0 + (u1 - u0) * (s / n_sub)
         ub = u0 + (u1 - u0) * ((s + 1) / n_sub)
         um = 0.5 * (ua + ub)
         k1 = f(x, ua, p)
-        k2 = f(x + 0.5 * h * k1, um, p)
-        k3 = f(x + 0.5 * h * k2, um, p)
-        k4 = f(x + h * k3, ub, p)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        k2 = f(x + 0.5 * hs * k1, um, p)
+        k3 = f(x + 0.5 * hs * k2, um, p)
+        k4 = f(x + hs * k3, ub, p)
+        x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
 
 
-def kalman_step(model: DrivelineModel, n_sub: int) -> ca.Function:
-    """One predict/update of the Kalman predictor for one scalar reading.
+def _propagation(model: DrivelineModel, h: float, n_sub: int,
+                 p_value: np.ndarray | None) -> ca.Function:
+    """``(x, u0, u1, p) -> (x after h, its Jacobians in x, in a constant u, in the load)``.
 
-    ``(x, P, dt, u0, u1, y, channel one-hot, log noise, p) -> (x+, P+, prediction,
-    innovation variance)``. The state moves over ``dt`` by RK4 (the model's right-hand
-    side, u linear), the covariance by the step's Jacobian; a disturbance torque of
-    intensity q held over the step adds ``q G G^T / dt`` with G the response to a unit
-    torque (the same for the load). The reading is the model's output ``g`` at the
-    event's instant.
+    A linear model is propagated exactly (given ``p_value``): with u linear over the
+    step, ``x(h) = Phi x + (Psi_1 - Psi_2 / h) u0 + Psi_2 / h u1 + Psi_l l`` from the
+    matrix exponential of the model augmented by u and du/dt (a stiff mode, such as a
+    propeller shaft's, then costs nothing); a nonlinear one by ``n_sub`` RK4 steps.
     """
     n = model.n_states
     npar = len(model.param_names)
     x = ca.SX.sym("x", n)
-    P = ca.SX.sym("P", n, n)
-    dt = ca.SX.sym("dt")
     u0 = ca.SX.sym("u0")
     u1 = ca.SX.sym("u1")
-    y = ca.SX.sym("y")
-    c = ca.SX.sym("c", 3)
+    p = ca.SX.sym("p", npar)
+    if model.is_linear and p_value is not None:
+        from scipy.linalg import expm
+
+        A, B, H, _ = model.linearise(p_value)
+        aug = np.zeros((n + 2, n + 2))
+        aug[:n, :n], aug[:n, n], aug[n, n + 1] = A, B.ravel(), 1.0
+        E = expm(aug * h)
+        Phi, psi1, psi2 = E[:n, :n], E[:n, n], E[:n, n + 1]
+        augl = np.zeros((n + 1, n + 1))
+        augl[:n, :n], augl[:n, n] = A, H.ravel()
+        psil = expm(augl * h)[:n, n]
+        g0, g1 = psi1 - psi2 / h, psi2 / h
+        xn = (ca.mtimes(ca.DM(Phi), x) + ca.DM(g0) * u0 + ca.DM(g1) * u1
+              + ca.DM(psil) * p[npar - 1])
+        outs = [xn, ca.DM(Phi), ca.DM(psi1), ca.DM(psil)]
+    else:
+        xn = _rk4(model, x, u0, u1, p, h, n_sub)
+        outs = [xn, ca.jacobian(xn, x), ca.jacobian(xn, u0) + ca.jacobian(xn, u1),
+                ca.jacobian(xn, p)[:, npar - 1]]    # the load l is the last parameter
+    return ca.Function("propagate", [x, u0, u1, p], outs)
+
+
+def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
+                p_value: np.ndarray | None = None) -> ca.Function:
+    """One grid step of the Kalman predictor: up to ``slots`` scalar readings, then the
+    prediction over ``h`` seconds.
+
+    ``(x, P, u0, u1, y[slots], tau[slots], channel one-hots (3, slots), mask[slots],
+    log noise (5), p) -> (x_next, P_next, predictions[slots], variances[slots])``.
+    A reading ``tau`` seconds after the step's start is predicted as
+    ``g(x) + tau dg/dt`` (tau below the grid step), its variance from the covariance
+    and the measurement noise; the readings update the state one after the other
+    (``mask`` 0: an empty slot). The state then moves over ``h`` by RK4 (the model's
+    right-hand side, u linear), the covariance by the step's Jacobian; a disturbance
+    torque of intensity q held over the step adds ``q G G^T / h`` with G the response
+    to a unit torque (the same for the load).
+    """
+    n = model.n_states
+    npar = len(model.param_names)
+    x_in = ca.SX.sym("x", n)
+    P_in = ca.SX.sym("P", n, n)
+    x, P = x_in, P_in
+    u0 = ca.SX.sym("u0")
+    u1 = ca.SX.sym("u1")
+    y = ca.SX.sym("y", slots)
+    tau = ca.SX.sym("tau", slots)
+    C = ca.SX.sym("c", 3, slots)
+    mask = ca.SX.sym("mask", slots)
     lq = ca.SX.sym("log_noise", 5)
     p = ca.SX.sym("p", npar)
     q = ca.exp(lq)
-    xn = _rk4(model, x, u0, u1, p, dt, n_sub)
-    Phi = ca.jacobian(xn, x)
-    Gu = ca.jacobian(xn, u0) + ca.jacobian(xn, u1)
-    Gl = ca.jacobian(xn, p)[:, npar - 1]       # the load l is the last parameter
-    inv_dt = 1.0 / ca.fmax(dt, 1e-9)
-    Q = (q[0] * ca.mtimes(Gu, Gu.T) + q[1] * ca.mtimes(Gl, Gl.T)) * inv_dt
-    Pm = ca.mtimes([Phi, P, Phi.T]) + Q
-    g = model.g(xn, p)
     xg = ca.SX.sym("xg", n)
-    Hg = ca.substitute(ca.jacobian(model.g(xg, p), xg), xg, xn)
-    Hx = ca.mtimes(c.T, Hg)
-    pred = ca.dot(c, g)
-    r = ca.dot(c, q[2:5])
-    S = ca.mtimes([Hx, Pm, Hx.T]) + r
-    K = ca.mtimes(Pm, Hx.T) / S
-    nu = y - pred
-    xp = xn + K * nu
-    IKH = ca.DM.eye(n) - ca.mtimes(K, Hx)
-    Pp = ca.mtimes([IKH, Pm, IKH.T]) + r * ca.mtimes(K, K.T)
-    Pp = 0.5 * (Pp + Pp.T)
-    fun = ca.Function("kalman_step", [x, P, dt, u0, u1, y, c, lq, p], [xp, Pp, pred, S])
+    G = ca.jacobian(model.g(xg, p), xg)              # the outputs are linear in the state
+    G = ca.substitute(G, xg, x)
+    ug = ca.SX.sym("ug")
+    pg = ca.SX.sym("pg", npar)
+    fg = model.f(xg, ug, pg)
+    f_and_jac = ca.Function("f_and_jac", [xg, ug, pg], [fg, ca.jacobian(fg, xg)])
+    preds, vars_ = [], []
+    for k in range(slots):
+        c = C[:, k]
+        dx, A = f_and_jac(x, u0, p)
+        H = ca.mtimes(c.T, G + tau[k] * ca.mtimes(G, A))
+        pred = ca.dot(c, model.g(x, p) + tau[k] * ca.mtimes(G, dx))
+        r = ca.dot(c, q[2:5])
+        S = ca.mtimes([H, P, H.T]) + r
+        K = mask[k] * ca.mtimes(P, H.T) / S
+        x = x + K * (y[k] - pred)
+        IKH = ca.DM.eye(n) - ca.mtimes(K, H)
+        P = ca.mtimes([IKH, P, IKH.T]) + r * ca.mtimes(K, K.T)
+        preds.append(pred)
+        vars_.append(S)
+    xn, Phi, Gu, Gl = _propagation(model, h, n_sub, p_value)(x, u0, u1, p)
+    Q = (q[0] * ca.mtimes(Gu, Gu.T) + q[1] * ca.mtimes(Gl, Gl.T)) / h
+    Pn = ca.mtimes([Phi, P, Phi.T]) + Q
+    Pn = 0.5 * (Pn + Pn.T)
+    fun = ca.Function("kalman_step", [x_in, P_in, u0, u1, y, tau, C, mask, lq, p],
+                      [xn, Pn, ca.vertcat(*preds), ca.vertcat(*vars_)])
     return fun.expand()
 
 
-def _substeps(model: DrivelineModel, p: np.ndarray, x0: np.ndarray, events: Events,
-              t0: float) -> int:
-    gaps = np.diff(np.concatenate([[t0], events.time]))
-    longest = float(np.max(gaps)) if gaps.size else 0.1
-    return max(MIN_SUBSTEPS, stable_substeps(model, p, max(longest, 1e-3), "rk4", x0))
+#: grid step of the Kalman predictor [s]: readings are placed within their step by a
+#: first-order prediction, exact to a few microradians per second at these steps
+KF_STEP = 0.02
 
 
 class _Predictor:
@@ -322,33 +370,58 @@ class _Predictor:
     the log-noise vector (so that its likelihood has an exact gradient)."""
 
     def __init__(self, model: DrivelineModel, p: np.ndarray, x0: np.ndarray, P0: np.ndarray,
-                 events: Events, t0: float, used: np.ndarray):
+                 events: Events, t0: float, used: np.ndarray, raw_t: np.ndarray,
+                 raw_u: np.ndarray):
         self.events = events
         n = model.n_states
         m = len(events)
-        step = kalman_step(model, _substeps(model, p, x0, events, t0))
-        dts = np.diff(np.concatenate([[t0], events.time]))
-        u_prev = np.concatenate([[np.interp(t0, events.time, events.u)], events.u[:-1]])
-        onehot = np.zeros((3, m))
-        onehot[events.channel, np.arange(m)] = 1.0
-
+        # a step short enough that few readings share it
+        rate = m / max(float(events.time[-1] - t0), 1e-3)
+        h = min(KF_STEP, 2.0 / max(rate, 1e-3))
+        J = int(np.floor((float(events.time[-1]) - t0) / h)) + 1
+        cell = np.minimum(((events.time - t0) / h).astype(int), J - 1)
+        counts = np.bincount(cell, minlength=J)
+        slots = max(1, int(counts.max()))
+        order = np.argsort(cell, kind="stable")
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        slot = np.empty(m, dtype=int)
+        slot[order] = np.arange(m) - np.repeat(first, counts)
+        Y = np.zeros((slots, J))
+        T = np.zeros((slots, J))
+        Cm = np.zeros((3 * slots, J))
+        M = np.zeros((slots, J))
+        Y[slot, cell] = events.value
+        T[slot, cell] = events.time - (t0 + cell * h)
+        Cm[3 * slot + events.channel, cell] = 1.0
+        M[slot, cell] = 1.0
+        Cm[0::3][M == 0] = 1.0             # empty slots read the engine speed, masked
+        tg = t0 + h * np.arange(J + 1)
+        ug = np.interp(tg, raw_t, unsmoothed_input(raw_t, raw_u))
+        gaps = np.diff(tg[:2])
+        n_sub = max(MIN_SUBSTEPS, stable_substeps(model, p, float(gaps[0]), "rk4", x0))
+        step = kalman_step(model, h, n_sub, slots, p)
         xs = ca.MX.sym("x", n)
         Ps = ca.MX.sym("P", n, n)
         lq = ca.MX.sym("lq", 5)
-        dti, u0i, u1i, yi = (ca.MX.sym(s) for s in ("dt", "u0", "u1", "y"))
-        ci = ca.MX.sym("c", 3)
-        xp, Pp, pred, S = step(xs, Ps, dti, u0i, u1i, yi, ci, lq, ca.DM(p))
-        body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), dti, u0i, u1i, yi, ci, lq],
-                           [ca.vertcat(xp, ca.vec(Pp)), ca.vertcat(pred, S)])
-        acc = body.mapaccum("kalman", m)
+        u0i, u1i = ca.MX.sym("u0"), ca.MX.sym("u1")
+        yi, ti, mi = (ca.MX.sym(nm, slots) for nm in ("y", "tau", "mask"))
+        ci = ca.MX.sym("c", 3 * slots)
+        xn, Pn, pred, S = step(xs, Ps, u0i, u1i, yi, ti, ca.reshape(ci, 3, slots), mi, lq,
+                               ca.DM(p))
+        body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, mi, lq],
+                           [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
+        acc = body.mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
-        _, out = acc(ca.DM(z0), ca.DM(dts).T, ca.DM(u_prev).T, ca.DM(events.u).T,
-                     ca.DM(events.value).T, ca.DM(onehot), ca.repmat(lq_sym, 1, m))
-        pred_all, S_all = out[0, :], out[1, :]
-        e = ca.DM(events.value).T - pred_all
-        w = ca.DM(used.astype(float)).T
-        nll = 0.5 * ca.sum2(w * (ca.log(2 * math.pi * S_all) + e * e / S_all))
+        _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
+                     ca.DM(Cm), ca.DM(M), ca.repmat(lq_sym, 1, J))
+        # the prediction and variance of each event, from its cell and slot
+        flat = (slot * J + cell).tolist()
+        pred_all = ca.vec(out[:slots, :].T)[flat]
+        S_all = ca.vec(out[slots:, :].T)[flat]
+        e = ca.DM(events.value) - pred_all
+        w = ca.DM(used.astype(float))
+        nll = 0.5 * ca.sum1(w * (ca.log(2 * math.pi * S_all) + e * e / S_all))
         self.run = ca.Function("predict", [lq_sym], [pred_all, S_all])
         self.nll = ca.Function("nll", [lq_sym], [nll, ca.gradient(nll, lq_sym)])
 
@@ -373,7 +446,7 @@ def simulate_readings(model: DrivelineModel, values: dict[str, float], raw: RawS
         raise SolverError(f"fewer than 3 logged readings between {t0:.2f} and {t1:.2f} s")
     used = ev.logged >= t0 + BURN_IN_S
     pr = _Predictor(model, p, np.asarray(x0, float), np.zeros((model.n_states,) * 2), ev,
-                    t0, used)
+                    t0, used, raw.t, raw.u)
     var = np.ones(3) if measurement_var is None else np.asarray(measurement_var, float)
     lq = np.log(np.concatenate([[1e-30, 1e-30], var]))
     pred, _ = pr.run(lq)
@@ -394,10 +467,12 @@ def simulate_readings(model: DrivelineModel, values: dict[str, float], raw: RawS
 def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSamples,
                      x0: np.ndarray, t0: float, t1: float,
                      data_cogs: dict[str, float] | None = None,
-                     noise: NoiseModel | None = None) -> Readings:
+                     noise: NoiseModel | None = None,
+                     noise_start: NoiseModel | None = None) -> Readings:
     """One-step predictions of the readings in ``[t0, t1]`` by the model's Kalman
     predictor, started at ``x0`` at ``t0`` (module docstring); the noise model is
-    estimated by maximum likelihood unless given.
+    estimated by maximum likelihood (from ``noise_start``, e.g. a similar model's)
+    unless given.
 
     Raises
     ------
@@ -409,10 +484,9 @@ def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSa
     p = model.parameter_vector(values)
     used = sim.used
     pr = _Predictor(model, p, np.asarray(x0, float), _initial_covariance(model, x0), ev, t0,
-                    used)
+                    used, raw.t, raw.u)
     if noise is None:
-        start = _noise_start(sim, model)
-        noise = _fit_noise(pr, start)
+        noise = _fit_noise(pr, noise_start or _noise_start(sim, model))
     lq = np.log(np.maximum(noise.vector(), 1e-30))
     pred, S = pr.run(lq)
     pred, S = np.asarray(pred).ravel(), np.asarray(S).ravel()
@@ -423,14 +497,15 @@ def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSa
 
 
 def _noise_start(sim: Readings, model: DrivelineModel) -> NoiseModel:
-    """Starting intensities: a third of each channel's simulation residual variance as
-    measurement noise, and disturbances that would explain the rest over a second."""
-    r = np.array([max(float(np.mean(sim.residual[sim.used & (sim.events.channel == c)] ** 2)),
-                      1e-12) if np.any(sim.used & (sim.events.channel == c)) else 1.0
-                  for c in range(3)])
-    # torque disturbance: 1 Nm^2 s moves the engine speed by ~1/J rad/s per sqrt(s); a
-    # neutral start whose scale the optimiser corrects within its range
-    return NoiseModel(1.0, 1.0 * model.i_t * model.i_f, r / 3.0)
+    """Starting intensities: each channel's measurement variance from the differences of
+    consecutive simulation residuals (a slow misfit cancels in them, white noise doubles),
+    and small disturbances whose size the optimiser finds within its range."""
+    r = np.ones(3)
+    for c in range(3):
+        e = sim.residual[sim.used & (sim.events.channel == c)]
+        if e.size > 3:
+            r[c] = max(0.5 * float(np.mean(np.diff(e) ** 2)), 1e-12)
+    return NoiseModel(0.1, 0.1 * model.i_t * model.i_f, r)
 
 
 def _fit_noise(pr: _Predictor, start: NoiseModel) -> NoiseModel:
@@ -448,6 +523,8 @@ def _fit_noise(pr: _Predictor, start: NoiseModel) -> NoiseModel:
             return 1e300, np.zeros_like(z)
         return f, np.asarray(g).ravel()
 
+    # the log-likelihood is a sum over a thousand readings or more: a relative change of
+    # 1e-7 is a hundredth of a unit, far inside its sampling spread
     sol = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"maxiter": 200})
+                   options={"maxiter": 200, "ftol": 1e-7, "gtol": 1e-3})
     return NoiseModel.from_vector(np.exp(sol.x))

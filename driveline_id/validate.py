@@ -411,13 +411,19 @@ def _data_settings(pf: ParamsFile) -> tuple[float, float | None, str | None, boo
 def _data_cogs(pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None
                ) -> dict[str, float] | None:
     """The cogs the speed samples are moved back with: the params file's own cogs for a
-    model with ``cog_wheel_averaging``; else the vehicle's, if the fit moved them
-    (``data.cog_correction``, overridden by ``cog_correction``)."""
+    model with ``cog_wheel_averaging``; else, if the fit moved them
+    (``data.cog_correction``, overridden by ``cog_correction``), the counts it used
+    (``data.cog_shift``) or the vehicle's."""
     cog_params = {out: name for out, name in COG_PARAMETERS.items() if name in pf.values}
     if cog_params:
         return {out: float(pf.values[name]) for out, name in cog_params.items()}
     cog = _data_settings(pf)[3] if cog_correction is None else cog_correction
-    return dict(vehicle.sensor_cogs) if cog and vehicle.sensor_cogs else None
+    if not cog:
+        return None
+    recorded = (pf.data or {}).get("cog_shift")
+    if isinstance(recorded, dict) and recorded:
+        return {str(k): float(v) for k, v in recorded.items()}
+    return dict(vehicle.sensor_cogs) if vehicle.sensor_cogs else None
 
 
 def _prepare(log, pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None) -> Prepared:

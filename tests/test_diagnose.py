@@ -1,9 +1,9 @@
-"""The missing-effect workflow (`drvid diagnose`, DESIGN section 7).
+"""The missing-effect workflow (`drvid diagnose`).
 
 The fast part checks the pieces (warm starts, the test, the locating) and runs
 the workflow on short logs with few candidates; the slow part hides one effect
 (or two) in 60 s synthetic logs, starts from Model 1 with every candidate of
-DESIGN section 3, and checks that the workflow names it, that the validation
+the model library, and checks that the workflow names it, that the validation
 gap shrinks and that the effect's parameter is recovered, and that a log with
 nothing missing gives no finding.
 """
@@ -105,13 +105,18 @@ def test_warm_states_carry_the_torque_through_new_shafts():
     assert Xb[:, 1:] == pytest.approx(X[:, 1:])
 
 
-def test_f_test_is_calibrated_at_both_ends():
-    F, p = dg.f_test(1.0, 1.0, 1, 300.0)
-    assert p == 1.0
-    F, p = dg.f_test(1.0, 0.5, 1, 300.0)
-    assert F == pytest.approx(0.5 / (0.5 / 299.0)) and p < 1e-20
-    # q = 0 (a structure with fixed parameters) counts as one added parameter
-    assert dg.f_test(1.0, 0.9, 0, 100.0) == dg.f_test(1.0, 0.9, 1, 100.0)
+def test_gain_t_test_holds_its_level_and_finds_a_gain():
+    """Window sums of a null gain (mean zero) reject at about the level; a consistent
+    gain is found; too few windows cannot be tested."""
+    rng = np.random.default_rng(8)
+    p = np.array([dg.gain_t_test(rng.normal(0.0, 3.0, 30))[1] for _ in range(2000)])
+    assert 0.007 <= np.mean(p < 0.01) <= 0.014
+    assert 0.04 <= np.mean(p < 0.05) <= 0.06
+    t, pv = dg.gain_t_test(rng.normal(1.0, 3.0, 30) + 2.0)
+    assert t > 4 and pv < 1e-4
+    assert np.isnan(dg.gain_t_test(np.ones(3))[1])
+    # a candidate identical to the current model gains nothing: p = 1
+    assert dg.gain_t_test(np.zeros(20)) == (0.0, 1.0)
 
 
 def _fake_eval(t, y, y_hat, u=None):
@@ -259,7 +264,10 @@ def test_clean_model1_log_gives_no_finding(tmp_path_factory):
     d = _run(path)
     assert d.findings == [], dg.account(d)
     assert "no significant missing effect was found" in dg.account(d)
-    assert {c.effect for c in d.rejected} == set(EFFECTS)
+    # the sensors' timing is estimated before the search, so cog_wheel_averaging is not
+    # among the candidates
+    assert {c.effect for c in d.rejected} == set(EFFECTS) - {"cog_wheel_averaging"}
+    assert set(d.sensors) == {"engine_speed", "transmission_speed", "wheel_speed"}
 
 
 @pytest.mark.slow

@@ -1,0 +1,149 @@
+"""The diagnosis report: plots and an HTML page."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..models import OUTPUT_NAMES
+from .document import account, diagnosis_document
+from .search import Diagnosis, Step
+from .stages import Stage
+
+
+def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -> list[str]:
+    """Plots (PNG) and ``index.html`` in ``out_dir``: the gap per step, and per
+    finding the measured signal with the model before and after, and the residual
+    before and after with the flagged windows shaded. Returns the files written."""
+    import html
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[str] = []
+
+    # the gap per step, split by channel
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    labels = [f"{s.step - 1}: " + _short(s.stage.model_name) for s in diag.steps]
+    bottom = np.zeros(len(diag.steps))
+    for ch in OUTPUT_NAMES:
+        v = np.array([s.stage.channel_cost[ch] for s in diag.steps])
+        ax.bar(range(len(v)), v, bottom=bottom, label=ch.replace("_", " "))
+        bottom += v
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=15, ha="right", fontsize=8)
+    ax.set_ylabel("validation cost (3.2) / sample")
+    ax.set_title("validation gap per step")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    f = out / "gap.png"
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(str(f))
+
+    figs = []
+    if diag.findings:
+        for fnd in diag.findings:
+            ch = fnd.evidence["channel"]
+            name = f"step{fnd.step}_{fnd.effect}.png"
+            step = diag.steps[fnd.step - 1]
+            _plot_before_after(plt, step, fnd.before, fnd.after, ch, out / name,
+                               f"step {fnd.step}: {fnd.effect} ({ch.replace('_', ' ')})",
+                               fnd.evidence.get("windows_s", []))
+            files.append(str(out / name))
+            figs.append((name, f"step {fnd.step}: {fnd.effect}"))
+    else:
+        step = diag.steps[0]
+        for ch in OUTPUT_NAMES:
+            name = f"residual_{ch}.png"
+            _plot_before_after(plt, step, step.stage, None, ch, out / name,
+                               f"{step.stage.model_name}: {ch.replace('_', ' ')}", [])
+            files.append(str(out / name))
+            figs.append((name, f"{ch.replace('_', ' ')}: no significant missing effect"))
+
+    doc = diagnosis_document(diag)
+    rows = "".join(
+        f"<tr><td>{s['step'] - 1}</td><td>{html.escape(s['model'])}</td><td>{s['gap']:.4g}</td>"
+        f"<td>{s['fit_percent']['engine_speed']:.1f}</td>"
+        f"<td>{s['fit_percent']['transmission_speed']:.1f}</td>"
+        f"<td>{s['fit_percent']['wheel_speed']:.1f}</td>"
+        f"<td>{html.escape(str(s['added'] or ''))}</td></tr>" for s in doc["steps"])
+    cands = ""
+    for s in doc["steps"]:
+        for c in s["candidates"]:
+            red = "" if c["reduction_percent"] is None else f"{c['reduction_percent']:.1f}"
+            pv = "" if c["p_value"] is None or not np.isfinite(c["p_value"]) \
+                else f"{c['p_value']:.2g}"
+            cands += (f"<tr><td>{s['step']}</td><td>{html.escape(c['effect'])}</td><td>{red}</td>"
+                      f"<td>{pv}</td><td>{'yes' if c['significant'] else ''}</td>"
+                      f"<td>{html.escape(c['reason'])}</td></tr>")
+    imgs = "".join(f"<h3>{html.escape(t)}</h3><img src='{n}' alt='{html.escape(t)}'>"
+                   for n, t in figs)
+    page = f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;font-size:90%}}
+pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}</style>
+</head><body><h1>{html.escape(title)}</h1>
+<p>start model <b>{html.escape(diag.start_model)}</b>, final model
+<b>{html.escape(diag.final_model)}</b>; validation gap {diag.start.gap:.4g} &rarr;
+{diag.final.gap:.4g} per sample (cost (3.2)).</p>
+<h2>Steps</h2><table><tr><th>step</th><th>model</th><th>gap</th><th>fit % engine</th>
+<th>fit % transmission</th><th>fit % wheel</th><th>effect added next</th></tr>{rows}</table>
+<img src="gap.png" alt="gap per step">
+<h2>Candidates</h2><table><tr><th>step</th><th>effect</th><th>gap reduction %</th>
+<th>p</th><th>significant</th><th>reason</th></tr>{cands}</table>
+<h2>Plots</h2>{imgs}
+<h2>Account</h2><pre>{html.escape(account(diag))}</pre>
+</body></html>
+"""
+    f = out / "index.html"
+    tmp = out / ".index.html.tmp"
+    tmp.write_text(page, encoding="utf-8")
+    tmp.replace(f)
+    files.append(str(f))
+    return files
+
+
+def _short(name: str) -> str:
+    return name.replace("model1+", "m1+").replace("transmission_sensor_lag", "lag") \
+        .replace("drive_shaft_backlash", "backlash").replace("quadratic_air_drag", "drag") \
+        .replace("propeller_shaft_flexibility", "propeller")
+
+
+def _plot_before_after(plt, step: Step, before: Stage, after: Stage | None, channel: str,
+                       path, title: str, highlight: list) -> None:
+    """Measured, before and after (top); residuals with flagged windows shaded (bottom),
+    for the first log."""
+    c = OUTPUT_NAMES.index(channel)
+    e0 = before.evaluations[0]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    a1.plot(e0.t, e0.y[:, c], color="k", lw=1.0, label="measured")
+    a1.plot(e0.t, e0.y_hat[:, c], color="tab:red", lw=1.0, ls="--",
+            label=f"before: {_short(before.model_name)}")
+    a2.plot(e0.t, e0.y[:, c] - e0.y_hat[:, c], color="tab:red", lw=0.9, label="before")
+    if after is not None:
+        e1 = after.evaluations[0]
+        a1.plot(e1.t, e1.y_hat[:, c], color="tab:blue", lw=1.0,
+                label=f"after: {_short(after.model_name)}")
+        a2.plot(e1.t, e1.y[:, c] - e1.y_hat[:, c], color="tab:blue", lw=0.9, label="after")
+    if step.locations:
+        cw = step.locations[0].channels[channel]
+        for (a, b), fl in zip(cw.edges, cw.flagged, strict=True):
+            if fl:
+                a2.axvspan(a, b, color="orange", alpha=0.25, lw=0)
+    for a, b in highlight:
+        a1.axvspan(a, b, color="orange", alpha=0.15, lw=0)
+    a1.set_ylabel(f"{channel.replace('_', ' ')} [rad/s]")
+    a2.set_ylabel("residual [rad/s]")
+    a2.set_xlabel("time [s] (validation part; shaded: flagged windows)")
+    a1.legend(fontsize=8, loc="best")
+    a2.legend(fontsize=8, loc="best")
+    a1.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,432 @@
+"""The search: test every candidate effect, add the best significant one, repeat."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import DrvidError
+from ..estimate import Dataset, FitResult
+from ..models import OUTPUT_NAMES, build_model, parse_model_name
+from ..models.library import SENSOR_EFFECTS
+from ..vehicle import Vehicle
+from .locate import Location, _condition_on, _window_index, ev_dt, locate
+from .options import (
+    EFFECT_CONDITION,
+    EFFECT_PARAMETERS,
+    PROPELLER_NOTE,
+    DiagnoseOptions,
+)
+from .sensors import estimate_sensor_timing, sensor_lines, start_model_for
+from .stages import Fold, Stage, fit_model, fit_stage, validate_fold
+from .statistics import Candidate, judge
+from .warmstart import extended_name, warm_start, warm_states
+
+
+@dataclass
+class Finding:
+    """An effect added in one step."""
+
+    step: int
+    effect: str
+    alternatives: list[str]
+    alternatives_reason: str
+    evidence: dict
+    candidate: Candidate
+    before: Stage
+    after: Stage
+    parameters: dict
+    #: what separates the effect from its alternatives, and the test that would
+    alternatives_evidence: dict = field(default_factory=dict)
+
+    @property
+    def gap_before(self) -> float:
+        return self.before.gap
+
+    @property
+    def gap_after(self) -> float:
+        return self.after.gap
+
+    @property
+    def reduction_percent(self) -> float:
+        return 100.0 * (1.0 - self.gap_after / self.gap_before) if self.gap_before > 0 else 0.0
+
+
+@dataclass
+class Step:
+    """One round of the loop: the model, where it disagrees, every candidate tested."""
+
+    step: int
+    stage: Stage
+    locations: list[Location]
+    candidates: list[Candidate]
+    chosen: Candidate | None = None
+
+
+@dataclass
+class Diagnosis:
+    """Outcome of :func:`diagnose`."""
+
+    start_model: str
+    start: Stage
+    final: Stage
+    findings: list[Finding]
+    steps: list[Step]
+    options: DiagnoseOptions
+    wall_s: float = 0.0
+    log_names: list[str] = field(default_factory=list)
+    #: the sensor timing the data imply (estimated before the search, held during it)
+    sensors: dict = field(default_factory=dict)
+
+    @property
+    def final_model(self) -> str:
+        return self.final.model_name
+
+    @property
+    def untested(self) -> list[str]:
+        """Effects not tested in some step because the time budget was spent."""
+        return sorted({c.effect for s in self.steps for c in s.candidates if c.untested})
+
+    @property
+    def rejected(self) -> list[Candidate]:
+        """Candidates of the last round that tested any, not added to the final model."""
+        tested = [s for s in self.steps if s.candidates]
+        if not tested:
+            return []
+        last = tested[-1]
+        have = set(parse_model_name(self.final_model).effects)
+        fm = parse_model_name(self.final_model).base
+        if fm in ("model2", "model3"):
+            have.add("clutch_flexibility")
+        if fm == "model3":
+            have.add("clutch_nonlinearity")
+        return [c for c in last.candidates if c is not last.chosen and c.effect not in have]
+
+
+def _say(opts: DiagnoseOptions, msg: str) -> None:
+    if opts.progress is not None:
+        opts.progress(msg)
+
+
+def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: DiagnoseOptions,
+                init: dict, fix: dict, after_m, ratios, deadline: float | None, limit: float,
+                errors: list[str]) -> FitResult | None:
+    """The best refit of the extended model on one fold's fitted parts, warm-started from
+    the current model's fit there (values and state trajectories), over the effect's
+    starting values and the curvature settings."""
+    best: FitResult | None = None
+    res0 = fold.fit
+    for start in opts.candidate_starts.get(effect, ({},)):
+        if deadline is not None and time.perf_counter() > deadline:
+            errors.append(f"time limit of {limit:.3g} s reached")
+            break
+        ini = {**init, **start}
+        X0 = None
+        if opts.warm_states:
+            X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
+                              ds.u, ds.dt, after_m, {**ini, **fix})
+                  for d, ds in enumerate(res0.datasets)]
+        for curv in opts.state_curvature_tries:
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            try:
+                res = fit_model(name, fold.fitted, vehicle, ini, opts, ratios, fix, X0,
+                                deadline=deadline, state_curvature=curv)
+            except (DrvidError, RuntimeError) as exc:
+                errors.append(str(exc))
+                continue
+            if best is None or res.cost < best.cost:
+                best = res
+            break
+    return best
+
+
+def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
+                   ratios: Sequence[dict] | None = None,
+                   time_limit_s: float | None = None) -> Candidate:
+    """Refit ``current`` plus ``effect`` on every fold, validate it and judge the gain
+    (refits stopped after ``time_limit_s``, default ``opts.candidate_time_s``)."""
+    name = extended_name(current.model_name, effect)
+    cand = Candidate(effect, name)
+    if name is None:
+        cand.reason = "already in the model"
+        return cand
+    t0 = time.perf_counter()
+    try:
+        after_m = build_model(name, gear=current.model.gear, vehicle=vehicle,
+                              i_t=current.model.i_t, i_f=current.model.i_f)
+        init = warm_start(current.model, current.values, after_m, vehicle)
+        d0 = after_m.default_values()
+        fix = dict(current.fixed)
+        for n in opts.candidate_fix.get(effect, ()):
+            if n in after_m.param_names:
+                fix[n] = init.get(n, d0[n])
+    except DrvidError as exc:
+        cand.reason = f"cannot build the extended model: {exc}"
+        return cand
+    errors: list[str] = []
+    limit = opts.candidate_time_s if time_limit_s is None else time_limit_s
+    deadline = t0 + limit if limit else None
+    folds = []
+    for fold in current.folds:
+        ini = {**warm_start(current.model, fold.fit.values[0], after_m, vehicle)} \
+            if fold is not current.folds[0] else init
+        best = _refit_fold(name, effect, fold, vehicle, opts, ini, fix, after_m, ratios,
+                           deadline, limit, errors)
+        if best is None:
+            cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
+            cand.wall_s = time.perf_counter() - t0
+            return cand
+        noise = [r.noise if r is not None else None for r in fold.readings]
+        try:
+            folds.append(validate_fold(fold.name, best, fold.fitted, fold.validated, vehicle,
+                                       opts, noise))
+        except (DrvidError, RuntimeError) as exc:
+            cand.reason = f"simulation on the validation part failed: {exc}"
+            cand.wall_s = time.perf_counter() - t0
+            return cand
+    cand.stage = Stage(name, folds, time.perf_counter() - t0, fix)
+    cand.wall_s = cand.stage.wall_s
+    judge(cand, current, opts)
+    if effect == "propeller_shaft_flexibility" and not cand.significant:
+        cand.reason += "; " + PROPELLER_NOTE
+    return cand
+
+
+def _effect_parameters(effect: str, st: Stage) -> dict:
+    m = st.model
+    out = {}
+    for n in EFFECT_PARAMETERS[effect]:
+        if n in m.param_names:
+            out[n] = {"value": float(st.values[n]), "std": float(st.fit.std[0].get(n, 0.0)),
+                      "unit": m.spec(n).unit}
+            if n in st.fit.fixed_names:
+                out[n]["fixed"] = True
+    return out
+
+
+def _evidence(cand: Candidate, before: Step, opts: DiagnoseOptions) -> dict:
+    """Where the added effect showed: channel with the largest cost drop (or, when the
+    total fell less than ``min_reduction_percent``, the channel whose part fell most),
+    the windows it cleared, the operating condition."""
+    effect, after = cand.effect, cand.stage
+    cb, ca_ = before.stage.channel_cost, after.channel_cost
+    if cand.reduction_percent >= opts.min_reduction_percent:
+        channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
+    else:
+        channel = max(OUTPUT_NAMES, key=lambda c: cand.channel_reduction_percent[c])
+    # the log where the gap shrank most
+    best_d, best_drop = 0, -np.inf
+    for d, (e0, e1) in enumerate(zip(before.stage.evaluations, after.evaluations, strict=True)):
+        drop = e0.cost - e1.cost
+        if drop > best_drop:
+            best_d, best_drop = d, drop
+    loc = before.locations[best_d]
+    ev1 = after.evaluations[best_d]
+    cw = loc.channels[channel]
+    c = OUTPUT_NAMES.index(channel)
+    r1 = ev1.y - ev1.y_hat
+    idx = _window_index(ev1.t, cw.edges)
+    e1 = np.array([float(np.sum(r1[i, c] ** 2)) * ev_dt(ev1) for i in idx])
+    drop = cw.energy - e1
+    cleared = cw.flagged & (e1 < 0.5 * cw.energy)
+    if not np.any(cleared):
+        order = np.argsort(-drop)[:3]
+        cleared = np.zeros_like(cw.flagged)
+        cleared[order[drop[order] > 0]] = True
+    windows = [[round(float(a), 2), round(float(b), 2)]
+               for (a, b), f in zip(cw.edges, cleared, strict=True) if f]
+    cond = loc.conditions.get(EFFECT_CONDITION.get(effect, ""), {})
+    if "mask" in cond:
+        text = _condition_on(cond, channel, loc.residual, loc.channels)["text"]
+    else:
+        text = cond.get("text", "")
+    if effect == "transmission_sensor_lag":
+        text = "phase lag vs engine speed: " + text
+    ev = {"channel": channel, "windows_s": windows, "condition": text}
+    if len(before.stage.evaluations) > 1:
+        ev["log"] = loc.log
+    ev["channel_gap_before"] = round(cb[channel], 6)
+    ev["channel_gap_after"] = round(ca_[channel], 6)
+    return ev
+
+
+#: candidates that make a soft zone near zero torque, in the drive shaft or in the clutch
+SOFT_ZONE = ("drive_shaft_backlash", "clutch_nonlinearity", "clutch_flexibility")
+
+
+def _separating_evidence(best: Candidate, others: Sequence[Candidate], step: Step) -> dict:
+    """What tells a drive-shaft backlash from a soft clutch stage when both explain about
+    the same: where the misfit sits (drive-shaft torque near zero vs clutch torque in
+    the soft stage), which channel each candidate improves, and the manoeuvre that
+    separates them."""
+    names = {best.effect, *(c.effect for c in others)}
+    if "drive_shaft_backlash" not in names or not names & {"clutch_nonlinearity",
+                                                          "clutch_flexibility"}:
+        return {}
+    loc = step.locations[0] if step.locations else None
+    out: dict = {"channel_reduction_percent": {
+        c.effect: {k: round(v, 1) for k, v in c.channel_reduction_percent.items()}
+        for c in (best, *others) if c.effect in SOFT_ZONE}}
+    if loc is not None:
+        for key, where in (("drive_shaft_torque_zero", "drive shaft"),
+                           ("clutch_torque_low", "clutch")):
+            cond = loc.conditions.get(key)
+            if cond is not None:
+                out[f"misfit_at_low_{where.replace(' ', '_')}_torque"] = cond.get("text", "")
+    out["manoeuvre"] = (
+        "a slow torque reversal (pedal from drive to coast over 2-3 s) at constant speed in "
+        "two gears: a drive-shaft play shows as a jump of the wheel speed against the "
+        "transmission speed when the drive-shaft torque crosses zero, at the same wheel "
+        "torque in both gears; a soft clutch stage as engine-transmission slip when the "
+        "clutch torque is small, at the same engine torque in both gears (the drive-shaft "
+        "torque for a given clutch torque grows with the ratio)")
+    return out
+
+
+def _choose(step: Step, current: Stage, opts: DiagnoseOptions) -> Finding | None:
+    """The best significant candidate of a step as a finding, with the alternatives the
+    data cannot tell from it; None if no candidate is significant."""
+    sig = sorted((c for c in step.candidates if c.significant),
+                 key=lambda c: -c.reduction_percent)
+    if not sig:
+        return None
+    best = sig[0]
+    step.chosen = best
+    close = [c for c in sig[1:]
+             if c.reduction_percent > opts.indistinct_ratio * best.reduction_percent]
+    alts = [c.effect for c in close]
+    reason = ""
+    if alts:
+        reason = ("the data cannot tell these apart: gap reductions "
+                  + ", ".join(f"{c.effect} {c.reduction_percent:.1f} %"
+                              for c in sig if c.effect in [best.effect, *alts])
+                  + f" (within {100 * (1 - opts.indistinct_ratio):.0f} % of each other)")
+    if best.effect == "propeller_shaft_flexibility":
+        reason = (reason + "; " if reason else "") + PROPELLER_NOTE.replace(
+            "the drive-shaft k and c of the current model absorb it",
+            "a different drive-shaft k, c may explain the same data")
+    assert best.stage is not None
+    return Finding(step.step, best.effect, alts, reason, _evidence(best, step, opts), best,
+                   current, best.stage, _effect_parameters(best.effect, best.stage),
+                   _separating_evidence(best, close, step))
+
+
+def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
+              ratios, t_search: float) -> None:
+    todo = [e for e in opts.candidates if extended_name(current.model_name, e) is not None]
+    _say(opts, f"step {step.step}: testing {len(todo)} effects on {current.model_name}")
+    for e in todo:
+        limit = None
+        if opts.time_budget_s:
+            left = opts.time_budget_s - (time.perf_counter() - t_search)
+            if left <= 0:
+                c = Candidate(e, extended_name(current.model_name, e), untested=True,
+                              reason=f"not tested: the time budget of "
+                                     f"{opts.time_budget_s:g} s was spent")
+                step.candidates.append(c)
+                _say(opts, f"  {e:<28} {c.reason}")
+                continue
+            limit = min(opts.candidate_time_s, left) if opts.candidate_time_s else left
+        c = test_candidate(e, current, vehicle, opts, ratios, time_limit_s=limit)
+        step.candidates.append(c)
+        if c.stage is not None:
+            _say(opts, f"  {e:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
+                       f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}  "
+                       f"{'significant' if c.significant else '-'}  ({c.wall_s:.1f} s)")
+        else:
+            _say(opts, f"  {e:<28} {c.reason} ({c.wall_s:.1f} s)")
+
+
+def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, vehicle: Vehicle,
+             *, init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+             ratios: Sequence[dict] | None = None,
+             fix: dict[str, float] | None = None) -> Diagnosis:
+    """Run the missing-effect workflow from ``start_model``.
+
+    Parameters
+    ----------
+    est, val
+        Estimation and validation parts of each log (same order).
+    start_model
+        The model to start from, e.g. ``model1``. With ``options.sensors ==
+        "estimate"`` the sensors' cogs are estimated first and the data prepared
+        with them (:mod:`.sensors`).
+    vehicle
+        Vehicle config.
+    init
+        Starting values of the start model (e.g. a params file's).
+    options
+        :class:`DiagnoseOptions`.
+    ratios
+        Per log ``{"i_t", "i_f"}`` (a params file's), overriding the vehicle's.
+    fix
+        Parameters held at these values throughout (e.g. those a params file
+        marks ``fixed``).
+
+    Raises
+    ------
+    SolverError
+        The start model itself could not be fitted.
+    """
+    opts = options or DiagnoseOptions()
+    t_all = time.perf_counter()
+    start_model = parse_model_name(start_model).canonical
+    m0 = build_model(start_model, gear=est[0].gear, vehicle=vehicle,
+                     i_t=ratios[0]["i_t"] if ratios else None,
+                     i_f=ratios[0]["i_f"] if ratios else None)
+    default_fixed = {sp.name for sp in m0.parameters if sp.fixed_by_default}
+    fix = {k: float(v) for k, v in (fix or {}).items() if k in m0.param_names
+           and k not in default_fixed and k != "l"}
+    sensors: dict = {}
+    if opts.sensors == "estimate" and not m0.has_cog_sensors and \
+            all(d.can_reshift for d in (*est, *val)):
+        _say(opts, f"estimating the speed sensors' timing with "
+                   f"{start_model_for(start_model, 'estimate')} ...")
+        cogs, sensors = estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
+                                               opts, ratios, fix)
+        for line in sensor_lines(sensors):
+            _say(opts, "  " + line)
+        est = [d.reshifted(cogs) for d in est]
+        val = [d.reshifted(cogs) for d in val]
+        opts = replace(opts, candidates=tuple(e for e in opts.candidates
+                                              if e not in SENSOR_EFFECTS))
+    _say(opts, f"fitting the start model {start_model} ...")
+    current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
+                        max_iter=opts.max_iter_start)
+    _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
+               f"({current.wall_s:.1f} s)")
+    start = current
+    t_search = time.perf_counter()
+    findings: list[Finding] = []
+    steps: list[Step] = []
+    for k in range(1, opts.max_steps + 2):
+        locs = [locate(ev, current.model, current.fit.values[d], vehicle, opts.window_s,
+                       opts.flag_factor, val[d].name, opts.filter_hz)
+                for d, ev in enumerate(current.evaluations)]
+        step = Step(k, current, locs, [])
+        steps.append(step)
+        if k > opts.max_steps or not any(extended_name(current.model_name, e) is not None
+                                         for e in opts.candidates):
+            break
+        _test_all(step, current, vehicle, opts, ratios, t_search)
+        fnd = _choose(step, current, opts)
+        if fnd is None:
+            break
+        findings.append(fnd)
+        _say(opts, f"  -> adding {fnd.effect}: gap {current.gap:.4g} -> {fnd.after.gap:.4g} "
+                   f"({fnd.candidate.reduction_percent:.1f} %)")
+        current = fnd.after
+    # an alternative that a later step added was a separate effect
+    added = {f.effect for f in findings}
+    for f in findings:
+        if any(a in added for a in f.alternatives):
+            f.alternatives = [a for a in f.alternatives if a not in added]
+            if not f.alternatives:
+                f.alternatives_reason = ""
+                f.alternatives_evidence = {}
+    return Diagnosis(start_model, start, current, findings, steps, opts,
+                     wall_s=time.perf_counter() - t_all, sensors=sensors)

@@ -1,0 +1,362 @@
+"""A model fitted on one part of each log and validated on the other, both ways.
+
+A *stage* of the workflow is one model fitted and validated. With
+cross-validation (the default) it holds two *folds*: fitted on the estimation
+part of each log and simulated on its validation part, and fitted on the
+validation part and simulated on the estimation part, so that an effect that
+shows only in one part's operating range (a drag at the top of the speed range)
+is tested on all the data. On each validation part the model is simulated on the
+100 Hz grid (output error, initial state re-estimated: the *gap*, cost (3.2)
+per sample) and its readings are predicted one step ahead at the logging
+instants (:mod:`driveline_id.innovations`: the residuals the significance test
+uses).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy import optimize
+
+from ..errors import DrvidError, SolverError
+from ..estimate import Dataset, FitOptions, FitResult, cost_32, cost_weights, fit
+from ..innovations import NoiseModel, Readings, predict_readings
+from ..models import OUTPUT_NAMES, DrivelineModel, build_model
+from ..pipeline import Evaluation
+from ..simulate import discrete_step, simulate, stable_substeps
+from ..vehicle import Vehicle
+from .options import REFIT_IPOPT, STAGED_HOLD, VALIDATION_MAX_ITER, WARM_IPOPT, DiagnoseOptions
+
+#: names of the two folds of a cross-validated stage
+FOLD_NAMES = ("estimation -> validation", "validation -> estimation")
+
+
+@dataclass
+class Fold:
+    """A model fitted on one part of each log and simulated on the other.
+
+    Attributes
+    ----------
+    name
+        Which part was fitted and which validated (``FOLD_NAMES``).
+    fit
+        The fit on the fitted parts.
+    evaluations
+        Per log, the output-error simulation on the validated part (100 Hz grid).
+    readings
+        Per log, the one-step predictions of the readings at the logging instants of
+        the validated part (None where the log's samples are not at hand).
+    fitted, validated
+        The parts of each log fitted on and validated on.
+    """
+
+    name: str
+    fit: FitResult
+    evaluations: list[Evaluation]
+    readings: list[Readings | None]
+    fitted: list[Dataset]
+    validated: list[Dataset]
+
+    @property
+    def estimation_cost_per_sample(self) -> float:
+        """Cost (3.2) per sample of the fit on the data it was fitted on."""
+        return self.fit.cost / max(1, sum(len(d.t) for d in self.fit.datasets))
+
+    @property
+    def validation_cost_per_sample(self) -> float:
+        return sum(e.cost for e in self.evaluations) / max(1, sum(e.n for e in self.evaluations))
+
+
+@dataclass
+class Stage:
+    """A model fitted and validated on every fold; the first fold's fit is the model's
+    reported parameter set (fitted on the estimation parts)."""
+
+    model_name: str
+    folds: list[Fold]
+    wall_s: float = 0.0
+    fixed: dict[str, float] = field(default_factory=dict)   # held besides the defaults
+
+    @property
+    def fit(self) -> FitResult:
+        return self.folds[0].fit
+
+    @property
+    def evaluations(self) -> list[Evaluation]:
+        """The first fold's simulations on the validation parts."""
+        return self.folds[0].evaluations
+
+    @property
+    def model(self) -> DrivelineModel:
+        return self.fit.models[0]
+
+    @property
+    def values(self) -> dict[str, float]:
+        return self.fit.values[0]
+
+    def all_evaluations(self) -> list[Evaluation]:
+        return [e for f in self.folds for e in f.evaluations]
+
+    @property
+    def cost(self) -> float:
+        """Validation cost (3.2), summed over the folds and logs."""
+        return float(sum(e.cost for e in self.all_evaluations()))
+
+    @property
+    def n(self) -> int:
+        return int(sum(e.n for e in self.all_evaluations()))
+
+    @property
+    def gap(self) -> float:
+        """Validation cost (3.2) per sample, over every fold."""
+        return self.cost / max(1, self.n)
+
+    @property
+    def channel_cost(self) -> dict[str, float]:
+        """Validation cost (3.2) per sample, split by channel (weighted as in (3.2))."""
+        tot = np.zeros(3)
+        for e in self.all_evaluations():
+            r = e.y - e.y_hat
+            tot += np.sum(r * r, axis=0) * cost_weights(e.i_t, e.i_f)
+        return dict(zip(OUTPUT_NAMES, (tot / max(1, self.n)).tolist(), strict=True))
+
+    @property
+    def fit_percent(self) -> dict[str, float]:
+        """Validation fit % per channel over every fold and log."""
+        evs = self.all_evaluations()
+        if len(evs) == 1:
+            return evs[0].fit_percent
+        num = np.zeros(3)
+        den = np.zeros(3)
+        for e in evs:
+            num += np.sum((e.y - e.y_hat) ** 2, axis=0)
+            den += np.sum((e.y - e.y.mean(axis=0)) ** 2, axis=0)
+        return dict(zip(OUTPUT_NAMES, (100 * (1 - np.sqrt(num / den))).tolist(), strict=True))
+
+    @property
+    def free_count(self) -> int:
+        return len(self.fit.free_names)
+
+    def noise_models(self) -> list[list[NoiseModel | None]]:
+        """Per fold and log, the noise model of the readings' predictor."""
+        return [[r.noise if r is not None else None for r in f.readings] for f in self.folds]
+
+
+def fold_parts(est: Sequence[Dataset], val: Sequence[Dataset], cross_validate: bool
+               ) -> list[tuple[str, list[Dataset], list[Dataset]]]:
+    """(name, parts fitted on, parts validated on) of every fold."""
+    folds = [(FOLD_NAMES[0], list(est), list(val))]
+    if cross_validate:
+        folds.append((FOLD_NAMES[1], list(val), list(est)))
+    return folds
+
+
+def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
+              init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+              ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
+              initial_states: Sequence[np.ndarray] | None = None,
+              max_iter: int | None = None, deadline: float | None = None,
+              state_curvature: bool | None = None) -> FitResult:
+    """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
+    parameters ``fix`` held), stopped at ``deadline`` (a ``time.perf_counter()``
+    value; None for no limit).
+
+    A fit that does not converge is repeated in two stages: with the
+    drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
+    with everything free from that solution (in the top gears the damping is
+    poorly conditioned and IPOPT otherwise wanders around the optimum)."""
+    opts = options or DiagnoseOptions()
+    m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
+                    i_t=ratios[0]["i_t"] if ratios else None,
+                    i_f=ratios[0]["i_f"] if ratios else None)
+    init = {k: float(v) for k, v in (init or {}).items() if k in m.param_names and k != "l"}
+    fix = {k: float(v) for k, v in (fix or {}).items() if k in m.param_names and k != "l"}
+    def late() -> bool:
+        return deadline is not None and time.perf_counter() > deadline
+
+    def watch(it: int, cost: float, viol: float) -> None:
+        # IPOPT calls this every iteration; an exception stops it (User_Requested_Stop)
+        if late():
+            raise _OverTimeError("time limit")
+
+    def run(ini: dict, fx: dict, states) -> FitResult:
+        ip = dict(REFIT_IPOPT)
+        if states is not None:
+            # a warm start sits near the optimum: a large barrier parameter would push
+            # parameters that rest on a bound (a drag near 0) far inside and lose it
+            ip.update(WARM_IPOPT)
+        if deadline is not None:
+            # a safety net beside the per-iteration check
+            ip["max_wall_time"] = max(1.0, deadline - time.perf_counter())
+        fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
+                        max_iter=max_iter or opts.max_iter, progress=watch,
+                        state_curvature=state_curvature,
+                        initial_states=list(states) if states else None, ipopt=ip)
+        return fit(model_name, list(est), vehicle=vehicle, options=fo,
+                   ratios=list(ratios) if ratios else None)
+
+    # CasADi prints the traceback of a stopped callback on stderr: keep it out of
+    # the user's terminal
+    with contextlib.redirect_stderr(io.StringIO()):
+        try:
+            try:
+                return run(init, fix, initial_states)
+            except SolverError:
+                if late():
+                    raise
+                # staged start: the drive-shaft damping, poorly conditioned in the top
+                # gears, held first, then freed from that solution
+                held = {n: init.get(n, m.default_values()[n]) for n in STAGED_HOLD
+                        if n in m.param_names and n not in fix}
+                if not held:
+                    raise
+                first = run(init, {**fix, **held}, initial_states)
+                ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
+                return run(ini2, fix, first.states)
+        except SolverError as exc:
+            if late():
+                raise SolverError(f"estimation stopped at the time limit ({exc})") from None
+            raise
+
+
+class _OverTimeError(Exception):
+    """Raised in the IPOPT iteration callback when a refit runs over its time limit."""
+
+
+def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
+                  validated: Sequence[Dataset], vehicle: Vehicle,
+                  options: DiagnoseOptions | None = None,
+                  noise_start: Sequence[NoiseModel | None] | None = None) -> Fold:
+    """Simulate a fit on the parts ``validated`` (output error, x0 re-estimated) and
+    predict its readings there one step ahead.
+
+    If the multiple-shooting evaluation fails, the state at the end of the fitted part
+    (when the validated part follows it) or at its start (when it precedes it) is the
+    guess that single shooting refines."""
+    opts = options or DiagnoseOptions()
+    evals, reads = [], []
+    for d, ds in enumerate(validated):
+        try:
+            ev = simulate_validation(res.model_name, res.values[d], ds, vehicle,
+                                     res.models[d].ratios, opts)
+        except SolverError:
+            follows = float(ds.t[0]) >= float(fitted[d].t[-1]) - 1e-9
+            x0 = (_state_at_start(res, d, fitted[d], ds, opts.discretisation) if follows
+                  else res.states[d][0])
+            ev = simulate_single_shooting(res.models[d], res.values[d], ds, x0,
+                                          opts.discretisation)
+        evals.append(ev)
+        reads.append(_readings(res, d, ds, ev, noise_start[d] if noise_start else None))
+    return Fold(name, res, evals, reads, list(fitted), list(validated))
+
+
+def _readings(res: FitResult, d: int, ds: Dataset, ev: Evaluation,
+              noise_start: NoiseModel | None) -> Readings | None:
+    prep = ds.prepared
+    if prep is None or prep.raw is None:
+        return None
+    m = res.models[d]
+    vals = {**res.values[d], "l": ev.load}
+    try:
+        return predict_readings(m, vals, prep.raw, ev.x0, float(ev.t[0]), float(ev.t[-1]),
+                                ds.cog_shift, noise_start=noise_start)
+    except (DrvidError, RuntimeError):
+        return None
+
+
+def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
+                        vehicle: Vehicle, ratios: dict[str, float] | None = None,
+                        options: DiagnoseOptions | None = None) -> Evaluation:
+    """Output-error simulation of a fitted model on validation data, as
+    :func:`driveline_id.pipeline.evaluate` (parameters and load fixed, the
+    initial state re-estimated), with the first constraint-curvature setting of
+    ``state_curvature_tries`` (the nonlinear clutch needs Gauss-Newton)."""
+    opts = options or DiagnoseOptions()
+    m = build_model(model_name, gear=ds.gear, vehicle=vehicle,
+                    i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
+    fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
+    load = float(values.get("l", vehicle.load_from_slope(0.0)))
+    fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
+                    fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
+                    max_iter=VALIDATION_MAX_ITER)
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            res = fit(model_name, [ds], vehicle=vehicle, options=fo,
+                      ratios=[ratios] if ratios else None)
+    except (DrvidError, RuntimeError) as exc:
+        raise SolverError(f"simulation of {model_name} on {ds.name} failed: {exc}") from None
+    d = res.datasets[0]
+    return Evaluation(d.t, d.y, res.y_hat[0], res.states[0], m.state_names, d.u,
+                      res.cost_per_log[0], res.states[0][0], res.loads[0], m.i_t, m.i_f)
+
+
+def simulate_single_shooting(model: DrivelineModel, values: dict[str, float], ds: Dataset,
+                             x_guess: np.ndarray, discretisation: str = "rk4") -> Evaluation:
+    """Output-error simulation on ``ds`` by single shooting: the initial state is
+    refined from ``x_guess`` by Gauss-Newton on the weighted residuals (3.2),
+    parameters and load fixed. The fallback of :func:`simulate_validation` when
+    the multiple-shooting evaluation does not converge (the nonlinear clutch)."""
+    p = model.parameter_vector(values)
+    N = len(ds.t)
+    sub = stable_substeps(model, p, ds.dt, discretisation, np.asarray(x_guess))
+    F = discrete_step(model, discretisation, ds.dt, sub).mapaccum("val", N - 1)
+    x0 = ca.MX.sym("x0", model.n_states)
+    X = ca.horzcat(x0, F(x0, ca.DM(ds.u[:-1]).T, ca.DM(ds.u[1:]).T, ca.DM(p)))
+    h = model.reading_function(ds.cog_shift) if model.has_cog_sensors else model.h
+    Y = h.map(N)(X, ca.DM(ds.u).T, ca.DM(p))
+    sw = np.sqrt(cost_weights(model.i_t, model.i_f)).reshape(3, 1)
+    R = ca.vec((ca.DM(ds.y.T) - Y) * ca.repmat(ca.DM(sw), 1, N))
+    fr = ca.Function("r", [x0], [R, ca.jacobian(R, x0), X, Y])
+    scale = np.maximum(np.abs(np.asarray(x_guess, dtype=float)), 1e-3)
+
+    def fun(z):
+        return np.asarray(fr(z * scale)[0]).ravel()
+
+    def jac(z):
+        return np.asarray(fr(z * scale)[1]) * scale
+
+    sol = optimize.least_squares(fun, np.asarray(x_guess, dtype=float) / scale, jac=jac,
+                                 method="lm", max_nfev=200)
+    xo = sol.x * scale
+    _, _, Xs, Ys = fr(xo)
+    Xs, Ys = np.asarray(Xs).T, np.asarray(Ys).T
+    if not (np.all(np.isfinite(Xs)) and np.all(np.isfinite(Ys))):
+        raise SolverError(f"simulation of {model.name} on {ds.name} diverged")
+    c = cost_32(ds.y, Ys, model.i_t, model.i_f)
+    return Evaluation(ds.t, ds.y, Ys, Xs, model.state_names, ds.u, c, xo,
+                      float(values.get("l", p[-1])), model.i_t, model.i_f)
+
+
+def _state_at_start(res: FitResult, d: int, est: Dataset, val: Dataset,
+                    discretisation: str) -> np.ndarray:
+    """The fitted state carried from the end of the estimation part to the start
+    of the validation part (which follows it) by simulation."""
+    m = res.models[d]
+    p = m.parameter_vector(res.values[d])
+    n_used = len(res.datasets[d].t)
+    x = res.states[d][-1]
+    u = np.concatenate([est.u[n_used - 1:], val.u[:1]])
+    if len(u) >= 2:
+        t = est.t[0] + est.dt * np.arange(len(u))
+        x = simulate(m, p, t, u, x, method=discretisation).x[-1]
+    return x
+
+
+def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], vehicle: Vehicle,
+              init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
+              ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
+              max_iter: int | None = None) -> Stage:
+    """Fit ``model_name`` on each fold's fitted parts and validate it on the others."""
+    opts = options or DiagnoseOptions()
+    t0 = time.perf_counter()
+    folds = []
+    for name, fitted, validated in fold_parts(est, val, opts.cross_validate):
+        res = fit_model(model_name, fitted, vehicle, init, opts, ratios, fix, max_iter=max_iter)
+        folds.append(validate_fold(name, res, fitted, validated, vehicle, opts))
+    return Stage(model_name, folds, time.perf_counter() - t0, dict(fix or {}))
