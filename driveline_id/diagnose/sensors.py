@@ -89,7 +89,8 @@ def sensor_timing(fit: FitResult, vehicle: Vehicle) -> dict:
         cfg = vehicle.sensor_cogs.get(signal)
         speed = float(np.median(np.abs(fit.datasets[0].y[:, c])))
         entry = {"estimated_cogs": round(n, 2), "estimated_cogs_exact": n,
-                 "std": round(sd, 2) if math.isfinite(sd) else None, "config_cogs": cfg, "median_speed_rad_s": round(speed, 3),
+                 "std": round(sd, 2) if math.isfinite(sd) else None, "config_cogs": cfg,
+                 "median_speed_rad_s": round(speed, 3),
                  "delay_ms": round(1e3 * 2 * math.pi / (n * max(speed, 1e-6)), 3)}
         if cfg:
             entry["config_delay_ms"] = round(1e3 * 2 * math.pi / (cfg * max(speed, 1e-6)), 3)
