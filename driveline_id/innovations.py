@@ -264,6 +264,59 @@ def _rk4(model: DrivelineModel, x, u0, u1, p, h: float, n_sub: int):
     return x
 
 
+def _augmented(lin: tuple) -> np.ndarray:
+    """The linear model (A, B, H, C) augmented by u, du/dt and the load: its matrix
+    exponential over tau holds ``(Phi, psi_1, psi_2, psi_l)`` of
+    ``x(tau) = Phi x + psi_1 u(0) + psi_2 du/dt + psi_l l`` for u linear in time."""
+    A, B, H, _ = lin
+    n = A.shape[0]
+    aug = np.zeros((n + 3, n + 3))
+    aug[:n, :n], aug[:n, n], aug[n, n + 1], aug[:n, n + 2] = A, B.ravel(), 1.0, H.ravel()
+    return aug
+
+
+def _linear_response(lin: tuple, tau: float) -> tuple[np.ndarray, ...]:
+    """``(Phi, psi_1, psi_2, psi_l)`` of a linear model over ``tau`` seconds
+    (:func:`_augmented`)."""
+    from scipy.linalg import expm
+
+    n = lin[0].shape[0]
+    E = expm(_augmented(lin) * tau)
+    return E[:n, :n], E[:n, n], E[:n, n + 1], E[:n, n + 2]
+
+
+#: resolution of the reading instants within a grid step of a linear model [s]: the
+#: output moves by microradians per second in it
+READING_RESOLUTION = 1e-4
+
+
+def _reading_rows(lin: tuple, events: Events, cell: np.ndarray, t0: float, h: float,
+                  ug: np.ndarray, load: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each reading of a linear model as ``row . x_j + offset`` with x_j the state at the
+    start of its grid step: the output ``C x`` at the reading's instant, u linear over
+    the step (instants rounded to ``READING_RESOLUTION``; the exponentials at its
+    multiples are powers of one)."""
+    from scipy.linalg import expm
+
+    C = lin[3]
+    n = C.shape[1]
+    k = np.round((events.time - (t0 + cell * h)) / READING_RESOLUTION).astype(int)
+    k = np.clip(k, 0, None)
+    step = expm(_augmented(lin) * READING_RESOLUTION)
+    table = [np.eye(n + 3)]
+    for _ in range(int(k.max()) if k.size else 0):
+        table.append(table[-1] @ step)
+    E = np.stack(table)                                   # (K, n + 3, n + 3)
+    Ek = E[k]
+    Cc = C[events.channel]                                # (m, n)
+    rows = np.einsum("mi,mij->jm", Cc, Ek[:, :n, :n])
+    du = (ug[cell + 1] - ug[cell]) / h
+    resp = (Ek[:, :n, n] * ug[cell][:, None] + Ek[:, :n, n + 1] * du[:, None]
+            + Ek[:, :n, n + 2] * load)
+    offsets = np.einsum("mi,mi->m", Cc, resp)
+    return rows, offsets
+
+
 def _propagation(model: DrivelineModel, h: float, n_sub: int,
                  p_value: np.ndarray | None) -> ca.Function:
     """``(x, u0, u1, p) -> (x after h, its Jacobians in x, in a constant u, in the load)``.
@@ -280,16 +333,7 @@ def _propagation(model: DrivelineModel, h: float, n_sub: int,
     u1 = ca.SX.sym("u1")
     p = ca.SX.sym("p", npar)
     if model.is_linear and p_value is not None:
-        from scipy.linalg import expm
-
-        A, B, H, _ = model.linearise(p_value)
-        aug = np.zeros((n + 2, n + 2))
-        aug[:n, :n], aug[:n, n], aug[n, n + 1] = A, B.ravel(), 1.0
-        E = expm(aug * h)
-        Phi, psi1, psi2 = E[:n, :n], E[:n, n], E[:n, n + 1]
-        augl = np.zeros((n + 1, n + 1))
-        augl[:n, :n], augl[:n, n] = A, H.ravel()
-        psil = expm(augl * h)[:n, n]
+        Phi, psi1, psi2, psil = _linear_response(model.linearise(p_value), h)
         g0, g1 = psi1 - psi2 / h, psi2 / h
         xn = (ca.mtimes(ca.DM(Phi), x) + ca.DM(g0) * u0 + ca.DM(g1) * u1
               + ca.DM(psil) * p[npar - 1])
@@ -306,13 +350,14 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     """One grid step of the Kalman predictor: up to ``slots`` scalar readings, then the
     prediction over ``h`` seconds.
 
-    ``(x, P, u0, u1, y[slots], tau[slots], channel one-hots (3, slots), mask[slots],
-    log noise (5), p) -> (x_next, P_next, predictions[slots], variances[slots])``.
-    A reading ``tau`` seconds after the step's start is predicted as
-    ``g(x) + tau dg/dt`` (tau below the grid step), its variance from the covariance
-    and the measurement noise; the readings update the state one after the other
-    (``mask`` 0: an empty slot). The state then moves over ``h`` by RK4 (the model's
-    right-hand side, u linear), the covariance by the step's Jacobian; a disturbance
+    ``(x, P, u0, u1, y[slots], tau[slots], channel one-hots (3, slots), rows (n, slots),
+    offsets[slots], mask[slots], log noise (5), p) -> (x_next, P_next,
+    predictions[slots], variances[slots])``. A reading ``tau`` seconds after the step's
+    start is predicted, for a linear model exactly as ``row . x + offset`` (the
+    model's output at that instant, :func:`_reading_rows`), for a nonlinear one as
+    ``g(x) + tau dg/dt``; its variance from the covariance and the measurement noise;
+    the readings update the state one after the other (``mask`` 0: an empty slot).
+    The state then moves over ``h`` (:func:`_propagation`), the covariance by the step's Jacobian; a disturbance
     torque of intensity q held over the step adds ``q G G^T / h`` with G the response
     to a unit torque (the same for the load).
     """
@@ -326,7 +371,10 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     y = ca.SX.sym("y", slots)
     tau = ca.SX.sym("tau", slots)
     C = ca.SX.sym("c", 3, slots)
+    rows = ca.SX.sym("rows", n, slots)
+    offsets = ca.SX.sym("offsets", slots)
     mask = ca.SX.sym("mask", slots)
+    exact = model.is_linear and p_value is not None
     lq = ca.SX.sym("log_noise", 5)
     p = ca.SX.sym("p", npar)
     q = ca.exp(lq)
@@ -340,9 +388,13 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     preds, vars_ = [], []
     for k in range(slots):
         c = C[:, k]
-        dx, A = f_and_jac(x, u0, p)
-        H = ca.mtimes(c.T, G + tau[k] * ca.mtimes(G, A))
-        pred = ca.dot(c, model.g(x, p) + tau[k] * ca.mtimes(G, dx))
+        if exact:
+            H = rows[:, k].T
+            pred = ca.dot(rows[:, k], x) + offsets[k]
+        else:
+            dx, A = f_and_jac(x, u0, p)
+            H = ca.mtimes(c.T, G + tau[k] * ca.mtimes(G, A))
+            pred = ca.dot(c, model.g(x, p) + tau[k] * ca.mtimes(G, dx))
         r = ca.dot(c, q[2:5])
         S = ca.mtimes([H, P, H.T]) + r
         K = mask[k] * ca.mtimes(P, H.T) / S
@@ -355,14 +407,19 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     Q = (q[0] * ca.mtimes(Gu, Gu.T) + q[1] * ca.mtimes(Gl, Gl.T)) / h
     Pn = ca.mtimes([Phi, P, Phi.T]) + Q
     Pn = 0.5 * (Pn + Pn.T)
-    fun = ca.Function("kalman_step", [x_in, P_in, u0, u1, y, tau, C, mask, lq, p],
+    fun = ca.Function("kalman_step", [x_in, P_in, u0, u1, y, tau, C, rows, offsets, mask, lq,
+                                       p],
                       [xn, Pn, ca.vertcat(*preds), ca.vertcat(*vars_)])
     return fun.expand()
 
 
-#: grid step of the Kalman predictor [s]: readings are placed within their step by a
-#: first-order prediction, exact to a few microradians per second at these steps
+#: grid step of the Kalman predictor of a linear model [s] (readings are placed exactly
+#: within a step)
 KF_STEP = 0.02
+#: and of a nonlinear model, whose readings are placed within their step by a first-order
+#: prediction: its error tau^2/2 d2y/dt2 is below a thousandth of a rad/s on a torque
+#: ramp of 3000 Nm/s at 5 ms
+KF_STEP_NONLINEAR = 0.005
 
 
 class _Predictor:
@@ -375,9 +432,10 @@ class _Predictor:
         self.events = events
         n = model.n_states
         m = len(events)
-        # a step short enough that few readings share it
+        # a step short enough that few readings share it (and, for a nonlinear model,
+        # that the first-order placement within the step is exact enough)
         rate = m / max(float(events.time[-1] - t0), 1e-3)
-        h = min(KF_STEP, 2.0 / max(rate, 1e-3))
+        h = min(KF_STEP if model.is_linear else KF_STEP_NONLINEAR, 2.0 / max(rate, 1e-3))
         J = int(np.floor((float(events.time[-1]) - t0) / h)) + 1
         cell = np.minimum(((events.time - t0) / h).astype(int), J - 1)
         counts = np.bincount(cell, minlength=J)
@@ -400,21 +458,30 @@ class _Predictor:
         gaps = np.diff(tg[:2])
         n_sub = max(MIN_SUBSTEPS, stable_substeps(model, p, float(gaps[0]), "rk4", x0))
         step = kalman_step(model, h, n_sub, slots, p)
+        R = np.zeros((n * slots, J))
+        O = np.zeros((slots, J))
+        if model.is_linear:
+            rows, offs = _reading_rows(model.linearise(p), events, cell, t0, h, ug, float(p[-1]))
+            for i in range(n):
+                R[slot * n + i, cell] = rows[i]
+            O[slot, cell] = offs
         xs = ca.MX.sym("x", n)
         Ps = ca.MX.sym("P", n, n)
         lq = ca.MX.sym("lq", 5)
         u0i, u1i = ca.MX.sym("u0"), ca.MX.sym("u1")
-        yi, ti, mi = (ca.MX.sym(nm, slots) for nm in ("y", "tau", "mask"))
+        yi, ti, mi, oi = (ca.MX.sym(nm, slots) for nm in ("y", "tau", "mask", "offsets"))
         ci = ca.MX.sym("c", 3 * slots)
-        xn, Pn, pred, S = step(xs, Ps, u0i, u1i, yi, ti, ca.reshape(ci, 3, slots), mi, lq,
-                               ca.DM(p))
-        body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, mi, lq],
+        ri = ca.MX.sym("rows", n * slots)
+        xn, Pn, pred, S = step(xs, Ps, u0i, u1i, yi, ti, ca.reshape(ci, 3, slots),
+                               ca.reshape(ri, n, slots), oi, mi, lq, ca.DM(p))
+        body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
+                                    mi, lq],
                            [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
         acc = body.mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
         _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
-                     ca.DM(Cm), ca.DM(M), ca.repmat(lq_sym, 1, J))
+                     ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(M), ca.repmat(lq_sym, 1, J))
         # the prediction and variance of each event, from its cell and slot
         flat = (slot * J + cell).tolist()
         pred_all = ca.vec(out[:slots, :].T)[flat]
