@@ -358,8 +358,8 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     ``g(x) + tau dg/dt``; its variance from the covariance and the measurement noise;
     the readings update the state one after the other (``mask`` 0: an empty slot).
     The state then moves over ``h`` (:func:`_propagation`), the covariance by the step's
-    Jacobian; a disturbance torque of intensity q held over the step adds ``q G G^T / h`` with G the response
-    to a unit torque (the same for the load).
+    Jacobian; a disturbance torque of intensity q held over the step adds
+    ``q G G^T / h`` with G the response to a unit torque (the same for the load).
     """
     n = model.n_states
     npar = len(model.param_names)
