@@ -20,7 +20,7 @@ from driveline_id.batch import (
     write_fleet,
 )
 from driveline_id.errors import DrvidError
-from driveline_id.pipeline import Settings, parse_assignments
+from driveline_id.pipeline import DEFAULT_MODEL, Settings, parse_assignments
 
 from .common import columns_option, gear_option, handle_errors, vehicle_option
 
@@ -79,7 +79,7 @@ class ProgressLine:
 
 @click.command("fit-batch")
 @click.argument("inputs", nargs=-1, required=True, metavar="PATH_OR_GLOB...")
-@click.option("--model", "model", default="model1+transmission_sensor_lag", show_default=True,
+@click.option("--model", "model", default=DEFAULT_MODEL, show_default=True,
               help="Model and effects, as for drvid fit.")
 @gear_option
 @vehicle_option

@@ -221,7 +221,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     doc["params_file"] = out_params
     write_yaml_atomic(out, doc, header=f"drvid diagnose: {diag.start_model} -> "
                                        f"{diag.final_model}")
-    settings.model = diag.final_model
+    settings.model = diag.final.model_name
     pdoc = params_document(diag.final.fit, prepared, diag.final.evaluations, veh, settings)
     write_yaml_atomic(out_params, pdoc, header=f"drvid diagnose: final model "
                                                f"{diag.final_model}")

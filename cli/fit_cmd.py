@@ -7,24 +7,32 @@ import click
 from driveline_id.estimate import stderr_progress
 from driveline_id.models import describe_models
 from driveline_id.params import read_params, write_yaml_atomic
-from driveline_id.pipeline import Settings, params_document, parse_assignments, run_fit
+from driveline_id.pipeline import (
+    DEFAULT_MODEL,
+    Settings,
+    params_document,
+    parse_assignments,
+    run_fit,
+)
+from driveline_id.sensors import sensor_lines
 
 from .common import columns_option, gear_option, handle_errors, vehicle_option
 
 
 def format_table(doc: dict) -> str:
     """A readable parameter table: name, value +- std, unit, relative std, flag."""
-    lines = [f"{'parameter':<10} {'value':>14} {'std':>12} {'rel':>7}  {'unit':<10} note",
-             "-" * 68]
+    w = max(10, *(len(n) for n in doc["parameters"]))
+    lines = [f"{'parameter':<{w}} {'value':>14} {'std':>12} {'rel':>7}  {'unit':<10} note",
+             "-" * (58 + w)]
     for name, e in doc["parameters"].items():
         v, s = e["value"], e.get("std", 0.0)
         rel = f"{100 * s / abs(v):6.1f}%" if v and not e.get("fixed") else "      "
         note = "fixed" if e.get("fixed") else e.get("flag", "")
         sd = f"{s:12.4g}" if not e.get("fixed") else " " * 12
-        lines.append(f"{name:<10} {v:14.6g} {sd} {rel}  {e['unit']:<10} {note}")
+        lines.append(f"{name:<{w}} {v:14.6g} {sd} {rel}  {e['unit']:<10} {note}")
     for name, e in (doc.get("physical") or {}).items():
         v, s = e["value"], e["std"]
-        lines.append(f"{name:<10} {v:14.6g} {s:12.4g} {100 * s / abs(v):6.1f}%  "
+        lines.append(f"{name:<{w}} {v:14.6g} {s:12.4g} {100 * s / abs(v):6.1f}%  "
                      f"{e['unit']:<10} gear-independent")
     trials = doc.get("trials") or [{"file": doc["data"]["files"][0], "load": doc["load"],
                                     "road_slope_percent": doc["road_slope_percent"],
@@ -47,12 +55,15 @@ def format_table(doc: dict) -> str:
     if doc.get("flagged"):
         lines.append("flagged (relative std > 20 %, weakly identifiable, thesis 3.4.5): "
                      + ", ".join(doc["flagged"]))
+    if doc.get("sensors"):
+        lines.append("sensor timing the data imply (cog_wheel_averaging):")
+        lines += ["  " + x for x in sensor_lines(doc["sensors"])]
     return "\n".join(lines)
 
 
 @click.command("fit")
 @click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--model", "model", default="model1+transmission_sensor_lag", show_default=True,
+@click.option("--model", "model", default=DEFAULT_MODEL, show_default=True,
               help="Model and effects, e.g. model1, model2, model1+drive_shaft_backlash. "
                    + describe_models())
 @gear_option
@@ -93,6 +104,11 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
     different gears share the gear-independent physical ones; each log keeps its
     own initial state and load (road slope).
 
+    The default model reads the speeds through cog-wheel sensors whose cogs per
+    revolution are estimated (cog_wheel_averaging): the table reports the counts
+    the data imply, and a warning says when they disagree with the vehicle
+    config's.
+
     \b
     Examples:
       drvid fit data/trial1.csv
@@ -120,5 +136,11 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
         for lg in prepared:
             for w in lg.warnings:
                 click.echo(f"warning: {w}", err=True)
+        for signal, e in (doc.get("sensors") or {}).items():
+            if e.get("disagrees_with_config"):
+                click.echo(f"warning: the data imply {e['estimated_cogs']:.4g} cogs for the "
+                           f"{signal.replace('_', ' ')} sensor, the vehicle config says "
+                           f"{e['config_cogs']} (state the logs' sensors in the config's "
+                           f"sensors: section)", err=True)
         click.echo(format_table(doc))
         click.echo(f"wrote {out}")

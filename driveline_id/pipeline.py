@@ -29,14 +29,20 @@ from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
 from .models.library import COG_PARAMETERS
 from .params import SCHEMA
 from .preprocess import Prepared, preprocess, split
+from .sensors import sensor_timing
 from .vehicle import Vehicle, load_vehicle
+
+#: the model ``drvid fit`` fits unless told otherwise: Model 1 with the transmission
+#: sensor filter (3.6), read through cog-wheel sensors whose cogs are estimated, so that
+#: a vehicle config that does not state the logs' sensors does not bias the fit
+DEFAULT_MODEL = "model1+transmission_sensor_lag+cog_wheel_averaging"
 
 
 @dataclass
 class Settings:
-    """What a fit needs besides the logs (DESIGN section 5 options)."""
+    """What a fit needs besides the logs (the options of ``drvid fit``)."""
 
-    model: str = "model1+transmission_sensor_lag"
+    model: str = DEFAULT_MODEL
     gear: int | None = None
     vehicle: str | None = None
     discretisation: str = "rk4"
@@ -191,7 +197,7 @@ def _figures(y, y_hat, i_t, i_f) -> dict:
 
 def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[Evaluation | None],
                     vehicle: Vehicle, settings: Settings) -> dict:
-    """The params YAML (DESIGN section 4) as a dict."""
+    """The params YAML (docs/file-formats.md) as a dict."""
     import casadi
 
     m0 = res.models[0]
@@ -275,6 +281,9 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "wall_s": round(res.wall_s, 3), "uncertainty": "gauss_newton",
         "autocorrelation_factor": round(res.autocorrelation_factor, 2),
     }
+    timing = sensor_timing(res, vehicle)
+    if timing:
+        doc["sensors"] = timing
     doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
     return doc
 

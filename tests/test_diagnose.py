@@ -180,8 +180,13 @@ def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
     assert [f.effect for f in d.findings] == ["transmission_sensor_lag"]
     f = d.findings[0]
     assert f.evidence["channel"] == "transmission_speed"
-    assert f.reduction_percent > 50
-    assert f.parameters["alpha"]["value"] == pytest.approx(0.11, rel=0.15)
+    # the sensors' cogs are free in every model and take up part of the delay: the lag
+    # adds what a cog delay cannot explain
+    assert f.reduction_percent > 10
+    assert f.candidate.channel_reduction_percent["transmission_speed"] > 25
+    # 15 s of estimation data with the cogs free: alpha within its error bars
+    a = f.parameters["alpha"]
+    assert abs(a["value"] - 0.11) < 3 * a["std"] and a["value"] == pytest.approx(0.11, rel=0.25)
     doc = dg.diagnosis_document(d)
     assert doc["schema"] == "drvid.diagnosis/1"
     assert doc["final_model"] == "model1+transmission_sensor_lag"
@@ -245,7 +250,10 @@ def test_cli_from_params_file_writes_all_outputs(tmp_path, short_lag, monkeypatc
     assert doc["schema"] == "drvid.diagnosis/1" and doc["start_model"] == "model1"
     assert doc["findings"][0]["effect"] == "transmission_sensor_lag"
     pdoc = yaml.safe_load(open("diagnosis_params.yaml"))
-    assert pdoc["effects"] == ["transmission_sensor_lag"] and "alpha" in pdoc["parameters"]
+    # the final params file is the model as fitted: with the sensors' reading model
+    assert pdoc["effects"] == ["transmission_sensor_lag", "cog_wheel_averaging"]
+    assert "alpha" in pdoc["parameters"] and "cogs_wheel" in pdoc["parameters"]
+    assert doc["final_model"] == "model1+transmission_sensor_lag"
     assert os.path.exists("diagnosis_report/index.html")
     assert os.path.exists("diagnosis_report/gap.png")
     assert "explains it" in r.output and "gap" in r.output

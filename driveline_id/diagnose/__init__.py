@@ -87,12 +87,13 @@ A candidate whose refit fails (solver error) is recorded as rejected with
 the reason.
 """
 
+from ..sensors import sensor_timing
 from .document import account, diagnosis_document
 from .locate import ChannelWindows, Location, locate
 from .options import SCHEMA, DiagnoseOptions
 from .report import write_report
 from .search import Diagnosis, Finding, Step, diagnose, test_candidate
-from .sensors import sensor_timing, start_model_for
+from .sensors import start_model_for
 from .stages import Fold, Stage, fit_model, fit_stage, simulate_validation, validate_fold
 from .statistics import Candidate, delta_bic, gain_t_test, judge, window_gains
 from .warmstart import extended_name, warm_start, warm_states

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..models import OUTPUT_NAMES
+from ..sensors import sensor_lines
 from .options import SCHEMA
 from .search import Diagnosis, Step
-from .sensors import sensor_lines
 from .stages import Stage
 from .statistics import MIN_WINDOWS, TEST_NAME
 
@@ -78,6 +78,7 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
         "schema": SCHEMA,
         "start_model": diag.start_model,
         "final_model": diag.final_model,
+        "final_params_model": diag.final.model_name,
         "findings": findings,
         "rejected": rejected,
         "complete": not diag.untested,
@@ -150,7 +151,7 @@ def account(diag: Diagnosis) -> str:
     lines.append(f"start model {diag.start_model}: validation gap {st.gap:.4g} per sample "
                  f"(cost (3.2)), fit % " + _fp(st.fit_percent))
     if diag.sensors:
-        lines.append("sensor timing (estimated first, held in the search):")
+        lines.append("sensor timing (estimated first, free in every model of the search):")
         lines += ["  " + x for x in sensor_lines(diag.sensors)]
     lines += _extrapolation_lines(diag.start)
     lines.append("where the disagreement is:")

@@ -11,7 +11,8 @@ import numpy as np
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult
 from ..models import OUTPUT_NAMES, build_model, parse_model_name
-from ..models.library import SENSOR_EFFECTS
+from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS
+from ..sensors import sensor_lines
 from ..vehicle import Vehicle
 from .locate import Location, _condition_on, _window_index, ev_dt, locate
 from .options import (
@@ -20,7 +21,7 @@ from .options import (
     PROPELLER_NOTE,
     DiagnoseOptions,
 )
-from .sensors import estimate_sensor_timing, sensor_lines, start_model_for
+from .sensors import estimate_sensor_timing, start_model_for
 from .stages import Fold, Stage, fit_model, fit_stage, validate_fold
 from .statistics import Candidate, judge
 from .warmstart import extended_name, warm_start, warm_states
@@ -83,7 +84,12 @@ class Diagnosis:
 
     @property
     def final_model(self) -> str:
-        return self.final.model_name
+        """The final model's driveline: its name without the sensor reading model."""
+        return physical_name(self.final.model_name)
+
+    @property
+    def start_physical(self) -> str:
+        return physical_name(self.start_model)
 
     @property
     def untested(self) -> list[str]:
@@ -97,13 +103,19 @@ class Diagnosis:
         if not tested:
             return []
         last = tested[-1]
-        have = set(parse_model_name(self.final_model).effects)
-        fm = parse_model_name(self.final_model).base
+        have = set(parse_model_name(self.final.model_name).effects)
+        fm = parse_model_name(self.final.model_name).base
         if fm in ("model2", "model3"):
             have.add("clutch_flexibility")
         if fm == "model3":
             have.add("clutch_nonlinearity")
         return [c for c in last.candidates if c is not last.chosen and c.effect not in have]
+
+
+def physical_name(model_name: str) -> str:
+    """``model_name`` without the sensor reading effects (``cog_wheel_averaging``)."""
+    mn = parse_model_name(model_name)
+    return "+".join([mn.base, *(e for e in mn.effects if e not in SENSOR_EFFECTS)])
 
 
 def _say(opts: DiagnoseOptions, msg: str) -> None:
@@ -353,8 +365,9 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
         Estimation and validation parts of each log (same order).
     start_model
         The model to start from, e.g. ``model1``. With ``options.sensors ==
-        "estimate"`` the sensors' cogs are estimated first and the data prepared
-        with them (:mod:`.sensors`).
+        "estimate"`` the sensors' cogs are estimated first, the data prepared with
+        them, and every model of the search carries the reading model with its cogs
+        free from there (:mod:`.sensors`).
     vehicle
         Vehicle config.
     init
@@ -392,6 +405,8 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
             _say(opts, "  " + line)
         est = [d.reshifted(cogs) for d in est]
         val = [d.reshifted(cogs) for d in val]
+        init = {**(init or {}), **{COG_PARAMETERS[out]: n for out, n in cogs.items()}}
+        start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
         opts = replace(opts, candidates=tuple(e for e in opts.candidates
                                               if e not in SENSOR_EFFECTS))
     _say(opts, f"fitting the start model {start_model} ...")
@@ -428,5 +443,5 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
             if not f.alternatives:
                 f.alternatives_reason = ""
                 f.alternatives_evidence = {}
-    return Diagnosis(start_model, start, current, findings, steps, opts,
+    return Diagnosis(physical_name(start_model), start, current, findings, steps, opts,
                      wall_s=time.perf_counter() - t_all, sensors=sensors)
