@@ -14,6 +14,7 @@ from cli.common import columns_option, gear_option, handle_errors, vehicle_optio
 from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, read_column_map, read_log
 from driveline_id.preprocess import Prepared, preprocess, resample
+from driveline_id.sensors import check_sensor_timing, sensor_lines
 from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
 
 #: sampling intervals of the thesis logs [s] (section 3.2)
@@ -183,6 +184,13 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append("  filter      none")
     else:
         lines.append(f"  filter      {pp['filter_hz']:g} Hz {pp['filter']}")
+    timing = s.get("sensor_timing")
+    if timing:
+        lines.append("Sensors       cogs per revolution the data imply")
+        if "error" in timing:
+            lines.append(f"  {timing['error']}")
+        else:
+            lines.extend(f"  {x}" for x in sensor_lines(timing))
     return "\n".join(lines)
 
 
@@ -317,15 +325,20 @@ Example:
                    "wheel_speed, u; s, rad/s, Nm) as Parquet.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.yaml", help="Write the summary as YAML (machine-readable).")
+@click.option("--no-sensor-check", "no_sensor_check", is_flag=True,
+              help="Skip the estimate of the speed sensors' cogs (a fit of a few seconds).")
 @handle_errors
 def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
             rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
-            out_file: str | None) -> None:
+            out_file: str | None, no_sensor_check: bool) -> None:
     """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
 
     Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
     does, and prints what was found and what preprocessing will do. Bad input
-    stops with one message naming the file, column and row.
+    stops with one message naming the file, column and row. It also estimates
+    the cogs per revolution of the three speed sensors from the first minute of
+    the log (Model 1 with the sensor filter, read through cog-wheel sensors) and
+    warns where they disagree with the vehicle config's sensors: section.
     """
     veh = load_vehicle(vehicle)
     columns = read_column_map(columns_file) if columns_file else veh.columns
@@ -333,6 +346,14 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None)
     gear_source = "--gear" if gear is not None else f"column {columns['gear'].column!r}"
     summary = summarize(log, prep, veh, columns, gear_source)
+    if not no_sensor_check:
+        summary["sensor_timing"] = check_sensor_timing(log, veh, rate, filter_hz or None)
+        summary["warnings"] += [
+            f"the data imply {e['estimated_cogs']:.4g} cogs per revolution for the "
+            f"{sig.replace('_', ' ')} sensor, the vehicle config says {e['config_cogs']}: "
+            f"fit with cog_wheel_averaging (the default model) or state the sensor in the "
+            f"config" for sig, e in summary["sensor_timing"].items()
+            if isinstance(e, dict) and e.get("disagrees_with_config")]
     click.echo(format_summary(summary))
     # every check has passed: only now write files
     if write_file:

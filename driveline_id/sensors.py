@@ -53,7 +53,14 @@ def sensor_lines(sensors: dict) -> list[str]:
     """The sensor timing in words, one line per sensor."""
     lines = []
     for signal, e in sensors.items():
-        sd = f" +- {e['std']:.3g}" if e.get("std") is not None else ""
+        if e.get("std") is None or e["std"] > e["estimated_cogs"]:
+            cfg = e.get("config_cogs")
+            lines.append(f"{signal.replace('_', ' ')} sensor: not determined by these data "
+                         f"(its reading delay is too short to matter at "
+                         f"{e['median_speed_rad_s']:.3g} rad/s"
+                         + (f"; config {cfg}, {e['config_delay_ms']:.3g} ms)" if cfg else ")"))
+            continue
+        sd = f" +- {e['std']:.3g}"
         cfg = e.get("config_cogs")
         cmp = ""
         if cfg:
@@ -63,3 +70,32 @@ def sensor_lines(sensors: dict) -> list[str]:
                      f"per revolution, reading delay {e['delay_ms']:.3g} ms at "
                      f"{e['median_speed_rad_s']:.3g} rad/s{cmp}")
     return lines
+
+
+#: longest stretch of a log the sensor check of ``drvid inspect`` fits [s]
+CHECK_SECONDS = 60.0
+#: the model the check fits: Model 1 with the sensor filter and the reading model
+CHECK_MODEL = "model1+transmission_sensor_lag+cog_wheel_averaging"
+
+
+def check_sensor_timing(log, vehicle: Vehicle, rate_hz: float = 100.0,
+                        filter_hz: float | None = 6.0) -> dict:
+    """The cogs per revolution a log's speed readings imply, against the config's.
+
+    Fits :data:`CHECK_MODEL` to the first ``CHECK_SECONDS`` of the log (data prepared
+    with the config's counts, the fit moving them on) and returns the report of
+    :func:`sensor_timing`, or ``{"error": message}`` if the fit fails.
+    """
+    from .errors import DrvidError
+    from .estimate import Dataset, FitOptions, fit
+    from .preprocess import preprocess
+
+    prep = preprocess(log, rate_hz=rate_hz, filter_hz=filter_hz,
+                      cogs=dict(vehicle.sensor_cogs) or None)
+    part = prep.part(float(prep.t[0]), float(prep.t[0]) + CHECK_SECONDS)
+    try:
+        res = fit(CHECK_MODEL, [Dataset.from_prepared(part)], vehicle=vehicle,
+                  options=FitOptions(max_iter=100))
+    except (DrvidError, RuntimeError) as exc:
+        return {"error": f"the sensor timing could not be estimated ({exc})"}
+    return sensor_timing(res, vehicle)
