@@ -1,0 +1,143 @@
+"""Speed sensors the vehicle config does not describe: the cog-wheel reading model.
+
+Logs from ``drvid simulate`` with cog-wheel sensors other than the default
+config's (finer and coarser), fitted and checked with the default config: the
+fit estimates the cogs (``cog_wheel_averaging``, the default model), recovers the
+sensor lag and the stiffness as it does with the right counts, and inspect and
+fit say that the counts disagree with the config.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from cli.main import main
+from driveline_id.logs import read_log
+from driveline_id.models import build_model
+from driveline_id.models.components import cog_interval, cog_reading_delay
+from driveline_id.pipeline import Settings, run_fit
+from driveline_id.preprocess import preprocess
+from driveline_id.synthetic import DriveSpec, SensorSpec, synthesize, write_log
+from driveline_id.vehicle import load_vehicle
+
+#: cog counts (engine, transmission, wheel) of sensor sets other than the config's
+#: 120/40/100: half of it, finer, and mixed
+SETS = {"half": (60, 20, 50), "fine": (1000, 1000, 2000), "mixed": (240, 24, 160)}
+
+
+def _log(tmp_path, name, sensors, seed, duration=120.0, model="model1+transmission_sensor_lag",
+         gear=1, **values):
+    e, t, w = sensors
+    spec = DriveSpec(model=model, gear=gear, duration=duration, seed=seed, values=values or None,
+                     engine_sensor=SensorSpec(e, 0.3, 0.01),
+                     transmission_sensor=SensorSpec(t, 0.04, 0.01),
+                     wheel_sensor=SensorSpec(w, 0.005, 0.001))
+    df, truth = synthesize(spec)
+    path = tmp_path / f"{name}.csv"
+    write_log(path, df)
+    return str(path), truth
+
+
+def test_reading_model_delays_each_speed_by_one_cog_interval():
+    m = build_model("model1+transmission_sensor_lag+cog_wheel_averaging", gear=1)
+    vals = m.default_values()
+    vals.update({"cogs_engine": 60.0, "cogs_transmission": 20.0, "cogs_wheel": 50.0})
+    p = m.parameter_vector(vals)
+    x = np.array([0.012, 118.0, 1.9, 7.1])
+    u = 900.0
+    y = np.asarray(m.g(x, p)).ravel()
+    dy = np.asarray(m.g(np.asarray(m.f(x, u, p)).ravel(), p)).ravel()
+    h = np.asarray(m.h(x, u, p)).ravel()
+    for c, n in enumerate((60.0, 20.0, 50.0)):
+        assert h[c] == pytest.approx(y[c] - cog_interval(y[c], n) * dy[c], rel=1e-6, abs=1e-9)
+    # the smooth delay is the cog interval at speed and bounded at standstill
+    assert cog_reading_delay(2.0, 100.0) == pytest.approx(cog_interval(2.0, 100.0), rel=1e-3)
+    assert cog_reading_delay(0.0, 100.0) == pytest.approx(0.25)
+    # without the effect the readings are the outputs
+    m0 = build_model("model1+transmission_sensor_lag", gear=1)
+    p0 = m0.parameter_vector({})
+    assert np.asarray(m0.h(x, u, p0)).ravel() == pytest.approx(np.asarray(m0.g(x, p0)).ravel())
+
+
+def test_reshifting_prepares_the_part_as_preprocessing_with_those_cogs(tmp_path):
+    path, _ = _log(tmp_path, "shift", SETS["half"], seed=3, duration=30.0)
+    veh = load_vehicle()
+    log = read_log(path, vehicle=veh)
+    a = preprocess(log, cogs=veh.sensor_cogs)
+    part = a.part(10.0, 20.0)
+    cogs = {"engine_speed": 60.0, "transmission_speed": 20.0, "wheel_speed": 50.0}
+    b = preprocess(log, cogs=cogs).part(10.0, 20.0)
+    again = part.reshifted(cogs)
+    assert again.cog_shift == cogs
+    assert np.array_equal(again.t, b.t)
+    assert np.max(np.abs(again.y - b.y)) < 1e-12 and np.max(np.abs(again.u - b.u)) < 1e-12
+    # moving the transmission samples back by 20 cogs instead of 40 changes the data
+    assert np.max(np.abs(again.y[:, 1] - part.y[:, 1])) > 1e-3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name,seed", [("half", 31), ("fine", 32), ("mixed", 33),
+                                           ("half", 34), ("fine", 35), ("mixed", 36)])
+def test_fit_with_the_default_config_recovers_alpha_and_k(tmp_path, set_name, seed):
+    """Sensors the config does not state: alpha within 10 %, k within 5 %; the wheel
+    sensor's cogs, which decide the wheel's delay, within their error bars when they are
+    coarse enough to matter."""
+    path, truth = _log(tmp_path, set_name, SETS[set_name], seed=seed)
+    res, _, _, _ = run_fit([path], Settings())
+    v, sd = res.values[0], res.std[0]
+    t = {k: e["value"] for k, e in truth["parameters"].items()}
+    assert v["alpha"] == pytest.approx(t["alpha"], rel=0.10), (v["alpha"], sd["alpha"])
+    assert v["k"] == pytest.approx(t["k"], rel=0.05)
+    n_wheel = SETS[set_name][2]
+    if n_wheel <= 200:
+        # the data determine the delay, 1/cogs: within three of its standard deviations
+        sd_inv = sd["cogs_wheel"] / v["cogs_wheel"] ** 2
+        assert abs(1 / v["cogs_wheel"] - 1 / n_wheel) < 3 * sd_inv
+        assert v["cogs_wheel"] == pytest.approx(n_wheel, rel=0.2)
+    else:
+        # a fine wheel: no measurable delay, many cogs or an error bar that says so
+        assert v["cogs_wheel"] > 300 or sd["cogs_wheel"] > 0.3 * v["cogs_wheel"]
+
+
+def test_inspect_and_fit_warn_when_the_cogs_disagree_with_the_config(tmp_path, monkeypatch):
+    path, _ = _log(tmp_path, "half", SETS["half"], seed=41, duration=60.0)
+    runner = CliRunner()
+    r = runner.invoke(main, ["inspect", path])
+    assert r.exit_code == 0, r.output
+    assert "cogs per revolution for the wheel speed sensor, the vehicle config says 100" \
+        in r.output
+    assert "wheel speed sensor: " in r.output and "DISAGREES" in r.output
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(main, ["fit", path])
+    assert r.exit_code == 0, r.output
+    assert "the vehicle config says 100" in r.output
+    doc = yaml.safe_load(open("params.yaml"))
+    assert doc["effects"] == ["transmission_sensor_lag", "cog_wheel_averaging"]
+    wheel = doc["sensors"]["wheel_speed"]
+    assert wheel["disagrees_with_config"] is True and wheel["config_cogs"] == 100
+    assert wheel["estimated_cogs"] == pytest.approx(50, rel=0.15)
+    # the data were prepared with the fitted counts (to within a third of their std,
+    # where the alternation stops), and validate reuses them
+    cw = doc["parameters"]["cogs_wheel"]
+    assert abs(doc["data"]["cog_shift"]["wheel_speed"] - cw["value"]) < 0.35 * cw["std"]
+    r = runner.invoke(main, ["validate", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    val = yaml.safe_load(open("validation.yaml"))
+    assert val["nrmse_fit_percent"]["wheel_speed"] > 90
+
+
+def test_config_with_the_logs_sensors_agrees(tmp_path):
+    """A config that states the logs' sensors: no disagreement (120 s, as the sample logs:
+    on 30 s of estimation data the split of the transmission channel's delay between the
+    sensor lag and the cog delay is uncertain to 10 %)."""
+    path, _ = _log(tmp_path, "cfg", (120, 40, 100), seed=42, duration=120.0)
+    res, _, _, veh = run_fit([path], Settings())
+    from driveline_id.sensors import sensor_timing
+    rep = sensor_timing(res, veh)
+    assert not any(e.get("disagrees_with_config") for e in rep.values()), rep
+    assert math.isclose(rep["wheel_speed"]["estimated_cogs"], 100, rel_tol=0.15)
