@@ -46,7 +46,7 @@ import numpy as np
 
 from .errors import SolverError
 from .models import OUTPUT_NAMES, DrivelineModel
-from .preprocess import RawSamples, cog_shifted_times
+from .preprocess import RawSamples, cog_sensor_delay, cog_shifted_times
 from .simulate import stable_substeps
 
 #: innovations of the first seconds after the start are left out of likelihoods and
@@ -110,6 +110,11 @@ class Events:
         The input at ``time`` [Nm] (linear between the logging instants).
     index
         Row of the log the reading is from (pairs the events of two models).
+    jitter
+        ``T^2 / 12`` [s^2] of each reading, T its cog interval: the last cog passed a
+        uniformly distributed time before the logging instant, so the reading's
+        instant is uncertain by that variance, and the reading by it times the
+        square of the speed's rate of change (0 without a cog-wheel sensor).
     """
 
     time: np.ndarray
@@ -118,6 +123,7 @@ class Events:
     value: np.ndarray
     u: np.ndarray
     index: np.ndarray
+    jitter: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time.size)
@@ -202,23 +208,27 @@ def measurement_events(raw: RawSamples, cogs: dict[str, float], t0: float, t1: f
     """The readings logged within ``[t0, t1]`` whose instants (time stamp minus cog delay,
     :func:`driveline_id.preprocess.cog_shifted_times`) are not before ``t0``, in time
     order (stable: at equal instants engine before transmission before wheel)."""
-    times, logged, chans, vals, idx = [], [], [], [], []
+    times, logged, chans, vals, idx, jit = [], [], [], [], [], []
     rows = np.arange(len(raw.t))
     for c, name in enumerate(OUTPUT_NAMES):
         y = raw.y[:, c]
-        tc = cog_shifted_times(raw.t, y, cogs[name]) if cogs.get(name) else raw.t.copy()
+        n = cogs.get(name)
+        tc = cog_shifted_times(raw.t, y, n) if n else raw.t.copy()
         keep = (raw.t >= t0) & (raw.t <= t1) & (tc >= t0) & np.isfinite(y)
         times.append(tc[keep])
         logged.append(raw.t[keep])
         chans.append(np.full(int(keep.sum()), c))
         vals.append(y[keep])
         idx.append(rows[keep])
+        delay = cog_sensor_delay(y[keep], n) if n else np.zeros(int(keep.sum()))
+        jit.append(delay * delay / 12.0)
     time = np.concatenate(times)
     order = np.lexsort((np.concatenate(chans), time))
     time = time[order]
     u = np.interp(time, raw.t, unsmoothed_input(raw.t, raw.u))
     return Events(time, np.concatenate(logged)[order], np.concatenate(chans)[order],
-                  np.concatenate(vals)[order], u, np.concatenate(idx)[order])
+                  np.concatenate(vals)[order], u, np.concatenate(idx)[order],
+                  np.concatenate(jit)[order])
 
 
 def unsmoothed_input(t: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -351,11 +361,12 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     prediction over ``h`` seconds.
 
     ``(x, P, u0, u1, y[slots], tau[slots], channel one-hots (3, slots), rows (n, slots),
-    offsets[slots], mask[slots], log noise (5), p) -> (x_next, P_next,
+    offsets[slots], jitters[slots], mask[slots], log noise (5), p) -> (x_next, P_next,
     predictions[slots], variances[slots])``. A reading ``tau`` seconds after the step's
     start is predicted, for a linear model exactly as ``row . x + offset`` (the
     model's output at that instant, :func:`_reading_rows`), for a nonlinear one as
-    ``g(x) + tau dg/dt``; its variance from the covariance and the measurement noise;
+    ``g(x) + tau dg/dt``; its variance from the covariance, the measurement noise and
+    the reading's jitter (:class:`Events`);
     the readings update the state one after the other (``mask`` 0: an empty slot).
     The state then moves over ``h`` (:func:`_propagation`), the covariance by the step's
     Jacobian; a disturbance torque of intensity q held over the step adds
@@ -373,6 +384,7 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     C = ca.SX.sym("c", 3, slots)
     rows = ca.SX.sym("rows", n, slots)
     offsets = ca.SX.sym("offsets", slots)
+    jitter = ca.SX.sym("jitter", slots)
     mask = ca.SX.sym("mask", slots)
     exact = model.is_linear and p_value is not None
     lq = ca.SX.sym("log_noise", 5)
@@ -388,14 +400,16 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     preds, vars_ = [], []
     for k in range(slots):
         c = C[:, k]
+        dx, A = f_and_jac(x, u0, p)
         if exact:
             H = rows[:, k].T
             pred = ca.dot(rows[:, k], x) + offsets[k]
         else:
-            dx, A = f_and_jac(x, u0, p)
             H = ca.mtimes(c.T, G + tau[k] * ca.mtimes(G, A))
             pred = ca.dot(c, model.g(x, p) + tau[k] * ca.mtimes(G, dx))
-        r = ca.dot(c, q[2:5])
+        # sensor noise, and the uncertain instant of a cog-wheel reading times the rate of
+        # change of the speed it reads
+        r = ca.dot(c, q[2:5]) + jitter[k] * ca.dot(c, ca.mtimes(G, dx)) ** 2
         S = ca.mtimes([H, P, H.T]) + r
         K = mask[k] * ca.mtimes(P, H.T) / S
         x = x + K * (y[k] - pred)
@@ -407,8 +421,8 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
     Q = (q[0] * ca.mtimes(Gu, Gu.T) + q[1] * ca.mtimes(Gl, Gl.T)) / h
     Pn = ca.mtimes([Phi, P, Phi.T]) + Q
     Pn = 0.5 * (Pn + Pn.T)
-    fun = ca.Function("kalman_step", [x_in, P_in, u0, u1, y, tau, C, rows, offsets, mask, lq,
-                                       p],
+    fun = ca.Function("kalman_step", [x_in, P_in, u0, u1, y, tau, C, rows, offsets, jitter,
+                                       mask, lq, p],
                       [xn, Pn, ca.vertcat(*preds), ca.vertcat(*vars_)])
     return fun.expand()
 
@@ -460,6 +474,9 @@ class _Predictor:
         step = kalman_step(model, h, n_sub, slots, p)
         R = np.zeros((n * slots, J))
         O = np.zeros((slots, J))
+        Jt = np.zeros((slots, J))
+        if events.jitter is not None:
+            Jt[slot, cell] = events.jitter
         if model.is_linear:
             rows, offs = _reading_rows(model.linearise(p), events, cell, t0, h, ug, float(p[-1]))
             for i in range(n):
@@ -469,19 +486,21 @@ class _Predictor:
         Ps = ca.MX.sym("P", n, n)
         lq = ca.MX.sym("lq", 5)
         u0i, u1i = ca.MX.sym("u0"), ca.MX.sym("u1")
-        yi, ti, mi, oi = (ca.MX.sym(nm, slots) for nm in ("y", "tau", "mask", "offsets"))
+        yi, ti, mi, oi, ji = (ca.MX.sym(nm, slots)
+                              for nm in ("y", "tau", "mask", "offsets", "jitter"))
         ci = ca.MX.sym("c", 3 * slots)
         ri = ca.MX.sym("rows", n * slots)
         xn, Pn, pred, S = step(xs, Ps, u0i, u1i, yi, ti, ca.reshape(ci, 3, slots),
-                               ca.reshape(ri, n, slots), oi, mi, lq, ca.DM(p))
+                               ca.reshape(ri, n, slots), oi, ji, mi, lq, ca.DM(p))
         body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
-                                    mi, lq],
+                                    ji, mi, lq],
                            [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
         acc = body.mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
         _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
-                     ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(M), ca.repmat(lq_sym, 1, J))
+                     ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(Jt), ca.DM(M),
+                     ca.repmat(lq_sym, 1, J))
         # the prediction and variance of each event, from its cell and slot
         flat = (slot * J + cell).tolist()
         pred_all = ca.vec(out[:slots, :].T)[flat]
