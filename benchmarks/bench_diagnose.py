@@ -113,7 +113,9 @@ def run_case(case: dict) -> dict:
         est = [dataset(x.estimation) for x in lg]
         val = [dataset(x.validation) for x in lg]
         try:
-            diag = diagnose(est, val, "model1", veh, options=DiagnoseOptions(max_steps=1))
+            # one process per case: the cases themselves run in parallel
+            diag = diagnose(est, val, "model1", veh,
+                            options=DiagnoseOptions(max_steps=1, jobs=1))
         except Exception as exc:  # noqa: BLE001 - a failed case is a result of the benchmark
             return {**case, "named": "error", "error": str(exc)[:200],
                     "wall_s": time.perf_counter() - t0}
@@ -128,7 +130,7 @@ def run_case(case: dict) -> dict:
                                       "p_value": c.p_value, "significant": c.significant}
                            for c in cands if c.stage is not None},
             "sensors_disagree": [k for k, v in diag.sensors.items()
-                                 if v.get("disagrees_with_config")],
+                                 if isinstance(v, dict) and v.get("disagrees_with_config")],
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 

@@ -51,6 +51,8 @@ def sensor_timing(fit: FitResult, vehicle: Vehicle) -> dict:
 
 def sensor_lines(sensors: dict) -> list[str]:
     """The sensor timing in words, one line per sensor."""
+    if "error" in sensors:
+        return [str(sensors["error"])]
     lines = []
     for signal, e in sensors.items():
         if e.get("std") is None or e["std"] > e["estimated_cogs"]:

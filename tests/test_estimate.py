@@ -160,8 +160,12 @@ def test_cli_writes_params_and_table(tmp_path, gear1):
     assert "+-" in r.output or "±" in r.output or "std" in r.output
     doc = yaml.safe_load(out.read_text())
     assert doc["schema"] == "drvid.params/1"
-    assert doc["model"] == "model1" and doc["effects"] == ["transmission_sensor_lag"]
-    assert set(doc["parameters"]) == {"J1", "J2", "k", "c", "b1", "b2", "alpha"}
+    # the default model: Model 1, the sensor filter, cog-wheel sensors with estimated cogs
+    assert doc["model"] == "model1"
+    assert doc["effects"] == ["transmission_sensor_lag", "cog_wheel_averaging"]
+    assert set(doc["parameters"]) == {"J1", "J2", "k", "c", "b1", "b2", "alpha", "cogs_engine",
+                                      "cogs_transmission", "cogs_wheel"}
+    assert set(doc["sensors"]) == {"engine_speed", "transmission_speed", "wheel_speed"}
     assert doc["fit"]["validation"]["nrmse_fit_percent"]["engine_speed"] > 90
     assert doc["data"]["split"] == 0.6
     pf = read_params(out)

@@ -140,3 +140,47 @@ def test_config_with_the_logs_sensors_agrees(tmp_path):
     rep = sensor_timing(res, veh)
     assert not any(e.get("disagrees_with_config") for e in rep.values()), rep
     assert math.isclose(rep["wheel_speed"]["estimated_cogs"], 100, rel_tol=0.15)
+
+
+def _config_with_sensors(tmp_path, cogs) -> str:
+    """The default vehicle config with the sensors' cogs changed."""
+    from pathlib import Path
+
+    import driveline_id.vehicle as vehicle_mod
+
+    src = Path(vehicle_mod.__file__).parent / "configs" / "scania_144l530.yaml"
+    doc = yaml.safe_load(src.read_text())
+    doc["sensors"] = {name: {"cogs": int(n)} for name, n in
+                      zip(("engine_speed", "transmission_speed", "wheel_speed"), cogs,
+                          strict=True)}
+    doc["name"] = "scania_other_sensors"
+    out = tmp_path / "other_sensors.yaml"
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return str(out)
+
+
+def _diagnose_effects(path, vehicle) -> list[str]:
+    from driveline_id import diagnose as dg
+    from driveline_id.pipeline import dataset, prepare_logs
+
+    lg = prepare_logs([path], Settings(model="model1"), vehicle)
+    d = dg.diagnose([dataset(x.estimation) for x in lg], [dataset(x.validation) for x in lg],
+                    "model1", vehicle, options=dg.DiagnoseOptions(
+                        max_steps=1, candidates=("transmission_sensor_lag",
+                                                 "drive_shaft_backlash", "clutch_flexibility")))
+    return [f.effect for f in d.findings]
+
+
+@pytest.mark.slow
+def test_diagnose_with_the_default_config_names_what_the_right_config_names(tmp_path):
+    """Logs recorded with half the config's cogs: a hidden sensor lag is named with the
+    default config as with a config that states the sensors, and a clean log gives no
+    finding (a timing error taken for a lag was the failure this guards against)."""
+    half = SETS["half"]
+    right = load_vehicle(_config_with_sensors(tmp_path, half))
+    default = load_vehicle()
+    lag, _ = _log(tmp_path, "lag_half", half, seed=51, duration=60.0)
+    clean, _ = _log(tmp_path, "clean_half", half, seed=52, duration=60.0, model="model1")
+    assert _diagnose_effects(lag, default) == _diagnose_effects(lag, right) == \
+        ["transmission_sensor_lag"]
+    assert _diagnose_effects(clean, default) == []

@@ -202,7 +202,33 @@ def account(diag: Diagnosis) -> str:
             red = (f"{c.reduction_percent:5.1f} %" if np.isfinite(c.reduction_percent)
                    else "   -   ")
             lines.append(f"  {c.effect:<28} {red}  {c.reason}")
+            if c.effect == "quadratic_air_drag" and c.stage is not None:
+                lines += ["    " + x for x in _drag_lines(c.stage)]
     return "\n".join(lines)
+
+
+def _drag_lines(stage: Stage) -> list[str]:
+    """Why a quadratic air drag could not be found, with the numbers: its fitted
+    coefficient, and how far a drag of the vehicle's c_w departs from the straight line
+    that the linear drag and the load make of it over each fitted part's speed range."""
+    m = stage.model
+    veh = m.vehicle
+    k_cfg = 0.5 * veh.truck["c_w"] * veh.truck["A_a"] * veh.truck["rho_a"] * veh.truck["r_w"] ** 3
+    out = []
+    for f in stage.folds:
+        cw = f.fit.values[0].get("c_w", float("nan"))
+        sd = f.fit.std[0].get("c_w", float("nan"))
+        w = np.concatenate([d.y[:, 2] for d in f.fitted])
+        lo, hi = float(np.min(w)), float(np.max(w))
+        # the least-squares line through k w^2 over [lo, hi] departs from it by k W^2 / 6
+        # at the ends
+        dev = k_cfg * (hi - lo) ** 2 / 6.0
+        lstd = f.fit.load_std[0] if f.fit.load_std else float("nan")
+        out.append(f"{f.name}: c_w = {cw:.3g} +- {sd:.2g} from wheel speeds {lo:.3g}-{hi:.3g} "
+                   f"rad/s; over that range a drag of c_w {veh.truck['c_w']:g} departs from "
+                   f"a linear drag and a constant load by at most {dev:.0f} Nm at the wheel "
+                   f"(the load alone is known to +- {lstd:.0f} Nm)")
+    return out
 
 
 def _test_doc(c) -> dict:

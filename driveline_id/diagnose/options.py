@@ -136,6 +136,9 @@ class DiagnoseOptions:
         (both ways), so that an effect that shows only in one part's operating
         range is tested on all the data; False: estimation part -> validation
         part only.
+    jobs
+        Candidates refitted at once, each in its own process (1: one after the other
+        in this process). The candidates of a step are independent.
     """
 
     max_steps: int = 3
@@ -162,3 +165,4 @@ class DiagnoseOptions:
     progress: Callable[[str], None] | None = None
     sensors: str = "estimate"
     cross_validate: bool = True
+    jobs: int = 2

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -327,30 +329,110 @@ def _choose(step: Step, current: Stage, opts: DiagnoseOptions) -> Finding | None
                    _separating_evidence(best, close, step))
 
 
+def _report(opts: DiagnoseOptions, c: Candidate) -> None:
+    if c.stage is not None:
+        _say(opts, f"  {c.effect:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
+                   f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}  "
+                   f"{'significant' if c.significant else '-'}  ({c.wall_s:.1f} s)")
+    else:
+        _say(opts, f"  {c.effect:<28} {c.reason} ({c.wall_s:.1f} s)")
+
+
+def _budget_left(opts: DiagnoseOptions, t_search: float) -> float | None:
+    """Seconds a candidate may take (None: no limit; <= 0: the budget is spent)."""
+    if not opts.time_budget_s:
+        return opts.candidate_time_s or None
+    left = opts.time_budget_s - (time.perf_counter() - t_search)
+    return min(opts.candidate_time_s, left) if opts.candidate_time_s else left
+
+
+def _untested(e: str, current: Stage, opts: DiagnoseOptions) -> Candidate:
+    return Candidate(e, extended_name(current.model_name, e), untested=True,
+                     reason=f"not tested: the time budget of {opts.time_budget_s:g} s was "
+                            f"spent")
+
+
 def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
-              ratios, t_search: float) -> None:
+              ratios, t_search: float, pool) -> None:
+    """Test every candidate of a step, in the worker processes of ``pool`` if given
+    (each gets the time left when it starts; they run at once, so the budget runs out
+    later than in one process)."""
     todo = [e for e in opts.candidates if extended_name(current.model_name, e) is not None]
     _say(opts, f"step {step.step}: testing {len(todo)} effects on {current.model_name}")
+    if pool is None:
+        for e in todo:
+            limit = _budget_left(opts, t_search)
+            c = (_untested(e, current, opts) if limit is not None and limit <= 0 else
+                 test_candidate(e, current, vehicle, opts, ratios, time_limit_s=limit))
+            step.candidates.append(c)
+            _report(opts, c)
+        return
+    quiet = replace(opts, progress=None)
+    limit = _budget_left(opts, t_search)
+    if limit is not None and limit <= 0:
+        for e in todo:
+            step.candidates.append(_untested(e, current, opts))
+            _report(opts, step.candidates[-1])
+        return
+    # the slowest first, so that the workers finish together
+    order = sorted(todo, key=lambda e: -REFIT_COST.get(e, 1.0))
+    futures = dict(zip(order, (pool.submit(test_candidate, e, current, vehicle, quiet, ratios,
+                                           limit) for e in order), strict=True))
     for e in todo:
-        limit = None
-        if opts.time_budget_s:
-            left = opts.time_budget_s - (time.perf_counter() - t_search)
-            if left <= 0:
-                c = Candidate(e, extended_name(current.model_name, e), untested=True,
-                              reason=f"not tested: the time budget of "
-                                     f"{opts.time_budget_s:g} s was spent")
-                step.candidates.append(c)
-                _say(opts, f"  {e:<28} {c.reason}")
-                continue
-            limit = min(opts.candidate_time_s, left) if opts.candidate_time_s else left
-        c = test_candidate(e, current, vehicle, opts, ratios, time_limit_s=limit)
+        fut = futures[e]
+        try:
+            c = fut.result()
+        except BrokenProcessPool:
+            # a worker died (memory, a signal): test this candidate here instead
+            c = test_candidate(e, current, vehicle, opts, ratios,
+                               time_limit_s=_budget_left(opts, t_search))
         step.candidates.append(c)
-        if c.stage is not None:
-            _say(opts, f"  {e:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
-                       f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}  "
-                       f"{'significant' if c.significant else '-'}  ({c.wall_s:.1f} s)")
-        else:
-            _say(opts, f"  {e:<28} {c.reason} ({c.wall_s:.1f} s)")
+        _report(opts, c)
+
+
+#: relative time of a candidate's refits (measured on 60 s logs: backlash starts twice
+#: and is nonlinear, the nonlinear clutch adds two states)
+REFIT_COST = {"drive_shaft_backlash": 4.0, "clutch_nonlinearity": 3.0,
+              "propeller_shaft_flexibility": 2.0}
+
+
+def _process_pool(jobs: int):
+    """A pool of ``jobs`` worker processes, or None for one process. Forked where the
+    platform can (the workers then need nothing imported again, and a script that
+    calls :func:`diagnose` needs no ``__main__`` guard), else spawned."""
+    if jobs <= 1:
+        return contextlib.nullcontext(None)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
+
+
+def _search(current: Stage, val: Sequence[Dataset], vehicle: Vehicle, opts: DiagnoseOptions,
+            ratios, t_search: float, pool) -> tuple[list[Finding], list[Step], Stage]:
+    """The loop: locate, test every candidate, add the best significant one, repeat."""
+    findings: list[Finding] = []
+    steps: list[Step] = []
+    for k in range(1, opts.max_steps + 2):
+        locs = [locate(ev, current.model, current.fit.values[d], vehicle, opts.window_s,
+                       opts.flag_factor, val[d].name, opts.filter_hz)
+                for d, ev in enumerate(current.evaluations)]
+        step = Step(k, current, locs, [])
+        steps.append(step)
+        if k > opts.max_steps or not any(extended_name(current.model_name, e) is not None
+                                         for e in opts.candidates):
+            break
+        _test_all(step, current, vehicle, opts, ratios, t_search, pool)
+        fnd = _choose(step, current, opts)
+        if fnd is None:
+            break
+        findings.append(fnd)
+        _say(opts, f"  -> adding {fnd.effect}: gap {current.gap:.4g} -> {fnd.after.gap:.4g} "
+                   f"({fnd.candidate.reduction_percent:.1f} %)")
+        current = fnd.after
+    return findings, steps, current
 
 
 def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, vehicle: Vehicle,
@@ -399,16 +481,23 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
             all(d.can_reshift for d in (*est, *val)):
         _say(opts, f"estimating the speed sensors' timing with "
                    f"{start_model_for(start_model, 'estimate')} ...")
-        cogs, sensors = estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
-                                               opts, ratios, fix)
-        for line in sensor_lines(sensors):
-            _say(opts, "  " + line)
-        est = [d.reshifted(cogs) for d in est]
-        val = [d.reshifted(cogs) for d in val]
-        init = {**(init or {}), **{COG_PARAMETERS[out]: n for out, n in cogs.items()}}
-        start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
-        opts = replace(opts, candidates=tuple(e for e in opts.candidates
-                                              if e not in SENSOR_EFFECTS))
+        try:
+            cogs, sensors = estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
+                                                   opts, ratios, fix)
+        except DrvidError as exc:
+            # the search can still run with the config's timing; the account says so
+            sensors = {"error": f"the sensors' timing could not be estimated ({exc}); the "
+                                f"vehicle config's cogs are used"}
+            _say(opts, "  " + sensors["error"])
+        else:
+            for line in sensor_lines(sensors):
+                _say(opts, "  " + line)
+            est = [d.reshifted(cogs) for d in est]
+            val = [d.reshifted(cogs) for d in val]
+            init = {**(init or {}), **{COG_PARAMETERS[out]: n for out, n in cogs.items()}}
+            start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
+            opts = replace(opts, candidates=tuple(e for e in opts.candidates
+                                                  if e not in SENSOR_EFFECTS))
     _say(opts, f"fitting the start model {start_model} ...")
     current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
                         max_iter=opts.max_iter_start)
@@ -418,23 +507,8 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     t_search = time.perf_counter()
     findings: list[Finding] = []
     steps: list[Step] = []
-    for k in range(1, opts.max_steps + 2):
-        locs = [locate(ev, current.model, current.fit.values[d], vehicle, opts.window_s,
-                       opts.flag_factor, val[d].name, opts.filter_hz)
-                for d, ev in enumerate(current.evaluations)]
-        step = Step(k, current, locs, [])
-        steps.append(step)
-        if k > opts.max_steps or not any(extended_name(current.model_name, e) is not None
-                                         for e in opts.candidates):
-            break
-        _test_all(step, current, vehicle, opts, ratios, t_search)
-        fnd = _choose(step, current, opts)
-        if fnd is None:
-            break
-        findings.append(fnd)
-        _say(opts, f"  -> adding {fnd.effect}: gap {current.gap:.4g} -> {fnd.after.gap:.4g} "
-                   f"({fnd.candidate.reduction_percent:.1f} %)")
-        current = fnd.after
+    with _process_pool(opts.jobs) as pool:
+        findings, steps, current = _search(current, val, vehicle, opts, ratios, t_search, pool)
     # an alternative that a later step added was a separate effect
     added = {f.effect for f in findings}
     for f in findings:

@@ -57,6 +57,11 @@ def estimate_sensor_timing(est: Sequence[Dataset], model_name: str, vehicle: Veh
     :func:`sensor_timing`."""
     sensor_model = start_model_for(model_name, "estimate")
     res = fit_model(sensor_model, est, vehicle, init, opts, ratios, fix,
-                    max_iter=opts.max_iter_start)
+                    max_iter=opts.max_iter_start, cog_passes=SENSOR_FIT_PASSES)
     cogs = {out: float(res.values[0][name]) for out, name in COG_PARAMETERS.items()}
     return cogs, sensor_timing(res, vehicle)
+
+
+#: passes of the data-preparation alternation in the sensor-timing fit
+#: (:func:`driveline_id.estimate.fit`)
+SENSOR_FIT_PASSES = 4

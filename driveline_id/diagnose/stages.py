@@ -162,10 +162,14 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
               max_iter: int | None = None, deadline: float | None = None,
-              state_curvature: bool | None = None) -> FitResult:
+              state_curvature: bool | None = None, cog_passes: int = 1) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped at ``deadline`` (a ``time.perf_counter()``
     value; None for no limit).
+
+    The search's data are already prepared with the sensors' estimated timing, so a
+    fit takes one pass (``cog_passes``; the reading model covers the small moves of the
+    cogs from there, :func:`driveline_id.estimate.fit`).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -197,7 +201,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
         fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
                         max_iter=max_iter or opts.max_iter, progress=watch,
                         state_curvature=state_curvature,
-                        initial_states=list(states) if states else None, ipopt=ip)
+                        initial_states=list(states) if states else None, ipopt=ip,
+                        cog_passes=cog_passes)
         return fit(model_name, list(est), vehicle=vehicle, options=fo,
                    ratios=list(ratios) if ratios else None)
 
@@ -283,6 +288,7 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
     fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
     fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
+                    cog_passes=1,
                     fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
                     max_iter=VALIDATION_MAX_ITER)
     try:
