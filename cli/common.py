@@ -1,32 +1,69 @@
-"""Shared pieces of the click commands: error handling, common options."""
+"""Shared pieces of the click commands: error handling, common options, output checks."""
 
 from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import click
 
-from driveline_id.errors import DrvidError
+from driveline_id.atomic import check_outputs, input_scope
+from driveline_id.errors import EXIT_INTERRUPTED, DrvidError, clean_message
+
+#: what to do when memory runs out (a log too long for one fit)
+_MEMORY_HINT = ("ran out of memory; the data are too large for one fit on this machine: cut "
+                "the log (drvid fit --max-duration S) or fit its parts separately")
 
 
 def handle_errors(func: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn a DrvidError into one message on stderr and its exit code, no traceback."""
+    """Turn a DrvidError into one message on stderr and its exit code, no traceback.
+
+    Exit codes: 1 data or solver failure, 2 usage, 130 interrupted (Ctrl-C). The
+    command runs in an :func:`~driveline_id.atomic.input_scope`, so that no output
+    replaces a file the command read.
+    """
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return func(*args, **kwargs)
+            with input_scope():
+                return func(*args, **kwargs)
         except DrvidError as exc:
-            click.echo(f"Error: {exc}", err=True)
+            click.echo(f"Error: {clean_message(str(exc))}", err=True)
             sys.exit(exc.exit_code)
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
-            sys.exit(130)
+            sys.exit(EXIT_INTERRUPTED)
+        except MemoryError:
+            click.echo(f"Error: {_MEMORY_HINT}", err=True)
+            sys.exit(1)
+        except RuntimeError as exc:
+            # CasADi reports a failed C++ allocation as a RuntimeError
+            if "bad_alloc" not in str(exc):
+                raise
+            click.echo(f"Error: {_MEMORY_HINT}", err=True)
+            sys.exit(1)
 
     return wrapper
+
+
+def protect_outputs(outputs: Iterable[tuple[str, str | None]],
+                    inputs: Iterable[str | None] = ()) -> None:
+    """Refuse, before any work, outputs that are inputs, not regular files or unwritable.
+
+    ``outputs`` are ``(option, path)`` pairs; see
+    :func:`driveline_id.atomic.check_outputs`.
+    """
+    check_outputs(list(outputs), [p for p in inputs if p])
+
+
+def vehicle_file(vehicle: str | None) -> str | None:
+    """The vehicle config file named by ``--vehicle`` (None for a bundled name)."""
+    if vehicle and (vehicle.endswith((".yaml", ".yml")) or "/" in vehicle):
+        return vehicle
+    return None
 
 
 vehicle_option = click.option(
