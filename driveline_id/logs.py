@@ -25,10 +25,12 @@ and the gear column are never bridged.
 
 from __future__ import annotations
 
+import csv
 import difflib
 import hashlib
 import os
 import re
+import stat
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -37,7 +39,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from .errors import ConfigError, InputError
+from .atomic import note_input
+from .errors import ConfigError, InputError, plain, shorten
 from .vehicle import SIGNALS, UNITS, ColumnSpec, Vehicle, load_vehicle, parse_columns
 
 #: signals that must be present in every log (``gear`` may come from ``--gear``)
@@ -58,7 +61,16 @@ SPEED_MAX = {"engine_speed": 450.0, "transmission_speed": 450.0, "wheel_speed": 
 SPEED_MIN = -5.0           # rad/s; below this the sign or the column is wrong
 TORQUE_MAX = 10000.0       # Nm, |torque|
 
+#: reading limits: a log is a table of numbers, so a longer header or line, a bigger
+#: file or more rows is no log (or needs cutting) and must not exhaust the memory
+MAX_HEADER_BYTES = 1 << 20     # 1 MiB: about 20000 column names
+MAX_LINE_BYTES = 1 << 20       # 1 MiB per data line
+MAX_LOG_BYTES = 512 << 20      # 512 MiB per file
+MAX_LOG_ROWS = 2_000_000       # 55 h at the thesis's 10 Hz logging
+
 _PARQUET_MAGIC = b"PAR1"
+_GZIP_MAGIC = b"\x1f\x8b"
+_SCAN_CHUNK = 4 << 20
 _PARQUET_SUFFIXES = (".parquet", ".pq", ".parq")
 
 
@@ -161,6 +173,9 @@ def read_column_map(path: str | os.PathLike[str]) -> dict[str, ColumnSpec]:
     """
     p = Path(path)
     source = f"column map {p}"
+    if p.exists() and not p.is_file():
+        raise ConfigError(f"{source}: not a regular file; a column map is a YAML file")
+    note_input(p)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -237,10 +252,18 @@ def _is_parquet(path: Path, head: bytes) -> bool:
 
 
 def _csv_header(path: Path, name: str) -> tuple[list[str], str]:
-    """Return the header names and the delimiter of a CSV file."""
+    """Return the header names and the delimiter of a CSV file.
+
+    The header line may be at most :data:`MAX_HEADER_BYTES` long.
+    """
     try:
         with path.open("r", encoding="utf-8-sig", newline="") as fh:
-            first = fh.readline()
+            first = fh.readline(MAX_HEADER_BYTES + 1)
+            if len(first) > MAX_HEADER_BYTES:
+                raise InputError(
+                    f"{name}: line 1 (the header) is longer than {MAX_HEADER_BYTES >> 20} MiB; "
+                    f"a CSV log starts with a header row of column names. Is this a log?"
+                )
             rest = first or fh.read(1)
             if not first.strip():
                 rest = fh.read(4096)
@@ -255,11 +278,22 @@ def _csv_header(path: Path, name: str) -> tuple[list[str], str]:
     # the delimiter most used in the header; European exports use ';'
     sep = max((",", ";", "\t"), key=first.count)
     try:
-        names = pd.read_csv(path, sep=sep, nrows=0, encoding="utf-8-sig",
-                            skipinitialspace=True).columns
-    except (pd.errors.ParserError, ValueError) as exc:
+        row = next(csv.reader([first.rstrip("\r\n")], delimiter=sep, skipinitialspace=True))
+    except csv.Error as exc:
         raise InputError(f"{name}: cannot parse the CSV header ({exc})") from None
-    return [str(c).strip() for c in names], sep
+    return [str(c).strip() for c in row], sep
+
+
+def _duplicate_header(name: str, header: list[str], wanted: list[str]) -> None:
+    """A column the log is read from must appear once in the header."""
+    for col in dict.fromkeys(wanted):
+        where = [i + 1 for i, c in enumerate(header) if c == col]
+        if len(where) > 1:
+            raise InputError(
+                f"{name}: the header has {len(where)} columns named {shorten(col)!r} (columns "
+                f"{', '.join(map(str, where))}); it is ambiguous which one holds the signal. "
+                f"Rename or delete the others."
+            )
 
 
 def _missing_columns_error(name: str, missing: list[tuple[str, ColumnSpec]],
@@ -273,9 +307,10 @@ def _missing_columns_error(name: str, missing: list[tuple[str, ColumnSpec]],
         close = ([low[spec.column.lower()]] if spec.column.lower() in low
                  else difflib.get_close_matches(spec.column, spare, n=1, cutoff=0.6))
         if close:
-            what += f" (is it {close[0]!r}?)"
+            what += f" (is it {shorten(close[0])!r}?)"
         parts.append(what)
-    shown = ", ".join(repr(c) for c in found[:30]) + (", ..." if len(found) > 30 else "")
+    shown = (", ".join(repr(shorten(c)) for c in found[:30])
+             + (", ..." if len(found) > 30 else ""))
     return InputError(
         f"{name}: missing {'; '.join(parts)}. Columns found: {shown or 'none'}. If the log "
         f"uses other names or units, map them in a column map (--columns FILE, e.g. a YAML "
@@ -283,28 +318,145 @@ def _missing_columns_error(name: str, missing: list[tuple[str, ColumnSpec]],
     )
 
 
-def _open_table(path: Path, name: str) -> tuple[bool, list[str], str]:
-    """Find the format and the header of a log: (is_csv, column names, CSV delimiter)."""
+def _check_file(path: Path, name: str) -> os.stat_result:
+    """A log must be an existing regular file of at most :data:`MAX_LOG_BYTES`.
+
+    A device (``/dev/zero``), a FIFO or a socket is refused before it is opened:
+    reading one would never end or block.
+    """
     try:
-        with path.open("rb") as fh:
-            head = fh.read(4)
+        st = os.stat(path)
     except FileNotFoundError:
         raise InputError(f"{name}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{name}: is a directory, expected a log file (CSV or Parquet)") from None
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{name}: is a directory, expected a log file (CSV or Parquet)")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a character device" if stat.S_ISCHR(st.st_mode) else
+                "a block device" if stat.S_ISBLK(st.st_mode) else
+                "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise InputError(f"{name}: is {kind}, not a regular file; a log must be a file "
+                         f"(CSV or Parquet). Save the data to a file first.")
+    if st.st_size > MAX_LOG_BYTES:
+        raise InputError(
+            f"{name}: the file has {st.st_size / 2**20:.0f} MiB, more than the "
+            f"{MAX_LOG_BYTES >> 20} MiB a log may have (days of driving); cut it into the "
+            f"drives or parts to fit, one file each"
+        )
+    return st
+
+
+def _open_table(path: Path, name: str) -> tuple[bool, list[str], str]:
+    """Find the format and the header of a log: (is_csv, column names, CSV delimiter)."""
+    _check_file(path, name)
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(65536)
     except OSError as exc:
         raise InputError(f"{name}: cannot read ({exc.strerror})") from None
     if not head:
         raise InputError(f"{name}: the file is empty; expected a header row and data rows")
-    if _is_parquet(path, head):
+    if _is_parquet(path, head[:4]):
         import pyarrow.parquet as pq
 
         try:
-            return False, list(pq.read_schema(path).names), ""
+            meta = pq.read_metadata(path)
+            names = list(meta.schema.to_arrow_schema().names)
         except Exception as exc:  # pyarrow raises several types for corrupt files
-            raise InputError(f"{name}: not a readable Parquet file ({exc})") from None
+            raise InputError(f"{name}: not a readable Parquet file "
+                             f"({shorten(str(exc), 200)})") from None
+        if meta.num_rows > MAX_LOG_ROWS:
+            raise InputError(f"{name}: {meta.num_rows} rows, more than the {MAX_LOG_ROWS} a "
+                             f"log may have; cut it into parts, one file each")
+        return False, names, ""
+    if head[:2] == _GZIP_MAGIC:
+        raise InputError(f"{name}: is gzip-compressed; decompress it (gunzip) and give the "
+                         f"CSV or Parquet file")
+    if b"\x00" in head:
+        raise InputError(f"{name}: not a text file: it holds binary data (NUL bytes near "
+                         f"the start); a log must be CSV (UTF-8) or Parquet")
     header, sep = _csv_header(path, name)
     return True, header, sep
+
+
+def _scan_csv(path: Path, name: str, sep: str, n_fields: int) -> tuple[str, int]:
+    """One pass over a CSV log: its SHA-256, and the line checks pandas does not make.
+
+    Every line must be at most :data:`MAX_LINE_BYTES` long and have no more fields
+    than the header (with ``usecols`` pandas would ignore a field too many, or
+    shift every column of a row by one); the log may have at most
+    :data:`MAX_LOG_ROWS` data rows. Returns ``(sha256, data lines)``.
+    """
+    h = hashlib.sha256()
+    sepb, nl_b, quote_b = ord(sep), 10, ord('"')
+    carry = b""
+    done = 0                                  # complete lines before ``carry``
+
+    def check(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, first_line: int) -> None:
+        lengths = ends - starts
+        long = np.flatnonzero(lengths > MAX_LINE_BYTES)
+        if long.size:
+            line = first_line + int(long[0]) + 1
+            raise InputError(f"{name}, line {line}: longer than {MAX_LINE_BYTES >> 20} MiB; "
+                             f"a log line is a row of numbers. Is this a log?")
+        c = np.concatenate(([0], np.cumsum(arr == sepb, dtype=np.int64)))
+        counts = c[ends] - c[starts]
+        lines = first_line + np.arange(1, len(starts) + 1)
+        bad = np.flatnonzero((counts > n_fields - 1) & (lines > 1))
+        if not bad.size:
+            return
+        q = np.concatenate(([0], np.cumsum(arr == quote_b, dtype=np.int64)))
+        for k in bad:
+            text = bytes(arr[starts[k]:ends[k]]).decode("utf-8", "replace")
+            if q[ends[k]] - q[starts[k]]:
+                # a quoted field may hold the delimiter: count the fields properly
+                try:
+                    fields = len(next(csv.reader([text.rstrip("\r")], delimiter=sep)))
+                except csv.Error:
+                    fields = int(counts[k]) + 1
+            else:
+                fields = int(counts[k]) + 1
+            if fields > n_fields:
+                line = int(lines[k])
+                raise InputError(
+                    f"{name}, line {line} (row {line - 1}): {fields} fields, but the header "
+                    f"has {n_fields} (delimiter {sep!r}); a value too many or a header name "
+                    f"missing shifts the columns. Fix the line or the header."
+                )
+
+    try:
+        with path.open("rb") as fh:
+            while True:
+                chunk = fh.read(_SCAN_CHUNK)
+                if not chunk:
+                    break
+                if not done and not carry and b"\n" not in chunk and b"\r" in chunk:
+                    nl_b = ord("\r")             # classic Mac line ends
+                h.update(chunk)
+                buf = carry + chunk
+                arr = np.frombuffer(buf, dtype=np.uint8)
+                nl = np.flatnonzero(arr == nl_b)
+                if nl.size == 0:
+                    if len(buf) > MAX_LINE_BYTES:
+                        check(arr, np.array([0]), np.array([len(buf)]), done)
+                    carry = buf
+                    continue
+                starts = np.concatenate(([0], nl[:-1] + 1))
+                check(arr, starts, nl, done)
+                done += int(nl.size)
+                if done - 1 > MAX_LOG_ROWS:
+                    raise InputError(f"{name}: more than {MAX_LOG_ROWS} rows, more than a log "
+                                     f"may have; cut it into parts, one file each")
+                carry = buf[int(nl[-1]) + 1:]
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read ({exc.strerror})") from None
+    if carry.strip():
+        arr = np.frombuffer(carry, dtype=np.uint8)
+        check(arr, np.array([0]), np.array([len(carry)]), done)
+        done += 1
+    return h.hexdigest(), max(0, done - 1)
 
 
 def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str,
@@ -359,8 +511,8 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where,
                 hint = "The log seems to use a decimal comma; export it with a decimal point"
             more = f" ({bad.size - 1} more such cells)" if bad.size > 1 else ""
             raise InputError(
-                f"{name}, column {column!r}, {where.row(i)}: value {value!r} is not a "
-                f"number{more}. {hint}."
+                f"{name}, column {column!r}, {where.row(i)}: value {shorten(value)!r} is not "
+                f"a number{more}. {hint}."
             )
     else:
         raise InputError(
@@ -370,8 +522,10 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where,
     inf = np.flatnonzero(np.isinf(values))
     if inf.size:
         i = int(inf[0])
+        cell = series.iloc[i]
+        shown = repr(shorten(cell)) if isinstance(cell, str) else plain(cell)
         raise InputError(
-            f"{name}, column {column!r}, {where.row(i)}: value {series.iloc[i]!r} is not a "
+            f"{name}, column {column!r}, {where.row(i)}: value {shown} is not a "
             f"finite number. Fix or delete that cell."
         )
     return values
@@ -595,9 +749,13 @@ def read_log(
     ------
     InputError
         With one message naming the file, the column, the row or time and what
-        to do, for: a missing file or column, an empty file or header only, a
-        non-numeric or infinite cell, a gap of empty cells longer than 3 rows or
-        0.5 s (or at the start/end of the log), an empty, duplicate or decreasing
+        to do, for: a missing file or column, a path that is no regular file (a
+        device, a FIFO), a file over 512 MiB or 2 million rows, a header or
+        line over 1 MiB, binary or compressed data, a row with more fields than
+        the header, a used column named twice in the header, two signals mapped
+        to one column, an empty file or header only, a non-numeric or infinite
+        cell, a gap of empty cells longer than 3 rows or 0.5 s (or at the
+        start/end of the log), an empty, duplicate or decreasing
         time stamp, a logging gap over 1.0 s, a log shorter than ``min_duration``
         or 50 rows, a gear that changes or does not exist, and values implausible
         for the declared unit (engine or transmission speed above 450 rad/s,
@@ -628,7 +786,11 @@ def read_log(
 
     wanted = [cmap[s].column for s in REQUIRED]
     gear_col = cmap["gear"].column
+    _one_column_per_signal(cmap, gear is None, name,
+                           "the column map" if columns is not None
+                           else f"the column map of vehicle {vehicle.name!r}")
     is_csv, header, sep = _open_table(p, name)
+    note_input(p)
     miss = [(s, cmap[s]) for s in REQUIRED if cmap[s].column not in header]
     if miss:
         used = {cmap[s].column for s in SIGNALS}
@@ -637,9 +799,11 @@ def read_log(
         raise InputError(
             f"{name}: no gear column {gear_col!r} and no --gear given; the gear must be known "
             f"to fit. Pass --gear G, or add a gear column (or map yours in a column map). "
-            f"Columns found: {', '.join(repr(c) for c in header[:30])}."
+            f"Columns found: {', '.join(repr(shorten(c)) for c in header[:30])}."
         )
     use = list(dict.fromkeys(wanted + [gear_col] * (gear is None)))
+    _duplicate_header(name, header, use)
+    sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
     df = _read_frame(p, name, is_csv, header, sep, use)
     if len(df) == 0:
         raise InputError(f"{name}: the file has a header but no data rows")
@@ -678,5 +842,20 @@ def read_log(
 
     if gear is None:
         gear = _gear(gear_raw, gear_col, name, where, vehicle)
-    return Log(path=name, sha256=_sha256(p), time=t, gear=int(gear), warnings=warnings,
+    return Log(path=name, sha256=sha, time=t, gear=int(gear), warnings=warnings,
                **signals)
+
+
+def _one_column_per_signal(cmap: dict[str, ColumnSpec], with_gear: bool, name: str,
+                           source: str) -> None:
+    """Two signals read from one column (a copy-paste slip in a column map) is an error."""
+    signals = list(REQUIRED) + (["gear"] if with_gear else [])
+    by_column: dict[str, str] = {}
+    for sig in signals:
+        col = cmap[sig].column
+        if col in by_column:
+            raise InputError(
+                f"{name}: {source} reads signals {by_column[col]} and {sig} from the same "
+                f"column {col!r}; each signal needs its own column. Fix the column map."
+            )
+        by_column[col] = sig
