@@ -1,9 +1,21 @@
-"""The parameter file (DESIGN section 4): read, validate, write atomically.
+"""The parameter file (README, "drvid fit"): read, validate, write atomically.
 
 Consumers (validate, diagnose, synth) need only ``schema``, ``model``,
 ``effects``, ``gear``, ``ratios`` and ``parameters`` (values; ``std``, ``unit``
 and ``fixed`` optional), so a file can be written by hand, e.g. from the
 thesis example set.
+
+Physical ranges
+---------------
+Every value read is checked (:func:`check_parameter_values`): finite; inertias,
+stiffnesses, shaft and clutch dampings, the clutch-spring angles and the sensor
+lag alpha strictly positive (the model divides by them or is no driveline
+without them: a sensor lag of 0 is the model without ``transmission_sensor_lag``);
+viscous frictions, the backlash half width and the air-drag coefficient not
+negative; none above the upper bound of the fit (1000 times the vehicle's
+nominal value). The ratios i_t and i_f must be positive. A params file that
+breaks one is refused naming the file and the parameter, before a controller
+or a validation is computed from it.
 """
 
 from __future__ import annotations
@@ -15,8 +27,26 @@ from typing import Any
 
 import yaml
 
-from .atomic import atomic_write_text
-from .errors import ConfigError, ModelError
+from .atomic import atomic_write_text, note_input
+from .errors import ConfigError, DrvidError, ModelError, plain, shorten
+
+#: parameters that must be > 0: inertias, stiffnesses, dampings, clutch angles, sensor lag
+STRICTLY_POSITIVE = ("J1", "J2", "J3", "J_f", "k", "c", "k_d", "c_d", "k_c", "c_c", "k_c1",
+                     "k_c2", "theta_c1", "theta_c2", "k_p", "c_p", "alpha")
+#: parameters that must be >= 0: viscous frictions, backlash half width, air drag
+NON_NEGATIVE = ("b1", "b2", "b3", "b_f", "alpha_b", "c_w")
+
+
+def _kind(name: str) -> str:
+    """What a parameter is, for the messages."""
+    if name == "alpha_b":
+        return "a backlash half width"
+    if name == "c_w":
+        return "a drag coefficient"
+    if name.startswith("theta_c"):
+        return "a clutch-spring angle"
+    return {"J": "an inertia", "k": "a stiffness", "c": "a damping",
+            "b": "a viscous friction"}.get(name[:1], "a parameter")
 
 SCHEMA = "drvid.params/1"
 
@@ -51,7 +81,8 @@ class ParamsFile:
 
 def _num(v: Any, where: str, path: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"params file {path}: {where} must be a number, got {v!r}")
+        raise ConfigError(f"params file {path}: {where} must be a number, got "
+                          f"{shorten(repr(v))}")
     return float(v)
 
 
@@ -67,10 +98,16 @@ def read_params(path: str | Path) -> ParamsFile:
     if not p.exists():
         raise ConfigError(f"params file {p} not found (run `drvid fit LOG` first, or name "
                           f"the file)")
+    if not p.is_file():
+        raise ConfigError(f"params file {p}: not a regular file (a directory, device or FIFO); "
+                          f"a params file is a YAML file")
+    note_input(p)
     try:
         doc = yaml.safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise ConfigError(f"params file {p}: not valid YAML ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"params file {p}: cannot read ({exc})") from None
     if not isinstance(doc, dict):
         raise ConfigError(f"params file {p}: expected a mapping at the top level")
     schema = doc.get("schema")
@@ -137,7 +174,66 @@ def read_params(path: str | Path) -> ParamsFile:
     missing = [n for n in m.param_names if n not in values and n != "l"]
     if missing:
         raise ConfigError(f"params file {p}: missing parameters.{missing[0]} for {m.name}")
+    for k in ("i_t", "i_f"):
+        if not (math.isfinite(ratios[k]) and ratios[k] > 0):
+            raise ConfigError(f"params file {p}: ratios.{k} = {plain(ratios[k])} must be a "
+                              f"positive finite gear ratio")
+    check_parameter_values(values, m, f"params file {p}", prefix="parameters.")
+    for name, v in physical.items():
+        if not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"params file {p}: physical.{name} = {plain(v)} must be a finite "
+                              f"value >= 0")
     return pf
+
+
+def check_parameter_values(values: dict[str, float], model, source: str, *,
+                           prefix: str = "", error: type[DrvidError] = ConfigError,
+                           upper: bool = True) -> None:
+    """Refuse parameter values outside their physical range (see the module docstring).
+
+    Parameters
+    ----------
+    values
+        Parameter name -> value (the load ``l`` only needs to be finite).
+    model
+        The :class:`~driveline_id.models.DrivelineModel` they belong to (its
+        parameter bounds).
+    source
+        Where the values come from, e.g. ``params file p.yaml`` or ``--fix``.
+    prefix
+        Put before each name in the message (``parameters.``).
+    error
+        The exception class raised (ConfigError for files, UsageError for options).
+    upper
+        Also check the fit's upper bounds (1000 times the vehicle's nominal value).
+
+    Raises
+    ------
+    DrvidError
+        Of class ``error``, naming the source, the parameter and the rule.
+    """
+    for name, v in values.items():
+        what = f"{source}: {prefix}{name} = {plain(v)}"
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise error(f"{what} is not a finite number; give a physical value")
+        kind = _kind(name)
+        if name == "alpha" and v <= 0:
+            raise error(f"{what}: the sensor time constant must be > 0 s (a lag of 0 is the "
+                        f"model without transmission_sensor_lag)")
+        if name in STRICTLY_POSITIVE and v <= 0:
+            raise error(f"{what}: {kind} must be > 0")
+        if name in NON_NEGATIVE and v < 0:
+            raise error(f"{what}: {kind} must be >= 0")
+        if upper and name != "l" and name in getattr(model, "param_names", ()):
+            spec = model.spec(name)
+            if v > spec.upper:
+                raise error(f"{what} is implausible: above {plain(spec.upper)} {spec.unit}, "
+                            f"1000 times the vehicle's nominal value")
+    t1, t2 = values.get("theta_c1"), values.get("theta_c2")
+    if t1 is not None and t2 is not None and math.isfinite(t1) and math.isfinite(t2) \
+            and t2 <= t1:
+        raise error(f"{source}: {prefix}theta_c2 = {plain(t2)} must be above {prefix}theta_c1 "
+                    f"= {plain(t1)} (the end stop lies beyond the soft stage)")
 
 
 def _vehicle_exists(v: str | None) -> bool:
