@@ -224,9 +224,9 @@ class _Progress(ca.Callback):
     def eval(self, arg):
         g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel() if self.ng else np.zeros(1)
         f = float(arg[ca.nlpsol_out().index("f")])
-        self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0)
+        stop = self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0)
         self.it += 1
-        return [0]
+        return [1 if stop else 0]   # a true report stops IPOPT (a watchdog)
 
 
 def stderr_progress(after_s: float = 2.0) -> Callable[[int, float, float], None]:

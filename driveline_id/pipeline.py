@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError
+from . import __version__, plausibility, watchdog
+from .errors import UsageError
 from .estimate import (
     Dataset,
     FitOptions,
@@ -50,6 +50,8 @@ class Settings:
     columns: str | None = None
     max_iter: int = 200
     cog_correction: bool = True
+    max_duration: float | None = None    # s: fit only the first part of each log
+    max_time: float | None = None        # s: stop the solver after this long
 
 
 @dataclass
@@ -67,11 +69,16 @@ class PreparedLog:
 
 def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                  with_validation: bool = True) -> list[PreparedLog]:
-    """Read, validate, resample, filter and split each log."""
+    """Read, validate, resample, filter and split each log, then run the pre-fit gate
+    (:mod:`driveline_id.plausibility`: size, speed ratios, excitation, distinct logs)."""
     columns = read_column_map(settings.columns) if settings.columns else None
+    n_states = build_model(settings.model, gear=vehicle.gears[0], vehicle=vehicle).n_states
+    share = settings.split if with_validation and settings.split_time is None else 1.0
     out = []
     for path in paths:
         log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
+        log = plausibility.limit_log(log, settings.rate_hz, n_states, settings.max_duration,
+                                     share)
         prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
                           cogs=vehicle.sensor_cogs if settings.cog_correction else None)
         if with_validation and (settings.split_time is not None or settings.split < 1.0):
@@ -80,6 +87,10 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
             est, val = prep, None
         out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
                                list(log.warnings)))
+    names = {s: getattr(c, "column", s) for s, c in (columns or vehicle.columns).items()}
+    plausibility.check_logs(out, vehicle, settings.rate_hz, n_states,
+                            gear_option=settings.gear is not None, columns=names,
+                            filter_hz=settings.filter_hz)
     return out
 
 
@@ -146,19 +157,21 @@ def run_fit(paths: Sequence[str], settings: Settings,
     veh = load_vehicle(settings.vehicle)
     logs = prepare_logs(paths, settings, veh)
     init = dict(settings.init)
+    dog = watchdog.Watchdog(max_time=settings.max_time, progress=progress)
     opts = FitOptions(discretisation=settings.discretisation, substeps=settings.substeps,
                       fix=dict(settings.fix), free=tuple(settings.free), init=init,
-                      max_iter=settings.max_iter, progress=progress)
-    res = fit(settings.model, [dataset(lg.estimation) for lg in logs], vehicle=veh,
-              options=opts)
+                      max_iter=settings.max_iter, progress=dog, ipopt=dog.ipopt_options())
     vals: list[Evaluation | None] = []
-    for d, lg in enumerate(logs):
-        if lg.validation is None:
-            vals.append(None)
-            continue
-        vals.append(evaluate(res.model_name, res.values[d], dataset(lg.validation),
-                             vehicle=veh, ratios=res.models[d].ratios,
-                             discretisation=settings.discretisation))
+    with dog.interruptible():         # Ctrl-C: stop at the next iteration, exit 130
+        res = dog.run(lambda: fit(settings.model, [dataset(lg.estimation) for lg in logs],
+                                  vehicle=veh, options=opts))
+        for d, lg in enumerate(logs):
+            if lg.validation is None:
+                vals.append(None)
+                continue
+            vals.append(evaluate(res.model_name, res.values[d], dataset(lg.validation),
+                                 vehicle=veh, ratios=res.models[d].ratios,
+                                 discretisation=settings.discretisation))
     return res, logs, vals, veh
 
 
@@ -262,10 +275,10 @@ def parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:
     out = {}
     for it in items:
         if "=" not in it:
-            raise InputError(f"{option} {it!r}: expected NAME=VALUE, e.g. {option} k_c=15000")
+            raise UsageError(f"{option} {it!r}: expected NAME=VALUE, e.g. {option} k_c=15000")
         k, v = it.split("=", 1)
         try:
             out[k.strip()] = float(v)
         except ValueError:
-            raise InputError(f"{option} {it!r}: {v!r} is not a number") from None
+            raise UsageError(f"{option} {it!r}: {v!r} is not a number") from None
     return out

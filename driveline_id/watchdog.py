@@ -1,0 +1,212 @@
+"""A watchdog on the solver: stop a fit that diverges, stalls, runs too long or is interrupted.
+
+The watchdog is the progress callback of :class:`~driveline_id.estimate.FitOptions`
+(IPOPT calls it after every iteration with the iteration, the objective and the
+constraint violation; a true return value stops IPOPT). It passes the values on
+to the user's progress display and stops the solver when
+
+* **time**: the fit has run longer than ``max_time`` seconds (``drvid fit
+  --max-time``); IPOPT's own ``max_wall_time`` is set a little later as a
+  safety net, for an iteration that takes long;
+* **divergence**: the constraint violation (the continuity defects of the
+  multiple shooting, in scaled states) rises above :data:`DIVERGED_VIOLATION`
+  times its starting value and above :data:`DIVERGED_VIOLATION_ABS`. A fit
+  starts from node states on the measured speeds, so the start is
+  nearly continuous; a violation thousands of times larger means the model
+  cannot follow the data and IPOPT is lost;
+* **no progress**: after :data:`STALL_ITERATIONS` iterations the violation has
+  not come down by a factor :data:`STALL_FACTOR` within the last
+  :data:`STALL_ITERATIONS` and still exceeds :data:`FEASIBLE`. On data the
+  model explains the continuity constraints, nearly linear in the node
+  states, are met to 1e-6 in a handful of Newton steps; a violation that stays
+  at 1e-2 for dozens of iterations means the data carry no consistent
+  trajectory of the model (wrong gear, units, columns, or parameters held at
+  impossible values);
+* **a flat cost**: for :data:`FLAT_ITERATIONS` iterations the constraints are met
+  (violation below :data:`FLAT_FEASIBLE`) and the cost has not changed by more than
+  :data:`FLAT_CHANGE` (relative), yet IPOPT cannot confirm an optimum: the data
+  do not determine the parameters (a direction of the parameter space along
+  which the cost does not change). Converging fits of the sample logs and
+  of simulated logs stayed flat for at most 27 iterations (Model 3 crawling to
+  an acceptable point in gear 8), a failing Model 3 fit in gear 12 for 41;
+* **interrupt**: Ctrl-C was pressed (see :meth:`Watchdog.interruptible`): the
+  solver stops at the end of the iteration and the command exits with 130.
+
+The reason is put into the :class:`~driveline_id.errors.SolverError` that the
+fit raises (:meth:`Watchdog.run`), with the likely cause.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import TypeVar
+
+from .errors import SolverError
+
+#: violation this many times the start's, and above DIVERGED_VIOLATION_ABS: diverged
+DIVERGED_VIOLATION = 1e3
+DIVERGED_VIOLATION_ABS = 10.0
+#: iterations over which the violation must come down by STALL_FACTOR
+STALL_ITERATIONS = 25
+STALL_FACTOR = 10.0
+#: violation below which the constraints count as met (scaled states)
+FEASIBLE = 1e-3
+#: iterations of a met constraint and a constant cost that count as no progress
+FLAT_ITERATIONS = 50
+FLAT_CHANGE = 1e-8
+FLAT_FEASIBLE = 1e-6
+#: IPOPT's own wall-time limit is set this much later than max_time [s]
+WALL_TIME_MARGIN = 5.0
+
+T = TypeVar("T")
+
+_CAUSES = (
+    "The likely cause is data the model cannot follow: a wrong gear or vehicle config, "
+    "speeds or torques in other units, swapped columns, or parameters fixed at impossible "
+    "values (--fix). Check the log with `drvid inspect`; see README, section Robustness."
+)
+
+
+class Watchdog:
+    """Progress callback that stops a fit that is going nowhere.
+
+    Parameters
+    ----------
+    max_time
+        Seconds after which the fit is stopped (None: no limit).
+    progress
+        The user's progress callback ``(iteration, objective, violation)``.
+    stall_iterations
+        Window of the no-progress rule, in iterations.
+    """
+
+    def __init__(self, max_time: float | None = None,
+                 progress: Callable[[int, float, float], None] | None = None,
+                 stall_iterations: int = STALL_ITERATIONS) -> None:
+        self.max_time = max_time if max_time and max_time > 0 else None
+        self.progress = progress
+        self.stall_iterations = int(stall_iterations)
+        self.t0 = time.perf_counter()
+        self.reason: str | None = None
+        self.interrupted = False
+        self.history: list[tuple[int, float, float]] = []
+
+    # -- the callback -------------------------------------------------------------------
+    def __call__(self, it: int, cost: float, viol: float) -> bool:
+        """IPOPT's per-iteration report; returns True to stop the solver."""
+        if self.progress is not None:
+            with contextlib.suppress(Exception):
+                self.progress(it, cost, viol)
+        self.history.append((it, float(cost), float(viol)))
+        if self.interrupted:
+            self.reason = "interrupted"
+            return True
+        if self.reason is None:
+            self.reason = self._verdict()
+        return self.reason is not None
+
+    def _verdict(self) -> str | None:
+        it, cost, viol = self.history[-1]
+        elapsed = time.perf_counter() - self.t0
+        if self.max_time is not None and elapsed > self.max_time:
+            return (f"stopped after {elapsed:.0f} s, the time limit (--max-time "
+                    f"{self.max_time:g}), at iteration {it} (cost {cost:.4g}, constraint "
+                    f"violation {viol:.2g}); raise --max-time, or fit a shorter part of the "
+                    f"log (--max-duration)")
+        if not (math.isfinite(cost) and math.isfinite(viol)):
+            return (f"the solver produced a non-finite cost or constraint violation at "
+                    f"iteration {it}: the model diverges on these data")
+        v0 = self.history[0][2]
+        if viol > DIVERGED_VIOLATION_ABS and viol > DIVERGED_VIOLATION * max(v0, 1e-6):
+            return (f"the fit diverged: at iteration {it} the constraint violation is "
+                    f"{viol:.3g}, {viol / max(v0, 1e-6):.3g} times its start {v0:.3g} (the "
+                    f"model's trajectory runs away from the data)")
+        n = self.stall_iterations
+        if len(self.history) > n:
+            before = min(v for _, _, v in self.history[:-n])
+            recent = min(v for _, _, v in self.history[-n:])
+            if recent > FEASIBLE and recent > before / STALL_FACTOR:
+                return (f"no progress: after {it} iterations the constraint violation is "
+                        f"still {recent:.3g} (it came down less than {STALL_FACTOR:g}x in the "
+                        f"last {n} iterations, from {before:.3g}); the model cannot be made "
+                        f"to follow the data")
+        m = FLAT_ITERATIONS
+        if len(self.history) > m:
+            window = self.history[-m - 1:]
+            costs = [c for _, c, _ in window]
+            span = max(costs) - min(costs)
+            if (max(v for _, _, v in window) < FLAT_FEASIBLE
+                    and span <= FLAT_CHANGE * max(abs(cost), 1e-300)):
+                return (f"no progress: for {m} iterations the cost stayed at {cost:.6g} "
+                        f"(changes below {FLAT_CHANGE:g}) without the solver reaching an "
+                        f"optimum; the data do not determine the parameters (too little "
+                        f"excitation, or parameters the data cannot tell apart: fix some with "
+                        f"--fix)")
+        return None
+
+    def ipopt_options(self) -> dict[str, float]:
+        """IPOPT options that back up the time limit."""
+        if self.max_time is None:
+            return {}
+        return {"max_wall_time": float(self.max_time) + WALL_TIME_MARGIN}
+
+    # -- running a fit ------------------------------------------------------------------
+    @contextlib.contextmanager
+    def interruptible(self) -> Iterator[None]:
+        """Within: Ctrl-C stops the solver at its next iteration instead of inside it.
+
+        A first SIGINT only sets a flag (IPOPT, inside C++, would otherwise turn it
+        into a failed solve); a second one interrupts at once. On leaving, a
+        recorded interrupt is raised as :class:`KeyboardInterrupt`. Outside the
+        main thread (a dask worker) nothing is installed.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = signal.getsignal(signal.SIGINT)
+
+        def handler(signum: int, frame: object) -> None:
+            if self.interrupted:
+                raise KeyboardInterrupt
+            self.interrupted = True
+
+        try:
+            signal.signal(signal.SIGINT, handler)
+        except (ValueError, OSError):
+            yield
+            return
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        if self.interrupted:
+            raise KeyboardInterrupt
+
+    def run(self, fit: Callable[[], T]) -> T:
+        """Call ``fit()``; a solver failure the watchdog caused is re-raised with its reason.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            The fit was interrupted (Ctrl-C).
+        SolverError
+            The fit failed; with the watchdog's reason and the likely cause if it
+            stopped the solver.
+        """
+        try:
+            return fit()
+        except SolverError as exc:
+            if self.interrupted:
+                raise KeyboardInterrupt from None
+            if self.reason is not None:
+                cause = "" if self.reason.startswith("stopped after") else " " + _CAUSES
+                raise SolverError(f"estimation stopped: {self.reason}.{cause}") from None
+            if "Maximum_WallTime_Exceeded" in str(exc) and self.max_time is not None:
+                raise SolverError(f"estimation stopped: the time limit (--max-time "
+                                  f"{self.max_time:g}) ran out inside an iteration") from None
+            raise
