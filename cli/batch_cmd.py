@@ -22,7 +22,14 @@ from driveline_id.batch import (
 from driveline_id.errors import DrvidError
 from driveline_id.pipeline import Settings, parse_assignments
 
-from .common import columns_option, gear_option, handle_errors, vehicle_option
+from .common import (
+    columns_option,
+    gear_option,
+    handle_errors,
+    protect_outputs,
+    vehicle_file,
+    vehicle_option,
+)
 
 BAR_WIDTH = 28
 
@@ -131,6 +138,8 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
       drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
       drvid summarize batch_out
     """
+    protect_outputs([("--out-dir", out_dir)] if Path(out_dir).exists() and not
+                    Path(out_dir).is_dir() else [], [columns_file, vehicle_file(vehicle)])
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         split=split, rate_hz=rate_hz, filter_hz=filter_hz or None,
                         fix=parse_assignments(fix, "--fix"), columns=columns_file,
@@ -188,12 +197,16 @@ def summarize(source, by, plot, no_plot, out):
       drvid summarize fleet_fit --out fleet.yaml
       drvid summarize fleet_fit --by group --by gear --plot trucks.png
     """
+    folder = Path(source) if Path(source).is_dir() else Path(source).parent
+    plot_path = None if no_plot else str(plot or folder / "summary.png")
+    sources = ([folder / SUMMARY_PARQUET, folder / SUMMARY_CSV] if Path(source).is_dir()
+               else [source])
+    protect_outputs([("--out", out), ("--plot", plot_path)], [str(p) for p in sources])
     df = read_summary(source)
     st = fleet_statistics(df, by=list(by) or ("vehicle", "gear"))
     click.echo(format_fleet(st))
-    if not no_plot:
-        folder = Path(source) if Path(source).is_dir() else Path(source).parent
-        path = plot_fleet(st, plot or folder / "summary.png")
+    if plot_path:
+        path = plot_fleet(st, plot_path)
         click.echo(f"wrote {path}")
     if out:
         write_fleet(st, out, str(source))

@@ -19,7 +19,14 @@ from driveline_id.params import read_params, write_yaml_atomic
 from driveline_id.pipeline import Settings, dataset, params_document, prepare_logs
 from driveline_id.vehicle import load_vehicle
 
-from .common import columns_option, gear_option, handle_errors, vehicle_option
+from .common import (
+    columns_option,
+    gear_option,
+    handle_errors,
+    protect_outputs,
+    vehicle_file,
+    vehicle_option,
+)
 
 DEFAULT_PARAMS = "params.yaml"
 
@@ -109,6 +116,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
       drvid diagnose --model model1 t1.csv --gear 12 --max-steps 2 --out diag.yaml
     """
     inputs = list(inputs)
+    protect_outputs([("--out", out), ("--out-params", out_params)],
+                    [*inputs, DEFAULT_PARAMS if not inputs and model is None else None,
+                     columns_file, vehicle_file(vehicle)])
     init: dict[str, float] = {}
     ratios = None
     fixed: dict[str, float] = {}

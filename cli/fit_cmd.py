@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import click
 
+from driveline_id.errors import UsageError
 from driveline_id.estimate import stderr_progress
-from driveline_id.models import describe_models
-from driveline_id.params import read_params, write_yaml_atomic
+from driveline_id.models import build_model, describe_models
+from driveline_id.params import check_parameter_values, read_params, write_yaml_atomic
 from driveline_id.pipeline import Settings, params_document, parse_assignments, run_fit
 
-from .common import columns_option, gear_option, handle_errors, vehicle_option
+from .common import (
+    columns_option,
+    gear_option,
+    handle_errors,
+    protect_outputs,
+    vehicle_file,
+    vehicle_option,
+)
+
+#: default of --max-time [s]: a 600 s log fits in 10 s, a joint fit of model3 in a minute
+DEFAULT_MAX_TIME = 300.0
 
 
 def format_table(doc: dict) -> str:
@@ -77,6 +88,12 @@ def format_table(doc: dict) -> str:
 @click.option("--init", "init", type=click.Path(dir_okay=False), default=None,
               help="Start from the values in a params file (e.g. a simpler model's fit).")
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
+@click.option("--max-time", "max_time", type=click.FloatRange(0.0, None),
+              default=DEFAULT_MAX_TIME, show_default=True,
+              help="Stop the solver after this many seconds [s] (0: no limit).")
+@click.option("--max-duration", "max_duration", type=click.FloatRange(5.0, None), default=None,
+              metavar="S", help="Fit only the first S seconds of each log (a long log that "
+                                "would not fit into memory).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="params.yaml",
               show_default=True, help="Params file to write.")
 @click.option("--no-cog-correction", "no_cog", is_flag=True,
@@ -85,7 +102,8 @@ def format_table(doc: dict) -> str:
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
 def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
-        rate_hz, filter_hz, fix, free, init, max_iter, out, no_cog, quiet):
+        rate_hz, filter_hz, fix, free, init, max_iter, max_time, max_duration, out, no_cog,
+        quiet):
     """Estimate the parameters of a driveline model from one or more LOGS.
 
     Multiple shooting on the thesis's cost (3.2) with CasADi and IPOPT. Several
@@ -99,20 +117,36 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
       drvid fit trial1.csv --model model2 --out model2.yaml
       drvid fit trial2.csv trial3.csv --gear 5
       drvid fit t1.csv --model model1+transmission_sensor_lag --init params.yaml
+      drvid fit long_drive.csv --max-duration 600 --max-time 120
     """
-    init_values = {}
-    if init:
-        pf = read_params(init)
-        init_values = {k: v for k, v in pf.values.items() if k != "l"}
+    protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle)])
+    target = build_model(model, gear=gear or 1, vehicle=vehicle)
+    fixed = parse_assignments(fix, "--fix")
+    unknown = [n for n in fixed if n not in target.param_names and n not in _SPLIT_NAMES]
+    if unknown:
+        raise UsageError(f"--fix {unknown[0]}: {target.name} has no parameter {unknown[0]!r} "
+                         f"(it has {', '.join(target.param_names)})")
+    check_parameter_values(fixed, target, "--fix", error=UsageError, upper=False)
+    init_values, init_notes, init_gear = (_init_values(init, target, gear) if init
+                                          else ({}, [], None))
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
-                        filter_hz=filter_hz or None, fix=parse_assignments(fix, "--fix"),
+                        filter_hz=filter_hz or None, fix=fixed,
                         free=tuple(free), init=init_values, columns=columns_file,
-                        max_iter=max_iter, cog_correction=not no_cog)
+                        max_iter=max_iter, cog_correction=not no_cog,
+                        max_duration=max_duration, max_time=max_time or None)
     progress = None if quiet else stderr_progress(2.0)
     if not quiet:
+        for note in init_notes:
+            click.echo(f"warning: {note}", err=True)
         click.echo(f"fitting {model} to {len(logs)} log(s) ...", err=True)
     res, prepared, vals, veh = run_fit(list(logs), settings, progress)
+    if init and not quiet:
+        gears = sorted({lg.gear for lg in prepared})
+        if init_gear is not None and gears != [init_gear] and gear is None:
+            click.echo(f"warning: --init {init} is a fit in gear {init_gear}, the log(s) "
+                       f"in gear {', '.join(map(str, gears))}: the gear-dependent values "
+                       f"(J1, b1) started from the other gear's", err=True)
     doc = params_document(res, prepared, vals, veh, settings)
     write_yaml_atomic(out, doc, header=f"drvid fit: {res.model_name} on "
                                        f"{', '.join(str(p) for p in logs)}")
@@ -122,3 +156,37 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                 click.echo(f"warning: {w}", err=True)
         click.echo(format_table(doc))
         click.echo(f"wrote {out}")
+
+
+#: parameters that mean the same in Model 1 and in the clutch models (effects)
+_SHARED_ACROSS_FAMILIES = ("alpha", "alpha_b", "c_w")
+#: gear-independent parameters of a joint fit over gears (--fix J_in=...)
+_SPLIT_NAMES = ("J_in", "J_out", "J_t1", "b_in", "b_out", "b_t1")
+
+
+def _init_values(path: str, target, gear: int | None
+                 ) -> tuple[dict[str, float], list[str], int]:
+    """Starting values from an ``--init`` params file, only those of the ``target`` model.
+
+    Returns the values, warnings (another model, another gear) that name the
+    file, and the file's gear.
+    """
+    pf = read_params(path)
+    # J1, J2, b1, b2 mean other inertias in Model 1 than in the clutch models 2 and 3: across
+    # the families only the effects' parameters carry over
+    source = build_model(pf.model_name, i_t=pf.ratios["i_t"], i_f=pf.ratios["i_f"])
+    same_family = source.structure["clutch"] == target.structure["clutch"]
+    usable = set(target.param_names) if same_family else set(_SHARED_ACROSS_FAMILIES)
+    values = {k: v for k, v in pf.values.items() if k != "l" and k in usable}
+    dropped = sorted(k for k in pf.values if k != "l" and k not in values)
+    notes = []
+    if pf.model_name != target.name or dropped:
+        used = ", ".join(sorted(values)) or "none"
+        notes.append(f"--init {path} is a fit of {pf.model_name}, not of {target.name}: "
+                     f"starting values taken for {used}"
+                     + (f"; ignored {', '.join(dropped)}" if dropped else ""))
+    if gear is not None and pf.gear != gear:
+        notes.append(f"--init {path} is a fit in gear {pf.gear}, not gear {gear}: the "
+                     f"gear-dependent values (J1, b1) start from gear {pf.gear}'s")
+    return values, notes, pf.gear
+

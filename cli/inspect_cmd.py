@@ -10,9 +10,17 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import columns_option, gear_option, handle_errors, vehicle_option
+from cli.common import (
+    columns_option,
+    gear_option,
+    handle_errors,
+    protect_outputs,
+    vehicle_file,
+    vehicle_option,
+)
 from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, read_column_map, read_log
+from driveline_id.plausibility import check_grid
 from driveline_id.preprocess import Prepared, preprocess, resample
 from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
 
@@ -327,9 +335,12 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     does, and prints what was found and what preprocessing will do. Bad input
     stops with one message naming the file, column and row.
     """
+    protect_outputs([("--write", write_file), ("--plot", plot_file), ("--out", out_file)],
+                    [log_file, columns_file, vehicle_file(vehicle)])
     veh = load_vehicle(vehicle)
     columns = read_column_map(columns_file) if columns_file else veh.columns
     log = read_log(log_file, vehicle=veh, columns=columns, gear=gear)
+    check_grid(log.path, log.duration, rate)
     prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None)
     gear_source = "--gear" if gear is not None else f"column {columns['gear'].column!r}"
     summary = summarize(log, prep, veh, columns, gear_source)

@@ -7,8 +7,15 @@ from pathlib import Path
 
 import click
 
-from cli.common import handle_errors, vehicle_option
-from driveline_id.errors import InputError
+from cli.common import handle_errors, protect_outputs, vehicle_file, vehicle_option
+from driveline_id.errors import InputError, UsageError
+
+#: longest simulated drive [s]: the 1 kHz simulation takes about 0.3 MB per second of
+#: drive besides the program's 0.5 GB, so 30 min stay near 1 GB
+MAX_DURATION = 1800.0
+#: steepest road [%]: the steepest public roads have about 35 %; a loaded truck climbs
+#: far less, and beyond it the load model (small angles, rolling resistance) is void
+MAX_SLOPE = 35.0
 
 _EPILOG = """\b
 Example:
@@ -45,6 +52,20 @@ def parse_set(items: tuple[str, ...]) -> dict[str, float]:
     return out
 
 
+def _check_set(values: dict[str, float], model: str, gear: int, vehicle: str | None) -> None:
+    """``--set`` values must be parameters of the model, in their physical range."""
+    from driveline_id.models import build_model
+    from driveline_id.params import check_parameter_values
+
+    m = build_model(model, gear=gear, vehicle=vehicle)
+    lumped = {k: v for k, v in values.items() if k != "l"}
+    unknown = [k for k in lumped if k not in m.param_names]
+    if unknown:
+        raise UsageError(f"--set {unknown[0]}: {m.name} has no parameter {unknown[0]!r} (it "
+                         f"has {', '.join(m.param_names)})")
+    check_parameter_values(lumped, m, "--set", error=UsageError)
+
+
 def default_truth_path(out: str) -> Path:
     """``trial1.csv`` -> ``trial1.truth.yaml`` (next to the log)."""
     p = Path(out)
@@ -57,10 +78,13 @@ def default_truth_path(out: str) -> Path:
                    "+effect (e.g. model1+transmission_sensor_lag).")
 @click.option("--gear", type=click.IntRange(1, 99), default=1, show_default=True,
               help="Engaged gear.")
-@click.option("--slope", type=float, default=0.0, show_default=True, metavar="PCT",
-              help="Road slope in percent (sets the load l).")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0,
-              show_default=True, metavar="S", help="Length of the log [s].")
+@click.option("--slope", type=click.FloatRange(-MAX_SLOPE, MAX_SLOPE), default=0.0,
+              show_default=True, metavar="PCT",
+              help=f"Road slope in percent (sets the load l), at most {MAX_SLOPE:g} % "
+                   f"either way.")
+@click.option("--duration", type=click.FloatRange(min=0, max=MAX_DURATION, min_open=True),
+              default=60.0, show_default=True, metavar="S",
+              help=f"Length of the log [s], at most {MAX_DURATION:g} s.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Random seed: the same seed gives the same file.")
 @click.option("--set", "set_items", multiple=True, metavar="NAME=VALUE",
@@ -98,10 +122,14 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
     if truth_path.resolve() == Path(out_file).resolve():
         raise click.BadParameter("the truth file must differ from the log file",
                                  param_hint="--truth")
+    protect_outputs([("--out", out_file), ("--truth", str(truth_path))],
+                    [vehicle_file(vehicle)])
     for path in (Path(out_file), truth_path):
         parent = path.parent if str(path.parent) else Path(".")
         if not parent.is_dir():
             raise InputError(f"cannot write {path}: directory {parent} does not exist")
+    if values:
+        _check_set(values, model, gear, vehicle)
     spec = DriveSpec(model=model, gear=gear, slope_percent=slope, duration=duration, seed=seed,
                      values=values or None, initial_wheel_speed=initial_speed)
     log, truth = synthesize(spec, vehicle=vehicle)

@@ -7,17 +7,18 @@ from pathlib import Path
 
 import click
 
-from cli.common import handle_errors, vehicle_option
+from cli.common import handle_errors, protect_outputs, vehicle_file, vehicle_option
 from driveline_id.errors import ConfigError
 
 _SENSOR = click.Choice(["engine", "wheel"])
 _POS = click.FloatRange(min=0.0, min_open=True)
 
 
-def _load(params_path: str, vehicle: str | None):
+def _load(params_path: str, vehicle: str | None, out: str):
     from driveline_id.params import read_params
     from driveline_id.vehicle import load_vehicle
 
+    protect_outputs([("--out", out)], [params_path, vehicle_file(vehicle)])
     pf = read_params(params_path)
     veh = load_vehicle(vehicle if vehicle is not None else pf.vehicle)
     return pf, veh
@@ -257,7 +258,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
     """
     from driveline_id.synthesis.speed import synthesise_speed
 
-    pf, veh = _load(params, vehicle)
+    pf, veh = _load(params, vehicle, out)
     try:
         doc, _, _ = synthesise_speed(
             pf, veh, gear=gear, eta=eta, alpha=alpha, beta_l=beta_l, sensor=sensor, rho=rho,
@@ -265,7 +266,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
             load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
             plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
     except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+        raise ConfigError(f"params file {params}: {exc}") from None
     _write(out, doc)
     click.echo(_speed_summary(doc, out))
 
@@ -302,7 +303,7 @@ def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise
     """
     from driveline_id.synthesis.gearshift import synthesise_gearshift
 
-    pf, veh = _load(params, vehicle)
+    pf, veh = _load(params, vehicle, out)
     try:
         doc, _, _ = synthesise_gearshift(
             pf, veh, gear=gear, eta=eta, alpha=alpha, sensor=sensor, rho=rho,
@@ -310,6 +311,6 @@ def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise
             load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
             plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
     except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+        raise ConfigError(f"params file {params}: {exc}") from None
     _write(out, doc)
     click.echo(_shift_summary(doc, out))

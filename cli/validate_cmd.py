@@ -21,7 +21,14 @@ from driveline_id.validate import (
     validation_document,
 )
 
-from .common import columns_option, gear_option, handle_errors, vehicle_option
+from .common import (
+    columns_option,
+    gear_option,
+    handle_errors,
+    protect_outputs,
+    vehicle_file,
+    vehicle_option,
+)
 
 
 @click.command("validate")
@@ -103,6 +110,8 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, test_r
     logs = logs + list(extra_logs)
     if not params_paths:
         params_paths = ["params.yaml"]
+    protect_outputs([("--out", out), ("--html", html_file)],
+                    [*params_paths, *logs, columns_file, vehicle_file(vehicle)])
     params = [read_params(p) for p in params_paths]
     result = run_validation(params, logs, vehicle=vehicle, gear=gear, columns=columns_file,
                             cog_correction=False if no_cog else None, lags=lags,

@@ -20,6 +20,10 @@ Batch
   :class:`~distributed.LocalCluster` of single-threaded worker processes by
   default, or an existing scheduler) and writes ``summary.parquet`` and
   ``summary.csv`` with one row per log.
+* The summary of a folder is merged (:func:`write_summary`): a run replaces the
+  rows of the logs and params files it fitted and keeps the others, under an
+  exclusive lock on the folder, so two batches into one ``--out-dir`` (one
+  after the other or at the same time) leave one row per log of both.
 
 Workers read the logs and write the params files themselves, so with an
 external scheduler every worker must see the same file system paths.
@@ -37,6 +41,8 @@ MAD``). :func:`plot_fleet` draws the distributions.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import glob
 import hashlib
 import importlib
@@ -45,9 +51,8 @@ import logging
 import math
 import os
 import re
-import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +61,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from .atomic import atomic_write
 from .errors import DrvidError, InputError
 from .models import OUTPUT_NAMES
 from .params import write_yaml_atomic
@@ -264,6 +270,10 @@ def settings_hash(settings: Settings) -> str:
     d = asdict(settings)
     d["vehicle"] = d["vehicle"] or DEFAULT_VEHICLE
     d["free"] = sorted(d["free"])
+    # a time limit does not change a fit that finishes; an unset cut is no setting
+    d.pop("max_time", None)
+    if d.get("max_duration") is None:
+        d.pop("max_duration", None)
     for key in ("vehicle", "columns"):
         v = d.get(key)
         if v and os.path.isfile(v):
@@ -819,26 +829,79 @@ def parameter_names(df: pd.DataFrame) -> list[str]:
             and not c.endswith("_std") and f"{c}_std" in df.columns]
 
 
-def write_summary(df: pd.DataFrame, out_dir: str | os.PathLike[str]) -> tuple[Path, Path]:
-    """Write ``summary.parquet`` and ``summary.csv`` atomically into ``out_dir``."""
+def write_summary(df: pd.DataFrame, out_dir: str | os.PathLike[str],
+                  merge: bool = True) -> tuple[Path, Path]:
+    """Write ``summary.parquet`` and ``summary.csv`` atomically into ``out_dir``.
+
+    With ``merge`` the rows already in the folder's summary are kept, except
+    those of the logs and params files in ``df`` (which replace them); reading,
+    merging and writing happen under an exclusive lock on the folder, so that
+    batches running at the same time into one folder lose no rows. The files
+    get the permissions of a plain ``open()`` (0666 less the umask).
+
+    Returns
+    -------
+    tuple of Path
+        The Parquet and the CSV file.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pq, csv = out / SUMMARY_PARQUET, out / SUMMARY_CSV
-    _atomic(pq, lambda tmp: df.to_parquet(tmp, index=False))
-    _atomic(csv, lambda tmp: df.to_csv(tmp, index=False, lineterminator="\n"))
+    with folder_lock(out):
+        table = merge_summaries(_existing_summary(out), df) if merge else df
+        atomic_write(pq, lambda tmp: table.to_parquet(tmp, index=False))
+        atomic_write(csv, lambda tmp: table.to_csv(tmp, index=False, lineterminator="\n"))
     return pq, csv
 
 
-def _atomic(path: Path, write: Callable[[str], None]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-    os.close(fd)
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike[str]) -> Iterator[None]:
+    """An exclusive advisory lock (``flock``) on ``folder`` itself: no lock file is left."""
+    fd = os.open(folder, os.O_RDONLY)
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def _existing_summary(out: Path) -> pd.DataFrame | None:
+    for p in (out / SUMMARY_PARQUET, out / SUMMARY_CSV):
+        if not p.is_file():
+            continue
+        try:
+            df = pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+        except Exception:  # noqa: BLE001 - an unreadable old summary holds nothing to keep
+            continue
+        if {"file", "status"} <= set(df.columns):
+            return df
+    return None
+
+
+def _key(path: Any) -> str | None:
+    if path is None or _isna(path):
+        return None
+    return os.path.realpath(str(path))
+
+
+def _plain_row(r: dict) -> dict:
+    return {k: (None if _isna(v) else v) for k, v in r.items()}
+
+
+def merge_summaries(old: pd.DataFrame | None, new: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``old`` whose log and params file are not in ``new``, then ``new``."""
+    if old is None or old.empty:
+        return new
+    files = {_key(f) for f in new["file"]}
+    params = {_key(f) for f in new["params_file"]} - {None} if "params_file" in new else set()
+    keep = [r for r in old.to_dict("records")
+            if _key(r.get("file")) not in files and _key(r.get("params_file")) not in params]
+    if not keep:
+        return new
+    return summary_frame([_plain_row(r) for r in keep]
+                         + [_plain_row(r) for r in new.to_dict("records")])
 
 
 def read_summary(path: str | os.PathLike[str]) -> pd.DataFrame:
@@ -1073,8 +1136,8 @@ def write_fleet(st: FleetStats, path: str | os.PathLike[str], source: str) -> No
     """Write the fleet table as CSV (by the suffix .csv) or YAML, atomically."""
     p = Path(path)
     if p.suffix.lower() == ".csv":
-        p.parent.mkdir(parents=True, exist_ok=True)
-        _atomic(p, lambda tmp: st.table.to_csv(tmp, index=False, lineterminator="\n"))
+        atomic_write(p, lambda tmp: st.table.to_csv(tmp, index=False, lineterminator="\n"),
+                     make_dirs=True)
     elif p.suffix.lower() in (".yaml", ".yml"):
         write_yaml_atomic(p, fleet_document(st, source),
                           header=f"drvid summarize: fleet statistics of {source}")
@@ -1130,8 +1193,10 @@ def plot_fleet(st: FleetStats, path: str | os.PathLike[str]) -> Path:
         fig.suptitle(f"parameter distributions per {' / '.join(st.by)} (red: {RULE})",
                      fontsize=10)
         fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(p, lambda tmp: fig.savefig(tmp, format="png", dpi=110), make_dirs=True)
+    finally:
+        plt.close(fig)
     return p
 
 
