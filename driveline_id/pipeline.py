@@ -162,7 +162,7 @@ def run_fit(paths: Sequence[str], settings: Settings,
                       fix=dict(settings.fix), free=tuple(settings.free), init=init,
                       max_iter=settings.max_iter, progress=dog, ipopt=dog.ipopt_options())
     vals: list[Evaluation | None] = []
-    with dog.interruptible():         # Ctrl-C: stop at the next iteration, exit 130
+    with dog.guard():                 # Ctrl-C: stop at the next iteration, exit 130
         res = dog.run(lambda: fit(settings.model, [dataset(lg.estimation) for lg in logs],
                                   vehicle=veh, options=opts))
         for d, lg in enumerate(logs):

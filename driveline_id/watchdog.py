@@ -22,6 +22,18 @@ to the user's progress display and stops the solver when
   at 1e-2 for dozens of iterations means the data carry no consistent
   trajectory of the model (wrong gear, units, columns, or parameters held at
   impossible values);
+* **a wandering cost**: for :data:`STALL_ITERATIONS` iterations the cost of the
+  iterates that meet the constraints (violation below :data:`RESULT_FEASIBLE`)
+  has not got below the best such cost before them (by :data:`WANDER_GAIN`),
+  while it moved by more than :data:`WANDER_RANGE` (relative): IPOPT goes back
+  and forth without converging. Converging fits improve or settle; on the
+  sample and simulated logs (Models 1-3, with and without effects, gears 1-14)
+  no window of 25 iterations did this;
+* **NaN evaluations**: the model's equations gave NaN or inf in
+  :data:`NAN_EVALUATIONS` evaluations (CasADi's warnings, which are kept off
+  the terminal and counted): the solver is trying values at which the model is
+  undefined or its integration unstable (no evaluation of the fits of the
+  sample and simulated logs gave one);
 * **a flat cost**: for :data:`FLAT_ITERATIONS` iterations the constraints are met
   (violation below :data:`FLAT_FEASIBLE`) and the cost has not changed by more than
   :data:`FLAT_CHANGE` (relative), yet IPOPT cannot confirm an optimum: the data
@@ -39,8 +51,10 @@ fit raises (:meth:`Watchdog.run`), with the likely cause.
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -56,6 +70,13 @@ STALL_ITERATIONS = 25
 STALL_FACTOR = 10.0
 #: violation below which the constraints count as met (scaled states)
 FEASIBLE = 1e-3
+#: a cost that moves by more than WANDER_RANGE without improving by WANDER_GAIN
+WANDER_RANGE = 1e-4
+WANDER_GAIN = 1e-6
+#: constraint violation below which an iterate's cost counts as a result
+RESULT_FEASIBLE = 1e-6
+#: NaN/inf evaluation warnings after which the fit is stopped
+NAN_EVALUATIONS = 10
 #: iterations of a met constraint and a constant cost that count as no progress
 FLAT_ITERATIONS = 50
 FLAT_CHANGE = 1e-8
@@ -94,6 +115,7 @@ class Watchdog:
         self.t0 = time.perf_counter()
         self.reason: str | None = None
         self.interrupted = False
+        self.nan_warnings = 0
         self.history: list[tuple[int, float, float]] = []
 
     # -- the callback -------------------------------------------------------------------
@@ -121,6 +143,10 @@ class Watchdog:
         if not (math.isfinite(cost) and math.isfinite(viol)):
             return (f"the solver produced a non-finite cost or constraint violation at "
                     f"iteration {it}: the model diverges on these data")
+        if self.nan_warnings >= NAN_EVALUATIONS:
+            return (f"the model's equations gave NaN or inf in {self.nan_warnings} "
+                    f"evaluations by iteration {it}: the solver is trying parameter values "
+                    f"at which the model is undefined or its integration unstable")
         v0 = self.history[0][2]
         if viol > DIVERGED_VIOLATION_ABS and viol > DIVERGED_VIOLATION * max(v0, 1e-6):
             return (f"the fit diverged: at iteration {it} the constraint violation is "
@@ -135,6 +161,17 @@ class Watchdog:
                         f"still {recent:.3g} (it came down less than {STALL_FACTOR:g}x in the "
                         f"last {n} iterations, from {before:.3g}); the model cannot be made "
                         f"to follow the data")
+        if len(self.history) > n:
+            done = [c for _, c, v in self.history[:-n] if v < RESULT_FEASIBLE]
+            met = [c for _, c, v in self.history[-n:] if v < RESULT_FEASIBLE]
+            if done and met:
+                best = min(done)
+                moved = (max(met) - min(met)) / max(abs(best), 1e-300)
+                if moved > WANDER_RANGE and min(met) > best - WANDER_GAIN * abs(best):
+                    return (f"no progress: for {n} iterations the cost wandered between "
+                            f"{min(met):.6g} and {max(met):.6g} without getting below "
+                            f"{best:.6g}, reached before; the solver cannot settle on "
+                            f"parameters for these data")
         m = FLAT_ITERATIONS
         if len(self.history) > m:
             window = self.history[-m - 1:]
@@ -156,6 +193,31 @@ class Watchdog:
         return {"max_wall_time": float(self.max_time) + WALL_TIME_MARGIN}
 
     # -- running a fit ------------------------------------------------------------------
+    @contextlib.contextmanager
+    def guard(self) -> Iterator[None]:
+        """Both :meth:`interruptible` and :meth:`quiet_warnings`."""
+        with self.interruptible(), self.quiet_warnings():
+            yield
+
+    @contextlib.contextmanager
+    def quiet_warnings(self) -> Iterator[None]:
+        """Within: CasADi's evaluation warnings are counted, not printed; the rest of
+        stderr (the progress display) passes."""
+        stream = sys.stderr
+
+        def seen(line: str) -> None:
+            if "NaN detected" in line or "Inf detected" in line:
+                self.nan_warnings += 1
+
+        filt = _WarningFilter(stream, seen)
+        sys.stderr = filt
+        try:
+            yield
+        finally:
+            filt.flush()
+            if sys.stderr is filt:
+                sys.stderr = stream
+
     @contextlib.contextmanager
     def interruptible(self) -> Iterator[None]:
         """Within: Ctrl-C stops the solver at its next iteration instead of inside it.
@@ -210,3 +272,40 @@ class Watchdog:
                 raise SolverError(f"estimation stopped: the time limit (--max-time "
                                   f"{self.max_time:g}) ran out inside an iteration") from None
             raise
+
+
+class _WarningFilter(io.TextIOBase):
+    """A text stream that drops CasADi's warning lines and passes everything else."""
+
+    def __init__(self, stream, seen: Callable[[str], None]) -> None:
+        super().__init__()
+        self.stream = stream
+        self.seen = seen
+        self.buf = ""
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        self.buf += text
+        while "\n" in self.buf:
+            line, self.buf = self.buf.split("\n", 1)
+            self._emit(line + "\n")
+        return len(text)
+
+    def _emit(self, line: str) -> None:
+        if line.startswith("CasADi - ") and "WARNING" in line:
+            self.seen(line)
+        else:
+            self.stream.write(line)
+
+    def flush(self) -> None:
+        if self.buf:
+            self._emit(self.buf)
+            self.buf = ""
+        with contextlib.suppress(Exception):
+            self.stream.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.stream, "isatty", lambda: False)())
+
