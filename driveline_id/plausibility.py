@@ -48,12 +48,14 @@ The speeds respond to the input (:data:`MIN_RESPONSE_R2`)
     impulse response of u over :data:`RESPONSE_SECONDS` (2 s) explains most of the
     variance of each speed's acceleration when u drives them. The measure is the
     best adjusted R^2 over the three speeds of that least-squares FIR fit at
-    10 Hz; it must reach 0.2. If u and the speeds do not belong together the
-    adjusted R^2 is near 0 (another log's torque: 0.03, a random torque: below
-    0.04, the torque shifted by 5 s: 0.13), while drives of every gear, slope
-    and sensor tested give above 0.95 on the best speed (the engine speed
-    alone drops to 0.3 in the top gears, where the engine's sensor noise
-    outweighs its small accelerations).
+    10 Hz; it must reach 0.5: with the load nearly constant over a log (the
+    road slope changes slowly), u must explain at least half of some speed's
+    acceleration. If u and the speeds do not belong together the adjusted R^2
+    is far lower (another log's torque: 0.03, a random torque: below 0.04, the
+    torque shifted by 5 s: 0.13, by 10 s in a 20 s log: 0.35), while drives of
+    every gear, slope and sensor tested give above 0.95 on the best speed (the
+    engine speed alone drops to 0.3 in the top gears, where the engine's
+    sensor noise outweighs its small accelerations).
 
 The logs are distinct (:func:`check_distinct`)
     A log given twice (the same bytes, or the same samples in another file
@@ -88,8 +90,8 @@ MIN_EXCITATION_FRACTION = 0.01
 #: length of the FIR response of the response measure [s], and its sampling rate [Hz]
 RESPONSE_SECONDS = 2.0
 RESPONSE_RATE_HZ = 10.0
-#: smallest adjusted R^2 of the FIR response (best speed)
-MIN_RESPONSE_R2 = 0.2
+#: smallest adjusted R^2 of the FIR response (best speed): u explains half the acceleration
+MIN_RESPONSE_R2 = 0.5
 #: memory of the fit's NLP per grid sample and state [bytes] (measured 1.6-3 KB)
 FIT_BYTES_PER_SAMPLE_STATE = 3072
 #: largest memory a fit may need [bytes]
@@ -132,7 +134,7 @@ def check_grid(path: str, duration: float, rate_hz: float) -> None:
 
 
 def check_size(path: str, duration: float, rate_hz: float, n_states: int,
-               total_samples: float | None = None) -> None:
+               fraction: float = 1.0, total_samples: float | None = None) -> None:
     """Refuse a fit whose NLP would need more than :data:`MAX_FIT_BYTES`.
 
     Parameters
@@ -140,11 +142,13 @@ def check_size(path: str, duration: float, rate_hz: float, n_states: int,
     path
         The log (or ``"the logs"`` for a joint fit), for the message.
     duration
-        Length of the data to fit [s].
+        Length of the log [s].
     rate_hz
         Grid rate [Hz].
     n_states
         States of the model.
+    fraction
+        Share of the log that is fitted (the estimation part).
     total_samples
         Grid samples of a joint fit over several logs (default ``duration * rate_hz``).
 
@@ -153,16 +157,20 @@ def check_size(path: str, duration: float, rate_hz: float, n_states: int,
     InputError
         With the estimate, the limit and the longest duration that fits.
     """
-    samples = duration * rate_hz if total_samples is None else total_samples
+    samples = duration * fraction * rate_hz if total_samples is None else total_samples
     need = fit_bytes(int(samples), n_states)
     if need <= MAX_FIT_BYTES:
         return
     fits = MAX_FIT_BYTES / ((n_states + 2) * FIT_BYTES_PER_SAMPLE_STATE) / rate_hz
+    longest = fits / fraction if total_samples is None else fits * duration / (
+        samples / rate_hz)
     raise InputError(
-        f"{path}: fitting {_fmt_s(duration)} at {rate_hz:g} Hz ({samples:.3g} grid samples, "
-        f"{n_states} states) would need about {need / 2**30:.1f} GB, more than the "
-        f"{MAX_FIT_BYTES / 2**30:g} GB a fit may take; fit at most {_fmt_s(fits)}: cut the "
-        f"log with --max-duration {math.floor(fits)} (or split it into parts), or lower --rate"
+        f"{path}: fitting {_fmt_s(samples / rate_hz)} of data at {rate_hz:g} Hz "
+        f"({samples:.3g} grid samples, {n_states} states) would need about "
+        f"{need / 2**30:.1f} GB, more than the {MAX_FIT_BYTES / 2**30:g} GB a fit may take; "
+        f"cut the log{'s' if total_samples is not None else ''} to at most "
+        f"{_fmt_s(longest)} with --max-duration {math.floor(longest)} (or split "
+        f"{'them' if total_samples is not None else 'it'} into parts), or lower --rate"
     )
 
 
@@ -493,8 +501,8 @@ def limit_log(log, rate_hz: float, n_states: int, max_duration: float | None = N
         cut.warnings.append(f"used the first {max_duration:g} s of the log (--max-duration), "
                             f"time {t0:.3f}-{cut.time[-1]:.3f} s of {log.duration:.1f} s")
         log = cut
+    check_size(log.path, log.duration, rate_hz, n_states, fraction)
     check_grid(log.path, log.duration, rate_hz)
-    check_size(log.path, log.duration * fraction, rate_hz, n_states)
     return log
 
 
@@ -517,6 +525,7 @@ def check_logs(prepared: Sequence, vehicle, rate_hz: float, n_states: int,
     check_distinct([(lg.path, lg.sha256, lg.full.t, lg.full.y, lg.full.u) for lg in prepared])
     if len(prepared) > 1:
         samples = sum(len(lg.estimation.t) for lg in prepared)
-        check_size("the logs together", samples / rate_hz, rate_hz, n_states,
+        longest = max(lg.full.t[-1] - lg.full.t[0] for lg in prepared)
+        check_size("the logs together", float(longest), rate_hz, n_states,
                    total_samples=samples)
     return out
