@@ -126,7 +126,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
     if unknown:
         raise UsageError(f"--fix {unknown[0]}: {target.name} has no parameter {unknown[0]!r} "
                          f"(it has {', '.join(target.param_names)})")
-    check_parameter_values(fixed, target, "--fix", error=UsageError, upper=False)
+    check_parameter_values(fixed, target, "--fix", error=UsageError)
     init_values, init_notes, init_gear = (_init_values(init, target, gear) if init
                                           else ({}, [], None))
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,

@@ -160,12 +160,16 @@ def check_outputs(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
     ins = [str(p) for p in inputs if p]
     for p in ins:
         note_input(p)
-    seen: dict[str, str] = {}
+    seen: dict[object, str] = {}
     for option, path in outputs:
         if not path:
             continue
         check_output(path, ins, option)
-        key = os.path.realpath(path)
+        try:
+            st = os.stat(path)
+            key: object = (st.st_dev, st.st_ino)
+        except OSError:
+            key = os.path.realpath(path)
         if key in seen:
             raise UsageError(f"{option} {path} and {seen[key]} name the same file; give "
                              f"each output its own name")

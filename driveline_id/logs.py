@@ -291,7 +291,8 @@ def _duplicate_header(name: str, header: list[str], wanted: list[str]) -> None:
         if len(where) > 1:
             raise InputError(
                 f"{name}: the header has {len(where)} columns named {shorten(col)!r} (columns "
-                f"{', '.join(map(str, where))}); it is ambiguous which one holds the signal. "
+                f"{', '.join(map(str, where[:-1]))} and {where[-1]}); it is ambiguous which "
+                f"one holds the signal. "
                 f"Rename or delete the others."
             )
 
@@ -511,7 +512,7 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where,
                 hint = "The log seems to use a decimal comma; export it with a decimal point"
             more = f" ({bad.size - 1} more such cells)" if bad.size > 1 else ""
             raise InputError(
-                f"{name}, column {column!r}, {where.row(i)}: value {shorten(value)!r} is not "
+                f"{name}, column {column!r}, {where.row(i)}: value '{shorten(value)}' is not "
                 f"a number{more}. {hint}."
             )
     else:
@@ -523,7 +524,7 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where,
     if inf.size:
         i = int(inf[0])
         cell = series.iloc[i]
-        shown = repr(shorten(cell)) if isinstance(cell, str) else plain(cell)
+        shown = f"'{shorten(cell)}'" if isinstance(cell, str) else plain(cell)
         raise InputError(
             f"{name}, column {column!r}, {where.row(i)}: value {shown} is not a "
             f"finite number. Fix or delete that cell."

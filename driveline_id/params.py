@@ -13,9 +13,11 @@ lag alpha strictly positive (the model divides by them or is no driveline
 without them: a sensor lag of 0 is the model without ``transmission_sensor_lag``);
 viscous frictions, the backlash half width and the air-drag coefficient not
 negative; none above the upper bound of the fit (1000 times the vehicle's
-nominal value). The ratios i_t and i_f must be positive. A params file that
-breaks one is refused naming the file and the parameter, before a controller
-or a validation is computed from it.
+nominal value), and the strictly positive ones not below a thousandth of it
+(no truck's inertia, stiffness or damping is a thousand times off its class).
+The ratios i_t and i_f must be positive. A params file that breaks one is
+refused naming the file and the parameter, before a controller or a
+validation is computed from it.
 """
 
 from __future__ import annotations
@@ -129,6 +131,10 @@ def read_params(path: str | Path) -> ParamsFile:
     if not isinstance(ratios, dict) or "i_t" not in ratios or "i_f" not in ratios:
         raise ConfigError(f"params file {p}: key 'ratios' must hold i_t and i_f")
     ratios = {k: _num(ratios[k], f"ratios.{k}", str(p)) for k in ("i_t", "i_f")}
+    for k in ("i_t", "i_f"):
+        if not (math.isfinite(ratios[k]) and ratios[k] > 0):
+            raise ConfigError(f"params file {p}: ratios.{k} = {plain(ratios[k])} must be a "
+                              f"positive finite gear ratio")
     params = doc["parameters"]
     if not isinstance(params, dict) or not params:
         raise ConfigError(f"params file {p}: key 'parameters' must map names to values")
@@ -174,10 +180,6 @@ def read_params(path: str | Path) -> ParamsFile:
     missing = [n for n in m.param_names if n not in values and n != "l"]
     if missing:
         raise ConfigError(f"params file {p}: missing parameters.{missing[0]} for {m.name}")
-    for k in ("i_t", "i_f"):
-        if not (math.isfinite(ratios[k]) and ratios[k] > 0):
-            raise ConfigError(f"params file {p}: ratios.{k} = {plain(ratios[k])} must be a "
-                              f"positive finite gear ratio")
     check_parameter_values(values, m, f"params file {p}", prefix="parameters.")
     for name, v in physical.items():
         if not (math.isfinite(v) and v >= 0):
@@ -205,7 +207,9 @@ def check_parameter_values(values: dict[str, float], model, source: str, *,
     error
         The exception class raised (ConfigError for files, UsageError for options).
     upper
-        Also check the fit's upper bounds (1000 times the vehicle's nominal value).
+        Also check the range of the vehicle's nominal values: at most 1000 times
+        (the fit's upper bound), and for the strictly positive parameters at
+        least a thousandth.
 
     Raises
     ------
@@ -229,6 +233,10 @@ def check_parameter_values(values: dict[str, float], model, source: str, *,
             if v > spec.upper:
                 raise error(f"{what} is implausible: above {plain(spec.upper)} {spec.unit}, "
                             f"1000 times the vehicle's nominal value")
+            low = spec.default * 1e-3
+            if name in STRICTLY_POSITIVE and spec.default > 0 and v < low:
+                raise error(f"{what} is implausible: below {plain(low)} {spec.unit}, a "
+                            f"thousandth of the vehicle's nominal value {plain(spec.default)}")
     t1, t2 = values.get("theta_c1"), values.get("theta_c2")
     if t1 is not None and t2 is not None and math.isfinite(t1) and math.isfinite(t2) \
             and t2 <= t1:
