@@ -65,7 +65,7 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--max-steps", type=click.IntRange(1, len(EFFECTS)), default=3, show_default=True,
               help="Most effects added.")
 @click.option("--effects", "effects", default=None, metavar="E1,E2,...",
-              help="Effects to test (comma-separated) [default: all of DESIGN section 3].")
+              help="Effects to test (comma-separated) [default: every effect of the library].")
 @click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=10.0,
               show_default=True,
               help="Smallest validation-gap reduction [%] that counts as a finding.")

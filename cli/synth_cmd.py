@@ -36,7 +36,7 @@ def _plot_dir(out: str, plot_dir: str | None, no_plots: bool) -> Path | None:
 def _write(out: str, doc: dict) -> None:
     from driveline_id.params import write_yaml_atomic
 
-    write_yaml_atomic(out, doc, header="drvid controller (DESIGN section 4); u in Nm, "
+    write_yaml_atomic(out, doc, header="drvid controller (README, drvid synth); u in Nm, "
                                        "speeds in rad/s")
 
 

@@ -148,7 +148,8 @@ def check_output(path: str | os.PathLike[str], inputs: Iterable[str | os.PathLik
 def check_outputs(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
                   inputs: Iterable[str | os.PathLike[str] | None] = ()) -> None:
     """Check the outputs ``(option, path)`` of a command against its ``inputs`` and
-    against each other, before any work is done (see :func:`check_output`).
+    against each other, before any work is done (see :func:`check_output`), and
+    remove the stale temporaries a killed run left beside them.
 
     Raises
     ------
@@ -165,6 +166,8 @@ def check_outputs(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
         if not path:
             continue
         check_output(path, ins, option)
+        folder = Path(path).parent if str(Path(path).parent) else Path(".")
+        clean_stale_temporaries(folder, Path(path).name)
         try:
             st = os.stat(path)
             key: object = (st.st_dev, st.st_ino)

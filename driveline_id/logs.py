@@ -1,6 +1,6 @@
 """Log ingestion: read a drive log, map columns and units, validate, convert to SI.
 
-A log is one file per drive (DESIGN section 2): CSV with a header row, or
+A log is one file per drive (README, Log format): CSV with a header row, or
 Parquet. :func:`read_log` returns a :class:`Log` whose signals are in SI units
 (s, rad/s, Nm) and whose model input is ``u = engine_torque - friction_torque``.
 

@@ -26,9 +26,9 @@ to the user's progress display and stops the solver when
   iterates that meet the constraints (violation below :data:`RESULT_FEASIBLE`)
   has not got below the best such cost before them (by :data:`WANDER_GAIN`),
   while it moved by more than :data:`WANDER_RANGE` (relative): IPOPT goes back
-  and forth without converging. Converging fits improve or settle; on the
-  sample and simulated logs (Models 1-3, with and without effects, gears 1-14)
-  no window of 25 iterations did this;
+  and forth without converging. Converging fits improve or settle: a
+  backlash fit in gear 12 bounced by 1e-4 of its cost for a hundred iterations
+  before IPOPT accepted it, fits held at impossible values by several per cent;
 * **NaN evaluations**: the model's equations gave NaN or inf in
   :data:`NAN_EVALUATIONS` evaluations (CasADi's warnings, which are kept off
   the terminal and counted): the solver is trying values at which the model is
@@ -71,7 +71,7 @@ STALL_FACTOR = 10.0
 #: violation below which the constraints count as met (scaled states)
 FEASIBLE = 1e-3
 #: a cost that moves by more than WANDER_RANGE without improving by WANDER_GAIN
-WANDER_RANGE = 1e-4
+WANDER_RANGE = 1e-2
 WANDER_GAIN = 1e-6
 #: constraint violation below which an iterate's cost counts as a result
 RESULT_FEASIBLE = 1e-6

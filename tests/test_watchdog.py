@@ -53,10 +53,14 @@ def test_a_violation_that_does_not_come_down():
 
 
 def test_a_wandering_cost():
-    hist = [(5.0, 0.08), (4.45, 1e-7)] + [(4.48 + 0.005 * (k % 3), 1e-7) for k in range(40)]
+    hist = [(5.0, 0.08), (4.45, 1e-7)] + [(4.48 + 0.05 * (k % 3), 1e-7) for k in range(40)]
     dog = wd.Watchdog()
     assert _feed(dog, hist) == 1 + wd.STALL_ITERATIONS
     assert "wandered between" in dog.reason
+    # a nonlinear fit near its optimum bounces by 1e-4 of the cost and is left alone
+    crawl = [(0.0897, 0.24), (0.0896171, 1e-10)] + [
+        (0.0896171 + 1e-5 * ((k * 7) % 3), 10.0 ** -(8 + k % 4)) for k in range(120)]
+    assert _feed(wd.Watchdog(), crawl) is None
 
 
 def test_a_flat_cost_without_an_optimum():
