@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, plausibility, watchdog
-from .errors import UsageError
+from .errors import SolverError, UsageError
 from .estimate import (
     Dataset,
     FitOptions,
@@ -143,8 +143,15 @@ def evaluate(model_name: str, values: dict[str, float], ds: Dataset, *, vehicle:
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
     opts = FitOptions(discretisation=discretisation, fix=fix, estimate_load=estimate_load,
                       fixed_loads=None if estimate_load else [load])
-    res = fit(model_name, [ds], vehicle=vehicle, options=opts,
-              ratios=[ratios] if ratios else None)
+    try:
+        res = fit(model_name, [ds], vehicle=vehicle, options=opts,
+                  ratios=[ratios] if ratios else None)
+    except SolverError as exc:
+        # the fit's advice (--fix, --init) is no help when every parameter is given
+        status = str(exc).split(";")[0].removeprefix("estimation failed: ")
+        raise SolverError(f"{ds.name}: {model_name} with the given parameter values cannot "
+                          f"be simulated on this log ({status}); the values do not describe "
+                          f"it: check them, the gear and the vehicle") from None
     d = res.datasets[0]
     return Evaluation(d.t, d.y, res.y_hat[0], res.states[0], m.state_names, d.u,
                       res.cost_per_log[0], res.states[0][0], res.loads[0], m.i_t, m.i_f)

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from hostile import RPM, base_drive
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from cli.main import main
 from driveline_id import plausibility as gate
@@ -73,6 +75,20 @@ def test_simulated_drives_pass(tmp_path, gear, seed, slope, cogs):
     assert abs(m.ratio_engine_transmission / i_t - 1) < 0.03
     assert abs(m.ratio_transmission_wheel / VEHICLE.i_f - 1) < 0.03
     assert max(m.response_r2.values()) > gate.MIN_RESPONSE_R2 + 0.3
+
+
+@settings(max_examples=8, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(gear=st.integers(1, 14), seed=st.integers(0, 10**6), slope=st.floats(0.0, 16.0),
+       cogs=st.one_of(st.none(), st.tuples(st.integers(20, 240), st.integers(10, 120),
+                                           st.integers(20, 200))))
+def test_any_simulated_drive_passes(tmp_path, gear, seed, slope, cogs):
+    try:
+        path = _simulated(tmp_path, gear, seed, slope, cogs)
+    except InputError as exc:              # the truck cannot hold that slope in that gear
+        assume("outside" not in str(exc))
+        raise
+    _gate(path)
 
 
 def test_a_drive_from_the_simulate_command_passes_without_cog_correction(tmp_path):

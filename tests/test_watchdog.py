@@ -132,3 +132,22 @@ def test_the_watchdog_stops_a_fit_the_gate_cannot_see(tmp_path):
         dog.run(lambda: fit("model1+transmission_sensor_lag", [dataset(lg.estimation)],
                             vehicle=veh, options=opts))
     assert len(dog.history) < 60
+
+
+def test_a_failed_simulation_with_given_values_does_not_advise_fix(monkeypatch, tmp_path):
+    import driveline_id.pipeline as pipeline
+
+    def failing(*args, **kwargs):
+        raise SolverError("estimation failed: IPOPT status Invalid_Number_Detected after 3 "
+                          "iterations; the model produced NaN/inf: fix it with --fix NAME=VALUE")
+
+    monkeypatch.setattr(pipeline, "fit", failing)
+    path = tmp_path / "log.csv"
+    base_drive(2, 23).to_csv(path, index=False)
+    veh = load_vehicle(None)
+    lg = prepare_logs([str(path)], Settings(), veh)[0]
+    with pytest.raises(SolverError) as exc:
+        pipeline.evaluate("model1", {"J1": 4.0}, pipeline.dataset(lg.validation), vehicle=veh)
+    text = str(exc.value)
+    assert "--fix" not in text and "Invalid_Number_Detected" in text
+    assert text.startswith(f"{path}: model1 with the given parameter values cannot be simulated")
