@@ -22,14 +22,7 @@ from driveline_id.batch import (
 from driveline_id.errors import DrvidError
 from driveline_id.pipeline import Settings, parse_assignments
 
-from .common import (
-    columns_option,
-    gear_option,
-    handle_errors,
-    protect_outputs,
-    vehicle_file,
-    vehicle_option,
-)
+from .common import columns_option, gear_option, handle_errors, protect_outputs, vehicle_option
 
 BAR_WIDTH = 28
 
@@ -138,8 +131,6 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
       drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
       drvid summarize batch_out
     """
-    protect_outputs([("--out-dir", out_dir)] if Path(out_dir).exists() and not
-                    Path(out_dir).is_dir() else [], [columns_file, vehicle_file(vehicle)])
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         split=split, rate_hz=rate_hz, filter_hz=filter_hz or None,
                         fix=parse_assignments(fix, "--fix"), columns=columns_file,

@@ -73,7 +73,9 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
     (:mod:`driveline_id.plausibility`: size, speed ratios, excitation, distinct logs)."""
     columns = read_column_map(settings.columns) if settings.columns else None
     n_states = build_model(settings.model, gear=vehicle.gears[0], vehicle=vehicle).n_states
-    share = settings.split if with_validation and settings.split_time is None else 1.0
+    # the largest NLP is the estimation part's fit or the validation part's simulation
+    share = (max(settings.split, 1.0 - settings.split)
+             if with_validation and settings.split_time is None else 1.0)
     out = []
     for path in paths:
         log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)

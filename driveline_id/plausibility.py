@@ -68,10 +68,13 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .errors import InputError
+from .logs import Log
+from .vehicle import Vehicle
 
 #: a speed above this [rad/s] turns (0.26 m/s at the thesis truck's wheel)
 MOVING_SPEED = 0.5
@@ -148,7 +151,8 @@ def check_size(path: str, duration: float, rate_hz: float, n_states: int,
     n_states
         States of the model.
     fraction
-        Share of the log that is fitted (the estimation part).
+        Share of the log in the largest NLP (the estimation part's fit or the
+        validation part's simulation).
     total_samples
         Grid samples of a joint fit over several logs (default ``duration * rate_hz``).
 
@@ -257,7 +261,7 @@ def _nearest_gear(r_t: float, ratios: Sequence[float]) -> tuple[int, float]:
     return k + 1, abs(r_t / ratios[k] - 1.0)
 
 
-def _explain_ratios(y: np.ndarray, mask: np.ndarray, vehicle, gear: int
+def _explain_ratios(y: np.ndarray, mask: np.ndarray, vehicle: Vehicle, gear: int
                     ) -> tuple[str, list[int], tuple[str, ...], int] | None:
     """The simplest change (columns in rpm, columns swapped, another gear) that makes the
     speed ratios those of a gear: (kind, rpm columns, column order, gear); None if none."""
@@ -285,7 +289,7 @@ def _explain_ratios(y: np.ndarray, mask: np.ndarray, vehicle, gear: int
     return None
 
 
-def measure(y: np.ndarray, u: np.ndarray, rate_hz: float, vehicle) -> Measures:
+def measure(y: np.ndarray, u: np.ndarray, rate_hz: float, vehicle: Vehicle) -> Measures:
     """The gate's measures on prepared data ``y`` (N, 3) [rad/s], ``u`` (N,) [Nm]."""
     moving = {s: float(np.mean(y[:, k] > MOVING_SPEED)) for k, s in enumerate(_SPEEDS)}
     mask = np.all(y > MOVING_SPEED, axis=1)
@@ -304,7 +308,7 @@ def measure(y: np.ndarray, u: np.ndarray, rate_hz: float, vehicle) -> Measures:
 
 
 def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_hz: float,
-                   gear: int, vehicle, gear_source: str = "the gear column",
+                   gear: int, vehicle: Vehicle, gear_source: str = "the gear column",
                    filter_hz: float | None = None,
                    columns: dict[str, str] | None = None) -> Measures:
     """Run the gate on one prepared log; return the measures if it passes.
@@ -394,7 +398,7 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
     return m
 
 
-def _ratio_error(path: str, y: np.ndarray, vehicle, gear: int, gear_source: str,
+def _ratio_error(path: str, y: np.ndarray, vehicle: Vehicle, gear: int, gear_source: str,
                  r_et: float, r_tw: float, ok_t: bool, ok_f: bool,
                  columns: dict[str, str] | None = None) -> None:
     i_t, i_f = vehicle.transmission_ratio(gear), vehicle.i_f
@@ -468,8 +472,8 @@ def check_distinct(logs: Sequence[tuple[str, str, np.ndarray, np.ndarray, np.nda
 # --------------------------------------------------------------------------------------
 # the gate as the pipeline calls it
 # --------------------------------------------------------------------------------------
-def limit_log(log, rate_hz: float, n_states: int, max_duration: float | None = None,
-              fraction: float = 1.0):
+def limit_log(log: Log, rate_hz: float, n_states: int, max_duration: float | None = None,
+              fraction: float = 1.0) -> Log:
     """Cut ``log`` to its first ``max_duration`` seconds, then check its size.
 
     Parameters
@@ -483,7 +487,7 @@ def limit_log(log, rate_hz: float, n_states: int, max_duration: float | None = N
     max_duration
         Keep only the first this many seconds (None: all).
     fraction
-        Share of the log the fit takes (the estimation part).
+        Share of the log in the largest NLP (see :func:`check_size`).
 
     Returns
     -------
@@ -506,7 +510,7 @@ def limit_log(log, rate_hz: float, n_states: int, max_duration: float | None = N
     return log
 
 
-def check_logs(prepared: Sequence, vehicle, rate_hz: float, n_states: int,
+def check_logs(prepared: Sequence[Any], vehicle: Vehicle, rate_hz: float, n_states: int,
                gear_option: bool = False, columns: dict[str, str] | None = None,
                filter_hz: float | None = None) -> list[Measures]:
     """The whole gate on prepared logs (objects with ``path``, ``sha256``, ``gear``,
