@@ -22,7 +22,7 @@ from driveline_id.batch import (
 from driveline_id.errors import DrvidError
 from driveline_id.pipeline import DEFAULT_MODEL, Settings, parse_assignments
 
-from .common import columns_option, gear_option, handle_errors, vehicle_option
+from .common import columns_option, gear_option, handle_errors, protect_outputs, vehicle_option
 
 BAR_WIDTH = 28
 
@@ -188,12 +188,16 @@ def summarize(source, by, plot, no_plot, out):
       drvid summarize fleet_fit --out fleet.yaml
       drvid summarize fleet_fit --by group --by gear --plot trucks.png
     """
+    folder = Path(source) if Path(source).is_dir() else Path(source).parent
+    plot_path = None if no_plot else str(plot or folder / "summary.png")
+    sources = ([folder / SUMMARY_PARQUET, folder / SUMMARY_CSV] if Path(source).is_dir()
+               else [source])
+    protect_outputs([("--out", out), ("--plot", plot_path)], [str(p) for p in sources])
     df = read_summary(source)
     st = fleet_statistics(df, by=list(by) or ("vehicle", "gear"))
     click.echo(format_fleet(st))
-    if not no_plot:
-        folder = Path(source) if Path(source).is_dir() else Path(source).parent
-        path = plot_fleet(st, plot or folder / "summary.png")
+    if plot_path:
+        path = plot_fleet(st, plot_path)
         click.echo(f"wrote {path}")
     if out:
         write_fleet(st, out, str(source))

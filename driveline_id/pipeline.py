@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError
+from . import __version__, plausibility, watchdog
+from .errors import SolverError, UsageError
 from .estimate import (
     Dataset,
     FitOptions,
@@ -57,6 +57,8 @@ class Settings:
     columns: str | None = None
     max_iter: int = 200
     cog_correction: bool = True
+    max_duration: float | None = None    # s: fit only the first part of each log
+    max_time: float | None = None        # s: stop the solver after this long
 
 
 @dataclass
@@ -74,11 +76,18 @@ class PreparedLog:
 
 def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                  with_validation: bool = True) -> list[PreparedLog]:
-    """Read, validate, resample, filter and split each log."""
+    """Read, validate, resample, filter and split each log, then run the pre-fit gate
+    (:mod:`driveline_id.plausibility`: size, speed ratios, excitation, distinct logs)."""
     columns = read_column_map(settings.columns) if settings.columns else None
+    n_states = build_model(settings.model, gear=vehicle.gears[0], vehicle=vehicle).n_states
+    # the largest NLP is the estimation part's fit or the validation part's simulation
+    share = (max(settings.split, 1.0 - settings.split)
+             if with_validation and settings.split_time is None else 1.0)
     out = []
     for path in paths:
         log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
+        log = plausibility.limit_log(log, settings.rate_hz, n_states, settings.max_duration,
+                                     share)
         prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
                           cogs=data_cog_shift(settings, vehicle))
         if with_validation and (settings.split_time is not None or settings.split < 1.0):
@@ -87,6 +96,10 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
             est, val = prep, None
         out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
                                list(log.warnings)))
+    names = {s: getattr(c, "column", s) for s, c in (columns or vehicle.columns).items()}
+    plausibility.check_logs(out, vehicle, settings.rate_hz, n_states,
+                            gear_option=settings.gear is not None, columns=names,
+                            filter_hz=settings.filter_hz)
     return out
 
 
@@ -158,8 +171,15 @@ def evaluate(model_name: str, values: dict[str, float], ds: Dataset, *, vehicle:
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
     opts = FitOptions(discretisation=discretisation, fix=fix, estimate_load=estimate_load,
                       fixed_loads=None if estimate_load else [load])
-    res = fit(model_name, [ds], vehicle=vehicle, options=opts,
-              ratios=[ratios] if ratios else None)
+    try:
+        res = fit(model_name, [ds], vehicle=vehicle, options=opts,
+                  ratios=[ratios] if ratios else None)
+    except SolverError as exc:
+        # the fit's advice (--fix, --init) is no help when every parameter is given
+        status = str(exc).split(";")[0].removeprefix("estimation failed: ")
+        raise SolverError(f"{ds.name}: {model_name} with the given parameter values cannot "
+                          f"be simulated on this log ({status}); the values do not describe "
+                          f"it: check them, the gear and the vehicle") from None
     d = res.datasets[0]
     return Evaluation(d.t, d.y, res.y_hat[0], res.states[0], m.state_names, d.u,
                       res.cost_per_log[0], res.states[0][0], res.loads[0], m.i_t, m.i_f)
@@ -172,19 +192,21 @@ def run_fit(paths: Sequence[str], settings: Settings,
     veh = load_vehicle(settings.vehicle)
     logs = prepare_logs(paths, settings, veh)
     init = dict(settings.init)
+    dog = watchdog.Watchdog(max_time=settings.max_time, progress=progress)
     opts = FitOptions(discretisation=settings.discretisation, substeps=settings.substeps,
                       fix=dict(settings.fix), free=tuple(settings.free), init=init,
-                      max_iter=settings.max_iter, progress=progress)
-    res = fit(settings.model, [dataset(lg.estimation) for lg in logs], vehicle=veh,
-              options=opts)
+                      max_iter=settings.max_iter, progress=dog, ipopt=dog.ipopt_options())
     vals: list[Evaluation | None] = []
-    for d, lg in enumerate(logs):
-        if lg.validation is None:
-            vals.append(None)
-            continue
-        vals.append(evaluate(res.model_name, res.values[d], dataset(lg.validation),
-                             vehicle=veh, ratios=res.models[d].ratios,
-                             discretisation=settings.discretisation))
+    with dog.guard():                 # Ctrl-C: stop at the next iteration, exit 130
+        res = dog.run(lambda: fit(settings.model, [dataset(lg.estimation) for lg in logs],
+                                  vehicle=veh, options=opts))
+        for d, lg in enumerate(logs):
+            if lg.validation is None:
+                vals.append(None)
+                continue
+            vals.append(evaluate(res.model_name, res.values[d], dataset(lg.validation),
+                                 vehicle=veh, ratios=res.models[d].ratios,
+                                 discretisation=settings.discretisation))
     return res, logs, vals, veh
 
 
@@ -297,10 +319,10 @@ def parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:
     out = {}
     for it in items:
         if "=" not in it:
-            raise InputError(f"{option} {it!r}: expected NAME=VALUE, e.g. {option} k_c=15000")
+            raise UsageError(f"{option} {it!r}: expected NAME=VALUE, e.g. {option} k_c=15000")
         k, v = it.split("=", 1)
         try:
             out[k.strip()] = float(v)
         except ValueError:
-            raise InputError(f"{option} {it!r}: {v!r} is not a number") from None
+            raise UsageError(f"{option} {it!r}: {v!r} is not a number") from None
     return out
