@@ -75,19 +75,61 @@ def sensor_lines(sensors: dict) -> list[str]:
 
 
 #: longest stretch of a log the sensor check of ``drvid inspect`` fits [s]
-CHECK_SECONDS = 60.0
+CHECK_SECONDS = 40.0
+#: the check's solver limits: it is a look before the fit, not the fit
+CHECK_MAX_ITER = 60
+CHECK_MAX_SECONDS = 10.0
 #: the model the check fits: Model 1 with the sensor filter and the reading model
 CHECK_MODEL = "model1+transmission_sensor_lag+cog_wheel_averaging"
 
 
 def check_sensor_timing(log, vehicle: Vehicle, rate_hz: float = 100.0,
-                        filter_hz: float | None = 6.0) -> dict:
+                        filter_hz: float | None = 6.0,
+                        time_limit_s: float = CHECK_MAX_SECONDS) -> dict:
     """The cogs per revolution a log's speed readings imply, against the config's.
 
     Fits :data:`CHECK_MODEL` to the first ``CHECK_SECONDS`` of the log (data prepared
     with the config's counts, the fit moving them on) and returns the report of
-    :func:`sensor_timing`, or ``{"error": message}`` if the fit fails.
+    :func:`sensor_timing`, or ``{"error": message}`` if the fit fails or takes longer
+    than ``time_limit_s`` (it runs in a child process that is stopped then: on a log
+    the model cannot follow, one solver iteration can take seconds).
     """
+    import multiprocessing
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return _check_sensor_timing(log, vehicle, rate_hz, filter_hz)
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_check_in_child, args=(send, log, vehicle, rate_hz, filter_hz),
+                       daemon=True)
+    proc.start()
+    send.close()
+    try:
+        if receive.poll(time_limit_s):
+            return receive.recv()
+        return {"error": f"the sensor timing could not be estimated within "
+                         f"{time_limit_s:g} s (the model does not follow this log)"}
+    except EOFError:
+        return {"error": "the sensor timing could not be estimated (the check stopped)"}
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        receive.close()
+
+
+def _check_in_child(send, log, vehicle, rate_hz, filter_hz) -> None:
+    try:
+        send.send(_check_sensor_timing(log, vehicle, rate_hz, filter_hz))
+    finally:
+        send.close()
+
+
+def _check_sensor_timing(log, vehicle: Vehicle, rate_hz: float, filter_hz: float | None
+                         ) -> dict:
+    import contextlib
+    import io
+
     from .errors import DrvidError
     from .estimate import Dataset, FitOptions, fit
     from .preprocess import preprocess
@@ -95,9 +137,15 @@ def check_sensor_timing(log, vehicle: Vehicle, rate_hz: float = 100.0,
     prep = preprocess(log, rate_hz=rate_hz, filter_hz=filter_hz,
                       cogs=dict(vehicle.sensor_cogs) or None)
     part = prep.part(float(prep.t[0]), float(prep.t[0]) + CHECK_SECONDS)
+    opts = FitOptions(max_iter=CHECK_MAX_ITER, cog_passes=2)
     try:
-        res = fit(CHECK_MODEL, [Dataset.from_prepared(part)], vehicle=vehicle,
-                  options=FitOptions(max_iter=100))
+        # the solver's warnings on a log it cannot follow are not the user's business
+        # here: the check says that it failed
+        with contextlib.redirect_stdout(io.StringIO()), \
+                contextlib.redirect_stderr(io.StringIO()):
+            res = fit(CHECK_MODEL, [Dataset.from_prepared(part)], vehicle=vehicle,
+                      options=opts)
     except (DrvidError, RuntimeError) as exc:
-        return {"error": f"the sensor timing could not be estimated ({exc})"}
+        reason = str(exc).split(";")[0]
+        return {"error": f"the sensor timing could not be estimated ({reason})"}
     return sensor_timing(res, vehicle)
