@@ -358,6 +358,8 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     gear_source = "--gear" if gear is not None else f"column {columns['gear'].column!r}"
     summary = summarize(log, prep, veh, columns, gear_source)
     if not no_sensor_check:
+        click.echo("estimating the speed sensors' cogs from the log (a few seconds; "
+                   "--no-sensor-check skips it) ...", err=True)
         summary["sensor_timing"] = check_sensor_timing(log, veh, rate, filter_hz or None)
         summary["warnings"] += [
             f"the data imply {e['estimated_cogs']:.4g} cogs per revolution for the "

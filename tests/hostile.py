@@ -446,7 +446,8 @@ def generate(seed: int = 0) -> list[Case]:
                                              "p.yaml"], good, 2, "expected NAME=VALUE")
     add("message", "--fix of no parameter", ["fit", "log.csv", "--fix", "k_c=1e4", "--out",
                                              "p.yaml"], good, 2,
-        r"--fix k_c: model1\+transmission_sensor_lag has no parameter 'k_c'")
+        r"--fix k_c: model1\+transmission_sensor_lag\+cog_wheel_averaging has no parameter "
+        r"'k_c'")
     add("message", "fit-batch --fix k=abc",
         ["fit-batch", "log.csv", "--fix", "k=abc", "--out-dir", "out"], good, 2,
         "'abc' is not a number")
@@ -471,8 +472,8 @@ def generate(seed: int = 0) -> list[Case]:
     add("message", "--init of another model family, named",
         ["fit", "log.csv", "--init", "m3.yaml", "--out", "p.yaml"],
         _all(good, _text("m3.yaml", _model3_params())), 0,
-        r"warning: --init m3\.yaml is a fit of model3, not of model1\+transmission_sensor_lag: "
-        r"starting values taken for none", creates=("p.yaml",))
+        r"warning: --init m3\.yaml is a fit of model3, not of model1\+transmission_sensor_lag"
+        r"\+cog_wheel_averaging: starting values taken for none", creates=("p.yaml",))
     add("message", "--init of another model warns", ["fit", "log.csv", "--init", "lag.yaml",
                                                      "--model", "model1", "--out", "p.yaml"],
         _all(good, lag_params), 0, r"warning: --init lag\.yaml is a fit of "

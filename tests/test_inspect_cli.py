@@ -20,7 +20,9 @@ from driveline_id.preprocess import preprocess
 
 
 def run(*args: str):
-    return CliRunner().invoke(main, ["inspect", *map(str, args)])
+    # these logs are made up (sinusoidal speeds), not a driveline's response: the sensor
+    # timing check, which fits a model, is tested on simulated logs in test_sensors.py
+    return CliRunner().invoke(main, ["inspect", *map(str, args), "--no-sensor-check"])
 
 
 @pytest.fixture

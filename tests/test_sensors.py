@@ -130,16 +130,24 @@ def test_inspect_and_fit_warn_when_the_cogs_disagree_with_the_config(tmp_path, m
     assert val["nrmse_fit_percent"]["wheel_speed"] > 90
 
 
+@pytest.mark.slow
 def test_config_with_the_logs_sensors_agrees(tmp_path):
-    """A config that states the logs' sensors: no disagreement (120 s, as the sample logs:
-    on 30 s of estimation data the split of the transmission channel's delay between the
-    sensor lag and the cog delay is uncertain to 10 %)."""
-    path, _ = _log(tmp_path, "cfg", (120, 40, 100), seed=42, duration=120.0)
-    res, _, _, veh = run_fit([path], Settings())
+    """A config that states the logs' sensors (120 s logs, as the sample logs): the wheel
+    sensor agrees on every seed. The transmission sensor's count is uncertain beside the
+    sensor lag, which takes up most of that channel's delay (measured: 44-110 cogs for 40,
+    alpha 7-15 % high): it may be flagged on one seed of four, not more."""
     from driveline_id.sensors import sensor_timing
-    rep = sensor_timing(res, veh)
-    assert not any(e.get("disagrees_with_config") for e in rep.values()), rep
-    assert math.isclose(rep["wheel_speed"]["estimated_cogs"], 100, rel_tol=0.15)
+
+    flagged = 0
+    for seed in (42, 43, 44, 45):
+        path, _ = _log(tmp_path, f"cfg{seed}", (120, 40, 100), seed=seed, duration=120.0)
+        res, _, _, veh = run_fit([path], Settings())
+        rep = sensor_timing(res, veh)
+        assert not rep["wheel_speed"]["disagrees_with_config"], rep
+        assert not rep["engine_speed"]["disagrees_with_config"], rep
+        assert math.isclose(rep["wheel_speed"]["estimated_cogs"], 100, rel_tol=0.1)
+        flagged += bool(rep["transmission_speed"]["disagrees_with_config"])
+    assert flagged <= 1
 
 
 def _config_with_sensors(tmp_path, cogs) -> str:
