@@ -2,8 +2,8 @@
 # the truck of Pettersson (1996), section 3.1.
 #
 # Printed in the thesis: r_w, m, A_a, c_w, the control limits -300..2300 Nm.
-# NOT printed in the thesis, NOMINAL values fixed by drvid's DESIGN section 2
-# ("Default vehicle"): the 14 transmission ratios i_t and the final drive i_f.
+# NOT printed in the thesis, NOMINAL values that drvid fixes (README, "Default
+# vehicle"): the 14 transmission ratios i_t and the final drive i_f.
 # The physical inertias, frictions and stiffnesses below are starting values
 # for fits, chosen so that gear 1 gives the lumped Model 1 set that reproduces
 # the thesis's printed examples (J1 = 4.097 kg m^2, J2 = 7263 kg m^2,
@@ -24,7 +24,7 @@ truck:
   g: 9.81            # m/s^2
 
 ratios:
-  # nominal (DESIGN section 2); gear 1 lumped ratio i = 16.41 * 3.63 = 59.57
+  # nominal (README, "Default vehicle"); gear 1 lumped ratio i = 16.41 * 3.63 = 59.57
   i_t: [16.41, 13.23, 10.67, 8.60, 6.94, 5.59, 4.51, 3.64, 2.93, 2.37, 1.91, 1.54, 1.24, 1.00]
   i_f: 3.63
 
@@ -73,7 +73,7 @@ limits:
   u_max: 2300.0      # Nm
 
 columns:
-  # DESIGN section 2 default log columns: log column name and unit
+  # default log columns (docs/log-format.md): log column name and unit
   time: {column: time, unit: s}
   engine_speed: {column: engine_speed, unit: rad/s}
   transmission_speed: {column: transmission_speed, unit: rad/s}

@@ -210,7 +210,7 @@ def cost_32(y: np.ndarray, y_hat: np.ndarray, i_t: float, i_f: float) -> float:
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
-    """Fit % per channel, 100 (1 - ||y - y_hat|| / ||y - mean(y)||) (DESIGN section 4)."""
+    """Fit % per channel, 100 (1 - ||y - y_hat|| / ||y - mean(y)||) (docs/file-formats.md)."""
     y = np.asarray(y)
     num = np.linalg.norm(y - y_hat, axis=0)
     den = np.linalg.norm(y - y.mean(axis=0), axis=0)

@@ -5,7 +5,7 @@ repeated press/release steps (the step-input experiments of thesis section 3.3),
 measures the speeds with simulated inductive cog-wheel sensors and samples the
 signals at non-equidistant logging instants (section 3.2). Everything random
 comes from one seed, so a log can be regenerated exactly; :func:`write_truth`
-writes the true parameters in the ``drvid.params/1`` form (DESIGN section 4)
+writes the true parameters in the ``drvid.params/1`` form (docs/file-formats.md)
 with a ``synthetic:`` section that records the seed and every setting.
 
 Drive
@@ -131,7 +131,7 @@ DEFAULT_ENGINE_SPEED = 120.0
 FIXED_POINT_TOL = 1e-5
 #: at most this many simulations in the fixed-point iteration
 FIXED_POINT_MAXIT = 40
-#: columns of a synthetic log (DESIGN section 2)
+#: columns of a synthetic log (docs/log-format.md)
 LOG_COLUMNS = ("time", "engine_speed", "transmission_speed", "wheel_speed",
                "engine_torque", "friction_torque", "gear")
 #: resolution of the written values: time [s], speeds [rad/s], torques [Nm]
@@ -176,7 +176,7 @@ class DriveSpec:
     Attributes
     ----------
     model
-        Model name, ``base+effect+...`` (DESIGN section 3).
+        Model name, ``base+effect+...`` (docs/models.md).
     gear
         Engaged gear of the vehicle.
     slope_percent
@@ -533,7 +533,7 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     log : pandas.DataFrame
         Columns ``time`` [s], ``engine_speed``, ``transmission_speed``,
         ``wheel_speed`` [rad/s], ``engine_torque``, ``friction_torque`` [Nm],
-        ``gear`` (DESIGN section 2).
+        ``gear`` (docs/log-format.md).
     truth : dict
         The true model in ``drvid.params/1`` form plus a ``synthetic`` section
         (see :func:`write_truth`).

@@ -6,7 +6,7 @@ initial state is estimated on the validation data (and the load too when the
 data is another log, whose road slope is unknown). The figures per channel
 (engine, transmission, wheel speed) are
 
-* the fit % ``100 (1 - ||y - y_hat|| / ||y - mean(y)||)`` (DESIGN section 4),
+* the fit % ``100 (1 - ||y - y_hat|| / ||y - mean(y)||)``,
 * the RMS error [rad/s],
 * the cost (3.2) per sample,
 
@@ -816,7 +816,7 @@ def _model_entry(mv: ModelValidation, plots: dict[str, str] | None) -> dict:
 def validation_document(result: ValidationResult,
                         plots: dict[str, dict[str, str]] | None = None,
                         extra_plots: dict[str, str] | None = None) -> dict:
-    """The ``drvid.validation/1`` document (DESIGN section 4) as a dict.
+    """The ``drvid.validation/1`` document (docs/file-formats.md) as a dict.
 
     One params file: its figures at the top level. Several: a ``models:`` list
     with one entry per params file, in the order given.

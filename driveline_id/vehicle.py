@@ -1,7 +1,7 @@
 """Vehicle configuration: truck data, gear ratios, physical parameters, column map.
 
 A vehicle config is a YAML file (``configs/scania_144l530.yaml`` is the default
-vehicle of DESIGN section 2). Loading validates every key: an unknown, missing
+vehicle of docs/log-format.md). Loading validates every key: an unknown, missing
 or mistyped key is a :class:`~driveline_id.errors.ConfigError` naming the key
 and the file.
 """

@@ -1,6 +1,6 @@
 """Model presets (Models 1-3), effects, and :func:`build_model`.
 
-A model name is a base preset plus effects joined by ``+`` (DESIGN section 3),
+A model name is a base preset plus effects joined by ``+`` (docs/models.md),
 e.g. ``model1+transmission_sensor_lag+drive_shaft_backlash``. Each effect is a
 change to the component chain, not another copy of the equations:
 
@@ -51,7 +51,7 @@ from .components import (
 from .parameters import ParameterSpec, lumped_map, spec_for
 
 PRESETS = ("model1", "model2", "model3")
-#: effects in canonical order (DESIGN section 3)
+#: effects in canonical order (docs/models.md)
 EFFECTS = (
     "transmission_sensor_lag",
     "propeller_shaft_flexibility",

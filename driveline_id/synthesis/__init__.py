@@ -8,5 +8,5 @@
 * :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation.
 
 :func:`.speed.synthesise_speed` and :func:`.gearshift.synthesise_gearshift` run a whole
-design and return the ``drvid.controller/1`` document (DESIGN section 4).
+design and return the ``drvid.controller/1`` document (docs/file-formats.md).
 """
