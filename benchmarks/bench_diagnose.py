@@ -1,6 +1,7 @@
 """Error rates of `drvid diagnose`: hidden effect -> named effect over many simulated logs.
 
-Run by hand: ``python benchmarks/bench_diagnose.py [--jobs 2] [--quick] [--out FILE]``.
+Run by hand: ``python benchmarks/bench_diagnose.py [--jobs 2] [--quick] [--cases 3,17]
+[--out FILE]``.
 Each case simulates a 60 s log (``drvid simulate``'s logger and cog-wheel sensors)
 from Model 1 with one hidden effect, or none, in gears 1, 5, 8 and 14, with effect
 sizes from half to twice the README's, several seeds, and two sensor sets: the
@@ -126,9 +127,10 @@ def run_case(case: dict) -> dict:
             "reduction_percent": round(f.reduction_percent, 1) if f else None,
             "p_value": f.candidate.p_value if f else None,
             "untested": diag.untested,
-            "candidates": {c.effect: {"reduction_percent": round(c.reduction_percent, 1),
-                                      "p_value": c.p_value, "significant": c.significant}
-                           for c in cands if c.stage is not None},
+            "candidates": {c.effect: ({"reduction_percent": round(c.reduction_percent, 1),
+                                       "p_value": c.p_value, "significant": c.significant}
+                                      if c.stage is not None else {"reason": c.reason})
+                           for c in cands},
             "sensors_disagree": [k for k, v in diag.sensors.items()
                                  if isinstance(v, dict) and v.get("disagrees_with_config")],
             "wall_s": round(time.perf_counter() - t0, 1)}
@@ -181,12 +183,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--quick", action="store_true", help="the first 12 cases only")
+    ap.add_argument("--cases", default="",
+                    help="comma-separated case numbers (0-based) to run only those")
     ap.add_argument("--out", default="bench_diagnose_results.yaml",
                     help="YAML file of every case's result")
     args = ap.parse_args()
     import yaml
 
     todo = cases(args.quick)
+    if args.cases:
+        todo = [todo[int(i)] for i in args.cases.split(",")]
     print(f"{len(todo)} cases on {args.jobs} processes", flush=True)
     t0 = time.perf_counter()
     results = []

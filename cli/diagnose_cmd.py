@@ -73,7 +73,7 @@ def _resolve_log(path: str, params_path: str) -> str:
               show_default=True,
               help="Or: smallest reduction [%] of one channel's part of the gap (with the "
                    "total shrinking too).")
-@click.option("--time-limit", "time_limit", type=click.FloatRange(0.0, None), default=240.0,
+@click.option("--time-limit", "time_limit", type=click.FloatRange(0.0, None), default=480.0,
               show_default=True,
               help="Time for testing candidates after the first fit [s] (0: none); "
                    "candidates not reached are listed as not tested.")
@@ -83,8 +83,8 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--sensors", type=click.Choice(["estimate", "config"]), default="estimate",
               show_default=True,
               help="estimate: the speed sensors' cogs estimated before the search and "
-                   "held in it; config: the vehicle config's cogs, and "
-                   "cog_wheel_averaging tested like any effect.")
+                   "free in every model where the data determine them; config: the "
+                   "vehicle config's cogs, and cog_wheel_averaging tested like any effect.")
 @click.option("--one-way", is_flag=True,
               help="Fit on the estimation part and validate on the validation part only "
                    "(default: both ways).")
@@ -116,9 +116,10 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     --alpha-level). Worthwhile: the validation gap (cost (3.2) per sample)
     shrinks by at least --min-reduction % in total or --min-channel-reduction
     % on one channel. A log with nothing missing gives no finding. The speed
-    sensors' cogs are estimated first and the data prepared with them
-    (--sensors estimate), so a vehicle config with other sensors than the
-    logs' does not decide the findings; the counts are reported beside them.
+    sensors' cogs are estimated first and reported (--sensors estimate); every
+    model of the search then carries the cog-wheel reading model with the cogs
+    these data determine free, so a vehicle config with other sensors than the
+    logs' does not decide the findings.
 
     Without INPUTS it reads params.yaml and the logs and split recorded there;
     with --model it fits that model to the LOGs first.

@@ -47,7 +47,7 @@ import numpy as np
 from .errors import SolverError
 from .models import OUTPUT_NAMES, DrivelineModel
 from .preprocess import RawSamples, cog_sensor_delay, cog_shifted_times
-from .simulate import stable_substeps
+from .simulate import discrete_step, stable_substeps
 
 #: innovations of the first seconds after the start are left out of likelihoods and
 #: tests: the predictor's state starts from the output-error fit with a guessed
@@ -258,22 +258,6 @@ def unsmoothed_input(t: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rk4(model: DrivelineModel, x, u0, u1, p, h: float, n_sub: int):
-    """``n_sub`` RK4 steps over ``h`` [s] with u linear from u0 to u1."""
-    f = model.f
-    hs = h / n_sub
-    for s in range(n_sub):
-        ua = u0 + (u1 - u0) * (s / n_sub)
-        ub = u0 + (u1 - u0) * ((s + 1) / n_sub)
-        um = 0.5 * (ua + ub)
-        k1 = f(x, ua, p)
-        k2 = f(x + 0.5 * hs * k1, um, p)
-        k3 = f(x + 0.5 * hs * k2, um, p)
-        k4 = f(x + hs * k3, ub, p)
-        x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
-
-
 def _augmented(lin: tuple) -> np.ndarray:
     """The linear model (A, B, H, C) augmented by u, du/dt and the load: its matrix
     exponential over tau holds ``(Phi, psi_1, psi_2, psi_l)`` of
@@ -349,7 +333,7 @@ def _propagation(model: DrivelineModel, h: float, n_sub: int,
               + ca.DM(psil) * p[npar - 1])
         outs = [xn, ca.DM(Phi), ca.DM(psi1), ca.DM(psil)]
     else:
-        xn = _rk4(model, x, u0, u1, p, h, n_sub)
+        xn = discrete_step(model, "rk4", h, n_sub)(x, u0, u1, p)
         outs = [xn, ca.jacobian(xn, x), ca.jacobian(xn, u0) + ca.jacobian(xn, u1),
                 ca.jacobian(xn, p)[:, npar - 1]]    # the load l is the last parameter
     return ca.Function("propagate", [x, u0, u1, p], outs)

@@ -55,6 +55,9 @@ def sensor_lines(sensors: dict) -> list[str]:
         return [str(sensors["error"])]
     lines = []
     for signal, e in sensors.items():
+        if not isinstance(e, dict):
+            lines.append(str(e))
+            continue
         if e.get("std") is None or e["std"] > e["estimated_cogs"]:
             cfg = e.get("config_cogs")
             lines.append(f"{signal.replace('_', ' ')} sensor: not determined by these data "

@@ -151,7 +151,10 @@ def account(diag: Diagnosis) -> str:
     lines.append(f"start model {diag.start_model}: validation gap {st.gap:.4g} per sample "
                  f"(cost (3.2)), fit % " + _fp(st.fit_percent))
     if diag.sensors:
-        lines.append("sensor timing (estimated first, free in every model of the search):")
+        free = "cog_wheel_averaging" in diag.start.model_name
+        lines.append("sensor timing (estimated first; " +
+                     ("the cogs these data determine free in every model of the search):"
+                      if free else "held in the search):"))
         lines += ["  " + x for x in sensor_lines(diag.sensors)]
     lines += _extrapolation_lines(diag.start)
     lines.append("where the disagreement is:")

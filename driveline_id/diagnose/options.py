@@ -117,6 +117,11 @@ class DiagnoseOptions:
         Constraint-curvature settings tried in turn for a refit until one
         converges (``FitOptions.state_curvature``): Gauss-Newton first, which
         converges fast for the nonlinear clutch, then the estimator's default.
+    candidate_curvature
+        The same by effect, where another order is faster: the exact curvature
+        first for the backlash, whose dead zone Gauss-Newton crosses slowly (on
+        gear-1 logs its Gauss-Newton refits stopped at the iteration limit in 4 of
+        6 tries, the exact ones converged in 70-114 iterations).
     warm_states
         Start the refit's state trajectory from the current fit's (mapped to
         the new states, :func:`warm_states`).
@@ -139,6 +144,9 @@ class DiagnoseOptions:
     jobs
         Candidates refitted at once, each in its own process (1: one after the other
         in this process). The candidates of a step are independent.
+    cog_passes
+        Most data preparations per fit of a model with cog-wheel sensors (each fit
+        moves the data's timing with its cogs, :func:`driveline_id.estimate.fit`).
     """
 
     max_steps: int = 3
@@ -157,12 +165,15 @@ class DiagnoseOptions:
         default_factory=lambda: {"drive_shaft_backlash": ({"alpha_b": 0.005},
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
-    candidate_time_s: float = 60.0
-    time_budget_s: float = 240.0
+    candidate_time_s: float = 120.0
+    time_budget_s: float = 480.0
     state_curvature_tries: tuple[bool | None, ...] = (False, None)
+    candidate_curvature: dict[str, tuple[bool | None, ...]] = field(
+        default_factory=lambda: {"drive_shaft_backlash": (None, False)})
     warm_states: bool = True
     filter_hz: float | None = 6.0
     progress: Callable[[str], None] | None = None
     sensors: str = "estimate"
     cross_validate: bool = True
     jobs: int = 2
+    cog_passes: int = 3

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Sequence
+from concurrent.futures import wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
@@ -13,7 +14,7 @@ import numpy as np
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult
 from ..models import OUTPUT_NAMES, build_model, parse_model_name
-from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS
+from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS, all_effects
 from ..sensors import sensor_lines
 from ..vehicle import Vehicle
 from .locate import Location, _condition_on, _window_index, ev_dt, locate
@@ -23,8 +24,17 @@ from .options import (
     PROPELLER_NOTE,
     DiagnoseOptions,
 )
-from .sensors import estimate_sensor_timing, start_model_for
-from .stages import Fold, Stage, fit_model, fit_stage, validate_fold
+from .sensors import estimate_sensor_timing, split_sensor_timing, start_model_for
+from .stages import (
+    _INTERRUPT,
+    Fold,
+    Stage,
+    check_interrupt,
+    fit_model,
+    fit_stage,
+    interruptible,
+    validate_fold,
+)
 from .statistics import Candidate, judge
 from .warmstart import extended_name, warm_start, warm_states
 
@@ -105,12 +115,7 @@ class Diagnosis:
         if not tested:
             return []
         last = tested[-1]
-        have = set(parse_model_name(self.final.model_name).effects)
-        fm = parse_model_name(self.final.model_name).base
-        if fm in ("model2", "model3"):
-            have.add("clutch_flexibility")
-        if fm == "model3":
-            have.add("clutch_nonlinearity")
+        have = all_effects(self.final.model_name)
         return [c for c in last.candidates if c is not last.chosen and c.effect not in have]
 
 
@@ -132,30 +137,57 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
     the current model's fit there (values and state trajectories), over the effect's
     starting values and the curvature settings."""
     best: FitResult | None = None
+    ini_best: dict = {}
     res0 = fold.fit
+    # the data as the current model's fit last prepared them (with its cogs): a warm
+    # start whose timing has settled needs no second preparation
+    fitted = res0.datasets if len(res0.datasets) == len(fold.fitted) else fold.fitted
     for start in opts.candidate_starts.get(effect, ({},)):
         if deadline is not None and time.perf_counter() > deadline:
             errors.append(f"time limit of {limit:.3g} s reached")
             break
+        if best is not None and _on_the_way(start, ini_best, best.values[0]):
+            # the last refit went from its start past this one: it would end there too
+            continue
         ini = {**init, **start}
         X0 = None
         if opts.warm_states:
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]
-        for curv in opts.state_curvature_tries:
+        for curv in opts.candidate_curvature.get(effect, opts.state_curvature_tries):
             if deadline is not None and time.perf_counter() > deadline:
                 break
             try:
-                res = fit_model(name, fold.fitted, vehicle, ini, opts, ratios, fix, X0,
+                res = fit_model(name, fitted, vehicle, ini, opts, ratios, fix, X0,
                                 deadline=deadline, state_curvature=curv)
             except (DrvidError, RuntimeError) as exc:
+                check_interrupt()
                 errors.append(str(exc))
                 continue
             if best is None or res.cost < best.cost:
-                best = res
+                best, ini_best = res, ini
             break
+    if best is None and not (deadline is not None and time.perf_counter() > deadline):
+        # the warm starts failed: an effect the current model lacks can have pulled its
+        # fit far from the extended model's optimum (a 0.2 s sensor lag in gear 14: the
+        # warm refit did not converge in 400 iterations, this cold start in 29), so the
+        # extended model is started as the start model was, from the vehicle's values
+        try:
+            best = fit_model(name, fitted, vehicle, {}, opts, ratios, fix, None,
+                             deadline=deadline, max_iter=opts.max_iter_start)
+        except (DrvidError, RuntimeError) as exc:
+            check_interrupt()
+            errors.append(f"{exc} (also from the vehicle's starting values)")
     return best
+
+
+def _on_the_way(start: dict, last_start: dict, last_end: dict) -> bool:
+    """Whether every value of ``start`` lies between where the last refit started and
+    where it ended."""
+    return all(min(last_start[k], last_end[k]) <= v <= max(last_start[k], last_end[k])
+               for k, v in start.items() if k in last_start and k in last_end) and \
+        all(k in last_start and k in last_end for k in start)
 
 
 def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
@@ -381,6 +413,15 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
     for e in todo:
         fut = futures[e]
         try:
+            while not fut.done():
+                # a Ctrl-C that reached this process only stops the workers too
+                if _INTERRUPT.is_set():
+                    for f in futures.values():
+                        f.cancel()
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        proc.terminate()
+                    raise KeyboardInterrupt
+                wait([fut], timeout=0.2)
             c = fut.result()
         except BrokenProcessPool:
             # a worker died (memory, a signal): test this candidate here instead
@@ -466,7 +507,18 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     ------
     SolverError
         The start model itself could not be fitted.
+    KeyboardInterrupt
+        Ctrl-C: the running fits stop at their next iteration.
     """
+    with interruptible():
+        return _diagnose(est, val, start_model, vehicle, init=init, options=options,
+                         ratios=ratios, fix=fix)
+
+
+def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
+              vehicle: Vehicle, *, init: dict[str, float] | None,
+              options: DiagnoseOptions | None, ratios: Sequence[dict] | None,
+              fix: dict[str, float] | None) -> Diagnosis:
     opts = options or DiagnoseOptions()
     t_all = time.perf_counter()
     start_model = parse_model_name(start_model).canonical
@@ -492,15 +544,35 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
         else:
             for line in sensor_lines(sensors):
                 _say(opts, "  " + line)
-            est = [d.reshifted(cogs) for d in est]
-            val = [d.reshifted(cogs) for d in val]
-            init = {**(init or {}), **{COG_PARAMETERS[out]: n for out, n in cogs.items()}}
-            start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
+            held, free = split_sensor_timing(sensors, cogs, vehicle)
             opts = replace(opts, candidates=tuple(e for e in opts.candidates
                                                   if e not in SENSOR_EFFECTS))
+            if free:
+                # every model reads through cog-wheel sensors: the cogs the data determine
+                # free (from the config's counts, each fit moving the data's timing with
+                # them), the others held
+                start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
+                fix = {**fix, **{COG_PARAMETERS[o]: n for o, n in held.items()}}
     _say(opts, f"fitting the start model {start_model} ...")
-    current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
-                        max_iter=opts.max_iter_start)
+    try:
+        current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
+                            max_iter=opts.max_iter_start)
+    except DrvidError as exc:
+        if "cog_wheel_averaging" not in parse_model_name(start_model).effects:
+            raise
+        check_interrupt()
+        # the cogs free made the start model's fit fail: the data prepared with the
+        # estimated timing, which the search then holds
+        plain = physical_name(start_model)
+        _say(opts, f"  {start_model} did not converge ({exc}); the sensors' estimated "
+                   f"timing is held")
+        sensors = {**sensors, "note": f"the cogs were held at the estimate: {start_model} "
+                                      f"did not converge with them free"}
+        est = [d.reshifted(cogs) for d in est]
+        val = [d.reshifted(cogs) for d in val]
+        start_model = plain
+        current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
+                            max_iter=opts.max_iter_start)
     _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
                f"({current.wall_s:.1f} s)")
     start = current

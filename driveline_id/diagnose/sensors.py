@@ -5,11 +5,13 @@ at 2 rad/s wheel speed 30 ms for 100 cogs, 60 ms for 50. A vehicle config with
 other cog counts than the logs' sensors leaves a timing error that looks like a
 missing effect (a sensor lag, a softer shaft) and hides real ones. So before
 the search (``sensors = "estimate"``, the default) the cogs of the three sensors
-are estimated from the data (:func:`estimate_sensor_timing`), the data are
-prepared with them, and every model of the search carries the reading model
-(``cog_wheel_averaging``) with the cogs free from there: the search then runs as
-it would with a config that states the logs' sensors, and a candidate is judged
-by what it adds to a model that may adjust the timing.
+are estimated from the data (:func:`estimate_sensor_timing`) and reported, and
+every model of the search carries the reading model (``cog_wheel_averaging``)
+with the cogs that the data determine free (:func:`split_sensor_timing`; the
+others held): each fit moves the data's timing with its own cogs
+(:func:`driveline_id.estimate.fit`), so the search runs as it would with a config
+that states the logs' sensors, and a candidate is judged by what it adds to a
+model that may adjust the timing.
 
 That matters for the transmission sensor filter (3.6): on the transmission
 channel a cog delay and a first-order lag both delay the reading, and only the
@@ -65,3 +67,27 @@ def estimate_sensor_timing(est: Sequence[Dataset], model_name: str, vehicle: Veh
 #: passes of the data-preparation alternation in the sensor-timing fit
 #: (:func:`driveline_id.estimate.fit`)
 SENSOR_FIT_PASSES = 4
+
+
+def split_sensor_timing(report: dict, cogs: dict[str, float], vehicle: Vehicle
+                        ) -> tuple[dict[str, float], dict[str, float]]:
+    """(held, free): the sensors whose delay the data do not determine (the standard
+    deviation of the estimated count above the count itself: an engine flywheel at engine
+    speeds, any sensor in the top gears), held at the config's count (the estimate where
+    the config has none); and the others, whose cogs stay free in the search, starting
+    from the config's counts. A count the data cannot determine would wander in every
+    refit (in gear 14 a free transmission count tried to take up a 0.2 s sensor lag and
+    the start model's fit did not converge); and the estimated values themselves are
+    not carried into the search, because an effect the estimating model lacks can
+    distort them (a 0.05 rad drive-shaft backlash made a 50-cog wheel sensor look like
+    one of 21 cogs): each model of the search finds its own timing."""
+    held, free = {}, {}
+    for out, n in cogs.items():
+        e = report.get(out, {})
+        sd = e.get("std")
+        cfg = vehicle.sensor_cogs.get(out)
+        if sd is None or sd > n:
+            held[out] = float(cfg) if cfg else float(n)
+        else:
+            free[out] = float(cfg) if cfg else float(n)
+    return held, free

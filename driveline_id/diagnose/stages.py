@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import signal
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -162,14 +164,14 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
               max_iter: int | None = None, deadline: float | None = None,
-              state_curvature: bool | None = None, cog_passes: int = 1) -> FitResult:
+              state_curvature: bool | None = None, cog_passes: int | None = None
+              ) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped at ``deadline`` (a ``time.perf_counter()``
     value; None for no limit).
 
-    The search's data are already prepared with the sensors' estimated timing, so a
-    fit takes one pass (``cog_passes``; the reading model covers the small moves of the
-    cogs from there, :func:`driveline_id.estimate.fit`).
+    A model with cog-wheel sensors re-prepares its data with its own cogs up to
+    ``cog_passes`` times (default ``options.cog_passes``, :func:`driveline_id.estimate.fit`).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -186,6 +188,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
 
     def watch(it: int, cost: float, viol: float) -> None:
         # IPOPT calls this every iteration; an exception stops it (User_Requested_Stop)
+        if _INTERRUPT.is_set():
+            raise _OverTimeError("interrupted")
         if late():
             raise _OverTimeError("time limit")
 
@@ -202,7 +206,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                         max_iter=max_iter or opts.max_iter, progress=watch,
                         state_curvature=state_curvature,
                         initial_states=list(states) if states else None, ipopt=ip,
-                        cog_passes=cog_passes)
+                        cog_passes=cog_passes or opts.cog_passes)
         return fit(model_name, list(est), vehicle=vehicle, options=fo,
                    ratios=list(ratios) if ratios else None)
 
@@ -213,6 +217,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
             try:
                 return run(init, fix, initial_states)
             except SolverError:
+                check_interrupt()
                 if late():
                     raise
                 # staged start: the drive-shaft damping, poorly conditioned in the top
@@ -225,6 +230,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                 ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
                 return run(ini2, fix, first.states)
         except SolverError as exc:
+            check_interrupt()
             if late():
                 raise SolverError(f"estimation stopped at the time limit ({exc})") from None
             raise
@@ -232,6 +238,43 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
 
 class _OverTimeError(Exception):
     """Raised in the IPOPT iteration callback when a refit runs over its time limit."""
+
+
+#: set by the first Ctrl-C during a diagnosis (:func:`interruptible`); every fit stops at
+#: its next iteration and the diagnosis ends with KeyboardInterrupt
+_INTERRUPT = threading.Event()
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed during the diagnosis."""
+    if _INTERRUPT.is_set():
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Within: a first Ctrl-C stops the running fits at their next iteration (inside
+    IPOPT it would otherwise turn into a failed fit, which the search takes for a
+    candidate that did not converge) and ends the diagnosis with KeyboardInterrupt; a
+    second one interrupts at once. Worker processes forked inside inherit the handler.
+    Outside the main thread nothing is installed."""
+    _INTERRUPT.clear()
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame) -> None:
+        if _INTERRUPT.is_set():
+            raise KeyboardInterrupt
+        _INTERRUPT.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+        check_interrupt()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _INTERRUPT.clear()
 
 
 def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
@@ -287,8 +330,9 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
                     i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
     fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
+    # cogs fixed: one more preparation of the data with them settles the timing
     fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
-                    cog_passes=1,
+                    cog_passes=2,
                     fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
                     max_iter=VALIDATION_MAX_ITER)
     try:

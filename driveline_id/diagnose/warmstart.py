@@ -5,18 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..models import DrivelineModel, parse_model_name
+from ..models.library import all_effects
 from ..vehicle import Vehicle
 
 
 def extended_name(model_name: str, effect: str) -> str | None:
     """Canonical name of ``model_name`` plus ``effect``, or None if it has it already."""
-    mn = parse_model_name(model_name)
-    have = set(mn.effects)
-    if mn.base in ("model2", "model3"):
-        have.add("clutch_flexibility")
-    if mn.base == "model3":
-        have.add("clutch_nonlinearity")
-    if effect in have:
+    if effect in all_effects(model_name):
         return None
     return parse_model_name(model_name + "+" + effect).canonical
 

@@ -518,6 +518,18 @@ def build_model(name: str, *, gear: int | None = None, vehicle: Vehicle | str | 
     return DrivelineModel(name, i_t, i_f, veh, gear)
 
 
+def all_effects(name: str) -> set[str]:
+    """Every effect model ``name`` has, those its base implies included (``model2`` has
+    ``clutch_flexibility``, ``model3`` also ``clutch_nonlinearity``)."""
+    mn = parse_model_name(name)
+    have = set(mn.effects)
+    if mn.base in ("model2", "model3"):
+        have.add("clutch_flexibility")
+    if mn.base == "model3":
+        have.add("clutch_nonlinearity")
+    return have
+
+
 def reads_through_cog_sensors(name: str) -> bool:
     """Whether model ``name`` has the cog-wheel reading model (``cog_wheel_averaging``):
     its data are then taken with their time stamps as logged, since the model itself
