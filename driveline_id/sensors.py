@@ -40,6 +40,9 @@ def sensor_timing(fit: FitResult, vehicle: Vehicle) -> dict:
                  "std": round(sd, 2) if math.isfinite(sd) else None, "config_cogs": cfg,
                  "median_speed_rad_s": round(speed, 3),
                  "delay_ms": round(1e3 * 2 * math.pi / (n * max(speed, 1e-6)), 3)}
+        given = _std_given(fit, name, "alpha", sd)
+        if given is not None:
+            entry["std_given_lag"] = round(given, 2)
         if cfg:
             entry["config_delay_ms"] = round(1e3 * 2 * math.pi / (cfg * max(speed, 1e-6)), 3)
             sd_inv = sd / (n * n) if math.isfinite(sd) and n > 0 else math.inf
@@ -47,6 +50,32 @@ def sensor_timing(fit: FitResult, vehicle: Vehicle) -> dict:
             entry["disagrees_with_config"] = bool(math.isfinite(z) and z > DISAGREE_Z)
         out[signal] = entry
     return out
+
+
+def _std_given(fit: FitResult, name: str, other: str, sd: float) -> float | None:
+    """The std of parameter ``name`` were ``other`` known (linearised: sd sqrt(1 -
+    rho^2)), or None if either is not free."""
+    if name not in fit.free_names or other not in fit.free_names or not math.isfinite(sd):
+        return None
+    rho = float(fit.correlation[fit.free_names.index(name), fit.free_names.index(other)])
+    return sd * math.sqrt(max(0.0, 1.0 - rho * rho))
+
+
+def is_determined(entry: dict) -> bool:
+    """Whether the data determine a sensor's reading delay: the std of the reciprocal
+    count (the delay per unit of 1/speed, linearised: std / cogs^2) below the config's
+    reciprocal count (the estimate's where the config has none), i.e. the data tell the
+    delay from zero and from twice the config's. The transmission sensor's cog delay
+    and the sensor lag (3.6) both delay its reading and trade off in a fit that has
+    both (a clean log's 20-cog sensor came out at the bound, 1e5 cogs, with a lag of
+    46 ms instead): the delay is judged with the lag known (``std_given_lag``), as a
+    model without the lag sees it."""
+    sd = entry.get("std_given_lag", entry.get("std"))
+    n = entry["estimated_cogs"]
+    if sd is None or not n > 0:
+        return False
+    ref = entry.get("config_cogs") or n
+    return sd / (n * n) < 1.0 / ref
 
 
 def sensor_lines(sensors: dict) -> list[str]:
@@ -58,14 +87,27 @@ def sensor_lines(sensors: dict) -> list[str]:
         if not isinstance(e, dict):
             lines.append(str(e))
             continue
-        if e.get("std") is None or e["std"] > e["estimated_cogs"]:
+        if not is_determined(e):
             cfg = e.get("config_cogs")
             lines.append(f"{signal.replace('_', ' ')} sensor: not determined by these data "
                          f"(its reading delay is too short to matter at "
                          f"{e['median_speed_rad_s']:.3g} rad/s"
                          + (f"; config {cfg}, {e['config_delay_ms']:.3g} ms)" if cfg else ")"))
             continue
-        sd = f" +- {e['std']:.3g}"
+        sd = f" +- {e['std']:.3g}" if e.get("std") is not None else ""
+        if e.get("std") is not None and e["std"] > e["estimated_cogs"]:
+            # a count known to no digit: its delay is what the data tell
+            n, w = e["estimated_cogs"], e["median_speed_rad_s"]
+            d_sd = [1e3 * 2 * math.pi / max(w, 1e-6) * e[k] / (n * n)
+                    for k in ("std", "std_given_lag") if e.get(k) is not None]
+            known = f" ({d_sd[1]:.3g} ms with the sensor lag known)" if len(d_sd) > 1 else ""
+            cfg = e.get("config_cogs")
+            lines.append(f"{signal.replace('_', ' ')} sensor: reading delay {e['delay_ms']:.3g} "
+                         f"+- {d_sd[0]:.3g} ms{known} at {w:.3g} rad/s ({n:.3g} cogs per "
+                         f"revolution)" + (f"; config {cfg} ({e['config_delay_ms']:.3g} ms)"
+                                           + (" - DISAGREES" if e.get("disagrees_with_config")
+                                              else ", agrees") if cfg else ""))
+            continue
         cfg = e.get("config_cogs")
         cmp = ""
         if cfg:

@@ -132,26 +132,31 @@ def _say(opts: DiagnoseOptions, msg: str) -> None:
 
 def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: DiagnoseOptions,
                 init: dict, fix: dict, after_m, ratios, deadline: float | None, limit: float,
-                errors: list[str]) -> FitResult | None:
+                errors: list[str], extra_start: dict | None = None) -> FitResult | None:
     """The best refit of the extended model on one fold's fitted parts, warm-started from
     the current model's fit there (values and state trajectories), over the effect's
-    starting values and the curvature settings."""
+    starting values, ``extra_start`` (values of another fit of the extended model) and
+    the curvature settings."""
     best: FitResult | None = None
     ini_best: dict = {}
     res0 = fold.fit
     # the data as the current model's fit last prepared them (with its cogs): a warm
     # start whose timing has settled needs no second preparation
     fitted = res0.datasets if len(res0.datasets) == len(fold.fitted) else fold.fitted
-    for start in opts.candidate_starts.get(effect, ({},)):
+    starts = list(opts.candidate_starts.get(effect, ({},)))
+    other = {k: v for k, v in extra_start.items() if k in after_m.param_names
+             and k not in fix} if extra_start else {}
+    for start in [*starts, other] if other else starts:
         if deadline is not None and time.perf_counter() > deadline:
             errors.append(f"time limit of {limit:.3g} s reached")
             break
-        if best is not None and _on_the_way(start, ini_best, best.values[0]):
+        if best is not None and start is not other and \
+                _on_the_way(start, ini_best, best.values[0]):
             # the last refit went from its start past this one: it would end there too
             continue
         ini = {**init, **start}
         X0 = None
-        if opts.warm_states:
+        if opts.warm_states and start is not other:
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]
@@ -221,7 +226,7 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
         ini = {**warm_start(current.model, fold.fit.values[0], after_m, vehicle)} \
             if fold is not current.folds[0] else init
         best = _refit_fold(name, effect, fold, vehicle, opts, ini, fix, after_m, ratios,
-                           deadline, limit, errors)
+                           deadline, limit, errors, current.starts.get(effect))
         if best is None:
             cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
             cand.wall_s = time.perf_counter() - t0
@@ -529,13 +534,14 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
     fix = {k: float(v) for k, v in (fix or {}).items() if k in m0.param_names
            and k not in default_fixed and k != "l"}
     sensors: dict = {}
+    sensor_values: dict[str, float] = {}
     if opts.sensors == "estimate" and not m0.has_cog_sensors and \
             all(d.can_reshift for d in (*est, *val)):
         _say(opts, f"estimating the speed sensors' timing with "
                    f"{start_model_for(start_model, 'estimate')} ...")
         try:
-            cogs, sensors = estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
-                                                   opts, ratios, fix)
+            cogs, sensors, sensor_values = estimate_sensor_timing(
+                est, start_model, vehicle, fit_model, init, opts, ratios, fix)
         except DrvidError as exc:
             # the search can still run with the config's timing; the account says so
             sensors = {"error": f"the sensors' timing could not be estimated ({exc}); the "
@@ -575,6 +581,9 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
                             max_iter=opts.max_iter_start)
     _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
                f"({current.wall_s:.1f} s)")
+    if sensor_values:
+        # the sensor-timing fit is a fit of the start model with the sensor lag
+        current.starts["transmission_sensor_lag"] = sensor_values
     start = current
     t_search = time.perf_counter()
     findings: list[Finding] = []

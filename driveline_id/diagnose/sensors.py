@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from ..estimate import Dataset
 from ..models import parse_model_name
 from ..models.library import COG_PARAMETERS
-from ..sensors import sensor_timing
+from ..sensors import is_determined, sensor_timing
 from ..vehicle import Vehicle
 
 
@@ -53,15 +53,18 @@ def start_model_for(model_name: str, sensors: str) -> str:
 
 def estimate_sensor_timing(est: Sequence[Dataset], model_name: str, vehicle: Vehicle,
                            fit_model, init: dict | None, opts, ratios, fix: dict
-                           ) -> tuple[dict[str, float], dict]:
+                           ) -> tuple[dict[str, float], dict, dict[str, float]]:
     """The cogs per revolution of the speed sensors that the estimation parts imply, from
-    a fit of :func:`start_model_for` ``(model_name, "estimate")``, and the report of
-    :func:`sensor_timing`."""
+    a fit of :func:`start_model_for` ``(model_name, "estimate")``, the report of
+    :func:`sensor_timing`, and every value of that fit (a start for the search's refit
+    of the same model: from the current model's fit a refit can stay where free cogs
+    imitate the lag)."""
     sensor_model = start_model_for(model_name, "estimate")
     res = fit_model(sensor_model, est, vehicle, init, opts, ratios, fix,
                     max_iter=opts.max_iter_start, cog_passes=SENSOR_FIT_PASSES)
     cogs = {out: float(res.values[0][name]) for out, name in COG_PARAMETERS.items()}
-    return cogs, sensor_timing(res, vehicle)
+    values = {k: float(v) for k, v in res.values[0].items() if k != "l"}
+    return cogs, sensor_timing(res, vehicle), values
 
 
 #: passes of the data-preparation alternation in the sensor-timing fit
@@ -71,9 +74,9 @@ SENSOR_FIT_PASSES = 4
 
 def split_sensor_timing(report: dict, cogs: dict[str, float], vehicle: Vehicle
                         ) -> tuple[dict[str, float], dict[str, float]]:
-    """(held, free): the sensors whose delay the data do not determine (the standard
-    deviation of the estimated count above the count itself: an engine flywheel at engine
-    speeds, any sensor in the top gears), held at the config's count (the estimate where
+    """(held, free): the sensors whose delay the data do not determine
+    (:func:`driveline_id.sensors.is_determined`: an engine flywheel at engine speeds, any
+    sensor in the top gears), held at the config's count (the estimate where
     the config has none); and the others, whose cogs stay free in the search, starting
     from the config's counts. A count the data cannot determine would wander in every
     refit (in gear 14 a free transmission count tried to take up a 0.2 s sensor lag and
@@ -84,9 +87,8 @@ def split_sensor_timing(report: dict, cogs: dict[str, float], vehicle: Vehicle
     held, free = {}, {}
     for out, n in cogs.items():
         e = report.get(out, {})
-        sd = e.get("std")
         cfg = vehicle.sensor_cogs.get(out)
-        if sd is None or sd > n:
+        if not e or not is_determined(e):
             held[out] = float(cfg) if cfg else float(n)
         else:
             free[out] = float(cfg) if cfg else float(n)
