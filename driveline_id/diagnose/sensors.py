@@ -1,4 +1,4 @@
-"""The speed sensors' timing in the workflow: estimated first, free throughout.
+"""The speed sensors' timing in the workflow: estimated first, free where determined.
 
 A cog-wheel reading is on average one cog interval old, 2 pi / (cogs |omega|):
 at 2 rad/s wheel speed 30 ms for 100 cogs, 60 ms for 50. A vehicle config with
@@ -15,7 +15,8 @@ model that may adjust the timing.
 
 That matters for the transmission sensor filter (3.6): on the transmission
 channel a cog delay and a first-order lag both delay the reading, and only the
-speed dependence of the cog delay (1/omega) tells them apart. The timing is
+speed dependence of the cog delay (1/omega) and the filter's attenuation tell
+them apart. The timing is
 therefore estimated with the start model plus the reading model *and* the
 sensor filter (a gear-1 log with alpha = 0.1 s: alpha 0.103 +- 0.005 s and
 46 +- 10 transmission cogs, true 0.10 s and 40), and a sensor lag counts as a
