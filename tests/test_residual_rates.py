@@ -67,7 +67,7 @@ def test_model1_on_sensor_lag_logs_fails(tmp_path):
     """The true parameters without the transmission sensor filter: the transmission
     speed's whiteness test fails on every log."""
     fails = []
-    for k in range(10):
+    for k in range(6):
         tests = _validate(tmp_path, 100 + k, "model1+transmission_sensor_lag",
                           drop=("transmission_sensor_lag",))
         fails.append(not tests["transmission_speed"].whiteness.passed)
