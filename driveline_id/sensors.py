@@ -94,28 +94,24 @@ def sensor_lines(sensors: dict) -> list[str]:
                          f"{e['median_speed_rad_s']:.3g} rad/s"
                          + (f"; config {cfg}, {e['config_delay_ms']:.3g} ms)" if cfg else ")"))
             continue
-        sd = f" +- {e['std']:.3g}" if e.get("std") is not None else ""
-        if e.get("std") is not None and e["std"] > e["estimated_cogs"]:
-            # a count known to no digit: its delay is what the data tell
-            n, w = e["estimated_cogs"], e["median_speed_rad_s"]
-            d_sd = [1e3 * 2 * math.pi / max(w, 1e-6) * e[k] / (n * n)
-                    for k in ("std", "std_given_lag") if e.get(k) is not None]
-            known = f" ({d_sd[1]:.3g} ms with the sensor lag known)" if len(d_sd) > 1 else ""
-            cfg = e.get("config_cogs")
-            lines.append(f"{signal.replace('_', ' ')} sensor: reading delay {e['delay_ms']:.3g} "
-                         f"+- {d_sd[0]:.3g} ms{known} at {w:.3g} rad/s ({n:.3g} cogs per "
-                         f"revolution)" + (f"; config {cfg} ({e['config_delay_ms']:.3g} ms)"
-                                           + (" - DISAGREES" if e.get("disagrees_with_config")
-                                              else ", agrees") if cfg else ""))
-            continue
         cfg = e.get("config_cogs")
         cmp = ""
         if cfg:
             cmp = (f"; config {cfg} ({e['config_delay_ms']:.3g} ms)"
                    + (" - DISAGREES" if e.get("disagrees_with_config") else ", agrees"))
-        lines.append(f"{signal.replace('_', ' ')} sensor: {e['estimated_cogs']:.4g}{sd} cogs "
-                     f"per revolution, reading delay {e['delay_ms']:.3g} ms at "
-                     f"{e['median_speed_rad_s']:.3g} rad/s{cmp}")
+        name = signal.replace("_", " ")
+        n, w = e["estimated_cogs"], e["median_speed_rad_s"]
+        if e.get("std") is not None and e["std"] > n:
+            # a count known to no digit: its delay is what the data tell
+            d_sd = [1e3 * 2 * math.pi / max(w, 1e-6) * e[k] / (n * n)
+                    for k in ("std", "std_given_lag") if e.get(k) is not None]
+            known = f" ({d_sd[1]:.3g} ms with the sensor lag known)" if len(d_sd) > 1 else ""
+            lines.append(f"{name} sensor: reading delay {e['delay_ms']:.3g} +- {d_sd[0]:.3g} "
+                         f"ms{known} at {w:.3g} rad/s ({n:.3g} cogs per revolution){cmp}")
+            continue
+        sd = f" +- {e['std']:.3g}" if e.get("std") is not None else ""
+        lines.append(f"{name} sensor: {n:.4g}{sd} cogs per revolution, reading delay "
+                     f"{e['delay_ms']:.3g} ms at {w:.3g} rad/s{cmp}")
     return lines
 
 

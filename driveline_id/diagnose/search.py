@@ -190,9 +190,9 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
 def _on_the_way(start: dict, last_start: dict, last_end: dict) -> bool:
     """Whether every value of ``start`` lies between where the last refit started and
     where it ended."""
-    return all(min(last_start[k], last_end[k]) <= v <= max(last_start[k], last_end[k])
-               for k, v in start.items() if k in last_start and k in last_end) and \
-        all(k in last_start and k in last_end for k in start)
+    return all(k in last_start and k in last_end
+               and min(last_start[k], last_end[k]) <= v <= max(last_start[k], last_end[k])
+               for k, v in start.items())
 
 
 def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,

@@ -89,8 +89,5 @@ def split_sensor_timing(report: dict, cogs: dict[str, float], vehicle: Vehicle
     for out, n in cogs.items():
         e = report.get(out, {})
         cfg = vehicle.sensor_cogs.get(out)
-        if not e or not is_determined(e):
-            held[out] = float(cfg) if cfg else float(n)
-        else:
-            free[out] = float(cfg) if cfg else float(n)
+        (free if e and is_determined(e) else held)[out] = float(cfg) if cfg else float(n)
     return held, free

@@ -84,7 +84,7 @@ class Stage:
     folds: list[Fold]
     wall_s: float = 0.0
     fixed: dict[str, float] = field(default_factory=dict)   # held besides the defaults
-    #: further starting values for the refit of an extended model, by its canonical name
+    #: further starting values for the refit of the model plus an effect, by effect
     starts: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
