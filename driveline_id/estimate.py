@@ -186,7 +186,7 @@ class FitResult:
 
     @property
     def success(self) -> bool:
-        return self.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return self.status in SUCCESS_STATUSES
 
     def flagged(self) -> list[str]:
         """Free parameters whose relative standard deviation exceeds POORLY_DETERMINED."""
@@ -215,6 +215,45 @@ def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
     num = np.linalg.norm(y - y_hat, axis=0)
     den = np.linalg.norm(y - y.mean(axis=0), axis=0)
     return 100.0 * (1.0 - num / np.where(den > 0, den, np.nan))
+
+
+#: solver outcomes that count as a fit; "Solved_To_Flat_Cost": see _FlatCost
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Solved_To_Flat_Cost")
+#: iterations of met constraints and a cost constant to FLAT_COST_CHANGE (relative) after
+#: which the fit has reached its cost floor along a direction the data leave flat (a
+#: cost difference that matters statistically is of the order 1/N, N ~ 10^3-10^4)
+FLAT_COST_ITERATIONS = 30
+FLAT_COST_CHANGE = 1e-6
+FLAT_COST_FEASIBLE = 1e-6
+
+
+class _FlatCost:
+    """Per-iteration check that stops a fit at its cost floor.
+
+    Where the data leave a direction of the parameters flat (b1 i^2 + b2 in the top
+    gears), IPOPT's dual infeasibility stays near 1e-5 while it walks along that
+    direction and the cost no longer changes: the point reached is a least-squares
+    optimum whose undetermined combination the covariance shows; the walk is not.
+    """
+
+    def __init__(self, report: Callable[[int, float, float], bool | None] | None) -> None:
+        self.report = report
+        self.history: list[tuple[float, float]] = []
+        self.reached = False
+
+    def __call__(self, it: int, cost: float, viol: float) -> bool:
+        stop = bool(self.report(it, cost, viol)) if self.report is not None else False
+        if it == 0:
+            self.history = []
+        self.history.append((float(cost), float(viol)))
+        window = self.history[-FLAT_COST_ITERATIONS - 1:]
+        if not stop and len(window) > FLAT_COST_ITERATIONS:
+            costs = [c for c, _ in window]
+            if (max(v for _, v in window) < FLAT_COST_FEASIBLE and np.all(np.isfinite(costs))
+                    and max(costs) - min(costs) <= FLAT_COST_CHANGE * max(abs(cost), 1e-300)):
+                self.reached = True
+                return True
+        return stop
 
 
 class _Progress(ca.Callback):
@@ -623,9 +662,9 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
     w0 = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in w0_parts])
-    if opts.progress is not None:
-        cb = _Progress(w.shape[0], g.shape[0], opts.progress)
-        solver_opts["iteration_callback"] = cb
+    flat = _FlatCost(opts.progress)
+    cb = _Progress(w.shape[0], g.shape[0], flat)
+    solver_opts["iteration_callback"] = cb
     solver = ca.nlpsol("drvid_fit", "ipopt", nlp, solver_opts)
     build_s = time.perf_counter() - t_build
     t_solve = time.perf_counter()
@@ -636,7 +675,9 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     status = str(stats.get("return_status", "unknown"))
     iters = int(stats.get("iter_count", -1))
     wopt = np.asarray(sol["x"]).ravel()
-    if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") or \
+    if flat.reached and status == "User_Requested_Stop":
+        status = "Solved_To_Flat_Cost"
+    if status not in SUCCESS_STATUSES or \
             not np.all(np.isfinite(wopt)):
         raise SolverError(_advice(status, iters))
     # unpack

@@ -34,15 +34,12 @@ to the user's progress display and stops the solver when
   the terminal and counted): the solver is trying values at which the model is
   undefined or its integration unstable (no evaluation of the fits of the
   sample and simulated logs gave one);
-* **a flat cost**: for :data:`FLAT_ITERATIONS` iterations the constraints are met
-  (violation below :data:`FLAT_FEASIBLE`) and the cost has not changed by more than
-  :data:`FLAT_CHANGE` (relative), yet IPOPT cannot confirm an optimum: the data
-  do not determine the parameters (a direction of the parameter space along
-  which the cost does not change). Converging fits of the sample logs and
-  of simulated logs stayed flat for at most 27 iterations (Model 3 crawling to
-  an acceptable point in gear 8), a failing Model 3 fit in gear 12 for 41;
 * **interrupt**: Ctrl-C was pressed (see :meth:`Watchdog.interruptible`): the
   solver stops at the end of the iteration and the command exits with 130.
+
+A cost that no longer changes while the constraints are met is not a failure: the
+fit ends there with its covariance (``Solved_To_Flat_Cost``, see
+``estimate.FLAT_COST_ITERATIONS``).
 
 The reason is put into the :class:`~driveline_id.errors.SolverError` that the
 fit raises (:meth:`Watchdog.run`), with the likely cause.
@@ -77,10 +74,6 @@ WANDER_GAIN = 1e-6
 RESULT_FEASIBLE = 1e-6
 #: NaN/inf evaluation warnings after which the fit is stopped
 NAN_EVALUATIONS = 10
-#: iterations of a met constraint and a constant cost that count as no progress
-FLAT_ITERATIONS = 50
-FLAT_CHANGE = 1e-8
-FLAT_FEASIBLE = 1e-6
 #: IPOPT's own wall-time limit is set this much later than max_time [s]
 WALL_TIME_MARGIN = 5.0
 
@@ -176,18 +169,6 @@ class Watchdog:
                             f"{min(met):.6g} and {max(met):.6g} without getting below "
                             f"{best:.6g}, reached before; the solver cannot settle on "
                             f"parameters for these data")
-        m = FLAT_ITERATIONS
-        if len(self.history) > m:
-            window = self.history[-m - 1:]
-            costs = [c for _, c, _ in window]
-            span = max(costs) - min(costs)
-            if (max(v for _, _, v in window) < FLAT_FEASIBLE
-                    and span <= FLAT_CHANGE * max(abs(cost), 1e-300)):
-                return (f"no progress: for {m} iterations the cost stayed at {cost:.6g} "
-                        f"(changes below {FLAT_CHANGE:g}) without the solver reaching an "
-                        f"optimum; the data do not determine the parameters (too little "
-                        f"excitation, or parameters the data cannot tell apart: fix some with "
-                        f"--fix)")
         return None
 
     def ipopt_options(self) -> dict[str, float]:

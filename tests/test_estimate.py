@@ -233,3 +233,31 @@ def test_top_gear_fit_converges_with_a_friction_near_its_bound(tmp_path_factory)
     # J1 is weakly determined in the top gear; the error bars say so
     for n in ("J1", "alpha", "c"):
         assert abs(res.values[0][n] - tv[n]) < 2.5 * res.theta_std[n], n
+
+
+def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settled():
+    from driveline_id.estimate import FLAT_COST_ITERATIONS, _FlatCost
+
+    def run(costs, viols):
+        check = _FlatCost(None)
+        stops = [check(i, c, v) for i, (c, v) in enumerate(zip(costs, viols, strict=True))]
+        return check.reached, stops.index(True) if True in stops else None
+
+    n = FLAT_COST_ITERATIONS + 10
+    flat = [0.0255 + 1e-9 * (i % 3) for i in range(n)]
+    reached, at = run(flat, [1e-8] * n)
+    assert reached and at == FLAT_COST_ITERATIONS
+    # still improving by 1e-4 per iteration: not flat
+    assert not run([0.03 - 1e-4 * i for i in range(n)], [1e-8] * n)[0]
+    # constraints not met: the trajectory does not follow its nodes yet
+    assert not run(flat, [1e-4] * n)[0]
+    # a new solve (iteration 0 again) starts a new window
+    check = _FlatCost(None)
+    for i in range(FLAT_COST_ITERATIONS - 5):
+        check(i, 0.0255, 1e-8)
+    assert not any(check(i, 0.0255, 1e-8) for i in range(FLAT_COST_ITERATIONS - 5))
+    # the user's report still runs and its stop request wins
+    seen = []
+    check = _FlatCost(lambda it, c, v: seen.append(it) or it == 3)
+    assert [check(i, 1.0, 1.0) for i in range(5)] == [False, False, False, True, False]
+    assert seen == [0, 1, 2, 3, 4] and not check.reached

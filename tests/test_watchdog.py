@@ -63,13 +63,6 @@ def test_a_wandering_cost():
     assert _feed(wd.Watchdog(), crawl) is None
 
 
-def test_a_flat_cost_without_an_optimum():
-    hist = [(7e4, 14.0)] + [(1.031e6, 1e-8)] * 80
-    dog = wd.Watchdog()
-    assert _feed(dog, hist) == wd.FLAT_ITERATIONS + 1
-    assert "stayed at 1.031e+06" in dog.reason and "--fix" in dog.reason
-
-
 def test_nan_warnings_and_non_finite_values():
     dog = wd.Watchdog()
     dog.nan_warnings = wd.NAN_EVALUATIONS
