@@ -74,6 +74,17 @@ gear_option = click.option(
     "--gear", type=click.IntRange(1, 99), default=None,
     help="Engaged gear; overrides the log's gear column.",
 )
+def recording_options(f):
+    """``--j1939`` and ``--dbc FILE``: how to decode a raw CAN recording (MDF4)."""
+    f = click.option("--dbc", "dbc", type=click.Path(dir_okay=False), default=None,
+                     metavar="FILE", help="Decode the raw CAN frames of an MDF4 recording "
+                     "with this DBC file (the column map names its signals).")(f)
+    return click.option("--j1939", "j1939", is_flag=True,
+                        help="Decode the raw CAN frames of an MDF4 recording as SAE J1939 "
+                             "(engine, transmission and wheel-based speeds, percent torques; "
+                             "docs/log-format.md).")(f)
+
+
 columns_option = click.option(
     "--columns", "columns_file", type=click.Path(dir_okay=False), default=None,
     help="YAML column map {signal: {column: NAME, unit: UNIT}} for logs with other names/units.",

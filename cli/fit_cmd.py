@@ -22,6 +22,7 @@ from .common import (
     gear_option,
     handle_errors,
     protect_outputs,
+    recording_options,
     vehicle_file,
     vehicle_option,
 )
@@ -110,11 +111,12 @@ def format_table(doc: dict) -> str:
 @click.option("--no-cog-correction", "no_cog", is_flag=True,
               help="Take speed time stamps as logged instead of moving each sample back by "
                    "the cog-wheel sensor's mean delay (vehicle config 'sensors').")
+@recording_options
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
 def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
         rate_hz, filter_hz, fix, free, init, max_iter, max_time, max_duration, out, no_cog,
-        quiet):
+        j1939, dbc, quiet):
     """Estimate the parameters of a driveline model from one or more LOGS.
 
     Multiple shooting on the thesis's cost (3.2) with CasADi and IPOPT. Several
@@ -134,8 +136,9 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
       drvid fit trial2.csv trial3.csv --gear 5
       drvid fit t1.csv --model model1+transmission_sensor_lag --init params.yaml
       drvid fit long_drive.csv --max-duration 600 --max-time 120
+      drvid fit data/j1939_gear1.mf4 --j1939       # a raw J1939 CAN recording
     """
-    protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle)])
+    protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle), dbc])
     target = build_model(model, gear=gear or 1, vehicle=vehicle)
     fixed = parse_assignments(fix, "--fix")
     unknown = [n for n in fixed if n not in target.param_names and n not in _SPLIT_NAMES]
@@ -150,7 +153,8 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                         filter_hz=filter_hz or None, fix=fixed,
                         free=tuple(free), init=init_values, columns=columns_file,
                         max_iter=max_iter, cog_correction=not no_cog,
-                        max_duration=max_duration, max_time=max_time or None)
+                        max_duration=max_duration, max_time=max_time or None,
+                        dbc=dbc, j1939=j1939)
     progress = None if quiet else stderr_progress(2.0)
     if not quiet:
         for note in init_notes:

@@ -15,11 +15,12 @@ from cli.common import (
     gear_option,
     handle_errors,
     protect_outputs,
+    recording_options,
     vehicle_file,
     vehicle_option,
 )
 from driveline_id.atomic import atomic_write
-from driveline_id.logs import SPEEDS, TORQUES, Log, read_column_map, read_log
+from driveline_id.logs import SPEEDS, TORQUES, Log, RecordingOptions, read_column_map, read_log
 from driveline_id.plausibility import check_grid
 from driveline_id.preprocess import Prepared, preprocess, resample
 from driveline_id.sensors import check_sensor_timing, sensor_lines
@@ -66,17 +67,24 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
     gear_source
         Where the gear came from ("--gear" or the gear column).
     """
-    dt = np.diff(log.time)
+    # a recording with its own clocks: the intervals of the engine speed's own readings
+    t_s = log.time[np.isfinite(log.engine_speed)] if log.own_clocks else log.time
+    dt = np.diff(t_s)
     outside = float(np.mean((dt < THESIS_DT[0] - 1e-9) | (dt > THESIS_DT[1] + 1e-9)))
+    if log.own_clocks:
+        outside = 0.0          # a CAN recording's rates are its messages', not a logger's
     notes: list[str] = list(log.warnings)
 
     signals: dict[str, Any] = {}
     for sig in (*SPEEDS, *TORQUES):
         x = getattr(log, sig)
         spec = columns[sig]
-        signals[sig] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
+        signals[sig] = {"min": float(np.nanmin(x)), "max": float(np.nanmax(x)),
+                        "mean": float(np.nanmean(x)),
                         "unit": "rad/s" if sig in SPEEDS else "Nm",
                         "column": spec.column, "logged_unit": spec.unit}
+        if sig in log.sources:
+            signals[sig].update(column=log.sources[sig], logged_unit="")
     u = log.u
     signals["u"] = {"min": float(u.min()), "max": float(u.max()), "mean": float(u.mean()),
                     "unit": "Nm", "column": "engine_torque - friction_torque",
@@ -89,8 +97,11 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
 
     i_t, i_f = vehicle.transmission_ratio(log.gear), vehicle.i_f
     # the logged speeds should be in the ratio of the engaged gear (stiff driveline)
-    r_t = _median_ratio(log.engine_speed, log.transmission_speed, 1.0)
-    r_f = _median_ratio(log.transmission_speed, log.wheel_speed, 0.5)
+    # (on the grid for a recording whose channels have their own instants)
+    speeds = prep.y.T if log.own_clocks else (log.engine_speed, log.transmission_speed,
+                                              log.wheel_speed)
+    r_t = _median_ratio(speeds[0], speeds[1], 1.0)
+    r_f = _median_ratio(speeds[1], speeds[2], 0.5)
     if r_t is not None and abs(r_t / i_t - 1) > RATIO_TOLERANCE:
         near = int(np.argmin(np.abs(np.log(np.asarray(vehicle.i_t) / r_t)))) + 1
         notes.append(
@@ -138,6 +149,7 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
                  "logged_ratio_transmission_wheel": r_f},
         "signals": signals,
         "warnings": notes,
+        "recording": list(log.notes),
         "preprocessing": {
             "rate_hz": prep.rate_hz, "dt_s": prep.dt, "samples": len(prep),
             "grid_start": float(prep.t[0]), "grid_end": float(prep.t[-1]),
@@ -176,9 +188,13 @@ def format_summary(s: dict[str, Any]) -> str:
                  "from column (unit)")
     for sig, v in s["signals"].items():
         label = _LABELS.get(sig, sig.replace("_", " "))
-        src = (v["column"] if sig == "u" else f"{v['column']!r} ({v['logged_unit']})")
+        src = (v["column"] if sig == "u" or not v["logged_unit"]
+               else f"{v['column']!r} ({v['logged_unit']})")
         lines.append(f"  {label:<20} {v['min']:>10.3f}  {v['max']:>10.3f}  {v['mean']:>10.3f}  "
                      f"{v['unit']:<6}  {src}")
+    if s.get("recording"):
+        lines.append("Recording     (each signal on its own clock; engine-speed intervals above)")
+        lines.extend(f"  {x}" for x in s["recording"] if x)
     if s["warnings"]:
         lines.append("Warnings")
         lines.extend(f"  - {w}" for w in s["warnings"])
@@ -335,10 +351,11 @@ Example:
               metavar="FILE.yaml", help="Write the summary as YAML (machine-readable).")
 @click.option("--no-sensor-check", "no_sensor_check", is_flag=True,
               help="Skip the estimate of the speed sensors' cogs (a fit of a few seconds).")
+@recording_options
 @handle_errors
 def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
             rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
-            out_file: str | None, no_sensor_check: bool) -> None:
+            out_file: str | None, no_sensor_check: bool, j1939: bool, dbc: str | None) -> None:
     """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
 
     Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
@@ -349,13 +366,15 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     warns where they disagree with the vehicle config's sensors: section.
     """
     protect_outputs([("--write", write_file), ("--plot", plot_file), ("--out", out_file)],
-                    [log_file, columns_file, vehicle_file(vehicle)])
+                    [log_file, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
     columns = read_column_map(columns_file) if columns_file else veh.columns
-    log = read_log(log_file, vehicle=veh, columns=columns, gear=gear)
+    log = read_log(log_file, vehicle=veh, columns=columns, gear=gear,
+                   recording=RecordingOptions(dbc, j1939))
     check_grid(log.path, log.duration, rate)
     prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None)
-    gear_source = "--gear" if gear is not None else f"column {columns['gear'].column!r}"
+    gear_source = ("--gear" if gear is not None else log.sources.get("gear")
+                   or f"column {columns['gear'].column!r}")
     summary = summarize(log, prep, veh, columns, gear_source)
     if not no_sensor_check:
         click.echo("estimating the speed sensors' cogs from the log (a few seconds; "

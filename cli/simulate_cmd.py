@@ -24,6 +24,9 @@ Example:
   # -> trial1.csv (time, engine_speed, transmission_speed, wheel_speed [rad/s],
   #    engine_torque, friction_torque [Nm], gear) and trial1.truth.yaml
   drvid simulate --gear 5 --slope 16 --seed 3 --out uphill.parquet --truth uphill_true.yaml
+  drvid simulate --gear 1 --seed 4 --out drive.mf4
+  # -> drive.mf4: raw J1939 CAN frames as a CAN logger records them (EEC1, EEC3,
+  #    EC1, ETC1, ETC2, CCVS1 at their own rates); fit with drvid fit drive.mf4 --j1939
 """
 
 
@@ -94,7 +97,8 @@ def default_truth_path(out: str) -> Path:
               metavar="W", help="Initial wheel speed [rad/s] [default: engine at 120 rad/s].")
 @vehicle_option
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
-              metavar="FILE.csv|FILE.parquet", help="Log file to write.")
+              metavar="FILE.csv|FILE.parquet|FILE.mf4",
+              help="Log file to write; .mf4: a raw J1939 CAN recording (MDF4).")
 @click.option("--truth", "truth_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.yaml",
               help="Truth file to write [default: the log's name with .truth.yaml].")
@@ -114,8 +118,8 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
     from driveline_id.synthetic import DriveSpec, synthesize, write_log, write_truth
 
     suffix = Path(out_file).suffix.lower()
-    if suffix not in (".csv", ".parquet"):
-        raise click.BadParameter(f"{out_file!r} must end in .csv or .parquet",
+    if suffix not in (".csv", ".parquet", ".mf4"):
+        raise click.BadParameter(f"{out_file!r} must end in .csv, .parquet or .mf4",
                                  param_hint="--out")
     values = parse_set(set_items)
     truth_path = Path(truth_file) if truth_file else default_truth_path(out_file)
@@ -132,6 +136,20 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
         _check_set(values, model, gear, vehicle)
     spec = DriveSpec(model=model, gear=gear, slope_percent=slope, duration=duration, seed=seed,
                      values=values or None, initial_wheel_speed=initial_speed)
+    if suffix == ".mf4":
+        from driveline_id.can_recording import record_j1939, write_can_mf4
+
+        frames, truth = record_j1939(spec, vehicle=vehicle)
+        write_can_mf4(out_file, frames)
+        write_truth(truth_path, truth)
+        rec = truth["synthetic"]["recording"]
+        click.echo(f"Wrote {out_file}: {len(frames)} raw J1939 frames over "
+                   f"{frames[-1][0]:.2f} s, gear {truth['gear']}, seed {seed}; messages "
+                   + ", ".join(f"{k} {v}" for k, v in rec["messages"].items())
+                   + f"; reference torque {rec['reference_torque_Nm']:g} Nm (EC1, BAM)")
+        click.echo(f"Wrote {truth_path} (true parameters, load "
+                   f"{truth['load']['value']:.1f} Nm)")
+        return
     log, truth = synthesize(spec, vehicle=vehicle)
     write_log(out_file, log)
     write_truth(truth_path, truth)

@@ -96,6 +96,16 @@ class Log:
         Engaged gear, constant over the log.
     warnings : list of str
         What was repaired on reading (bridged gaps, ...), one sentence each.
+    own_clocks : bool
+        True when each speed signal has its own instants (a CAN or MDF4 recording,
+        a long table; :mod:`driveline_id.drive`): ``time`` is the union of them and a
+        speed is NaN where its sensor gave no reading; the torques are interpolated
+        from their own instants.
+    notes : list of str
+        What reading a recording did (decoded messages, senders, skipped frames).
+    sources : dict
+        Signal -> where it came from (channel, SPN and sender), for recordings with
+        their own clocks.
     """
 
     path: str
@@ -108,6 +118,9 @@ class Log:
     friction_torque: np.ndarray
     gear: int
     warnings: list[str] = field(default_factory=list)
+    own_clocks: bool = False
+    notes: list[str] = field(default_factory=list)
+    sources: dict[str, str] = field(default_factory=dict)
 
     @property
     def u(self) -> np.ndarray:
@@ -138,6 +151,14 @@ class Log:
             )
         arrays = {name: getattr(self, name)[keep].copy() for name in ("time", *BRIDGED)}
         return replace(self, warnings=list(self.warnings), **arrays)
+
+
+@dataclass(frozen=True)
+class RecordingOptions:
+    """How to decode a raw CAN recording (MDF4): with a DBC file, or as J1939."""
+
+    dbc: str | None = None
+    j1939: bool = False
 
 
 # --------------------------------------------------------------------------------------
@@ -717,6 +738,7 @@ def read_log(
     columns: dict[str, Any] | None = None,
     gear: int | None = None,
     min_duration: float = 5.0,
+    recording: RecordingOptions | None = None,
 ) -> Log:
     """Read, validate and convert one drive log (CSV with header, or Parquet).
 
@@ -776,6 +798,16 @@ def read_log(
         vehicle = load_vehicle(vehicle)
     cmap = (_complete_columns(columns, "column map") if columns is not None
             else _complete_columns(vehicle.columns, f"vehicle {vehicle.name}"))
+    from . import mdf
+    from .drive import is_long_header, read_long_table
+
+    if mdf.is_mdf(p) or (recording is not None and (recording.dbc or recording.j1939)):
+        rec = recording or RecordingOptions()
+        if not mdf.is_mdf(p):
+            raise InputError(f"{name}: --dbc and --j1939 decode raw CAN frames of an MDF4 "
+                             f"recording (.mf4); this file is not one")
+        drive = mdf.read_mdf(p, vehicle, cmap, dbc=rec.dbc, j1939_profile=rec.j1939)
+        return drive.to_log(vehicle, gear=gear, min_duration=min_duration)
     if gear is not None:
         try:
             gear = vehicle.check_gear(gear)
@@ -792,6 +824,12 @@ def read_log(
                            else f"the column map of vehicle {vehicle.name!r}")
     is_csv, header, sep = _open_table(p, name)
     note_input(p)
+    if is_long_header(header):
+        sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
+        long_cols = [h for h in header if h.strip().lower() in ("time", "signal", "value")]
+        frame = _read_frame(p, name, is_csv, header, sep, long_cols)
+        drive = read_long_table(name, cmap, sha256=sha, frame=frame)
+        return drive.to_log(vehicle, gear=gear, min_duration=min_duration)
     miss = [(s, cmap[s]) for s in REQUIRED if cmap[s].column not in header]
     if miss:
         used = {cmap[s].column for s in SIGNALS}

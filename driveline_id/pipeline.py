@@ -24,7 +24,7 @@ from .estimate import (
     fit_percent,
     split_parameter_info,
 )
-from .logs import read_column_map, read_log
+from .logs import RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
 from .models.library import COG_PARAMETERS
 from .params import SCHEMA
@@ -59,6 +59,8 @@ class Settings:
     cog_correction: bool = True
     max_duration: float | None = None    # s: fit only the first part of each log
     max_time: float | None = None        # s: stop the solver after this long
+    dbc: str | None = None               # DBC file for raw CAN frames of an MDF4 recording
+    j1939: bool = False                  # raw CAN frames of an MDF4 recording are J1939
 
 
 @dataclass
@@ -85,7 +87,8 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
              if with_validation and settings.split_time is None else 1.0)
     out = []
     for path in paths:
-        log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear)
+        log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear,
+                       recording=RecordingOptions(settings.dbc, settings.j1939))
         log = plausibility.limit_log(log, settings.rate_hz, n_states, settings.max_duration,
                                      share)
         prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
@@ -295,6 +298,8 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "columns": settings.columns,
         "cog_correction": bool(res.datasets[0].cog_shift),
         "cog_shift": _cog_shift_entry(res.datasets[0].cog_shift),
+        **({"dbc": settings.dbc} if settings.dbc else {}),
+        **({"j1939": True} if settings.j1939 else {}),
     }
     doc["solver"] = {
         "method": "multiple_shooting", "discretisation": res.discretisation,

@@ -292,10 +292,14 @@ def prepare_grid(raw: RawSamples, rate_hz: float, filter_hz: float | None,
     t, x = resample(raw.t, x_raw, rate_hz)
     for c, name in enumerate(OUTPUTS):
         n_cogs = (cogs or {}).get(name)
-        if n_cogs:
-            t_c = cog_shifted_times(raw.t, raw.y[:, c], float(n_cogs))
+        # a channel on its own clock is NaN at the other channels' instants
+        ok = np.isfinite(raw.y[:, c])
+        if n_cogs or not ok.all():
+            t_c, y_c = raw.t[ok], raw.y[ok, c]
+            if n_cogs:
+                t_c = cog_shifted_times(t_c, y_c, float(n_cogs))
             order = np.argsort(t_c, kind="stable")
-            x[:, c] = np.interp(t, t_c[order], raw.y[order, c])
+            x[:, c] = np.interp(t, t_c[order], y_c[order])
     if filter_hz:
         try:
             x = lowpass(x, rate_hz, float(filter_hz))

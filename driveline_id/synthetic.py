@@ -517,9 +517,8 @@ def _logged(x: np.ndarray, sensor: SensorSpec, rng: np.random.Generator) -> np.n
     return np.round(y, SPEED_DECIMALS)
 
 
-def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
-               ) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Simulate a drive and log it like the thesis trials.
+def simulate_drive(spec: DriveSpec, vehicle: Vehicle | str | None = None) -> _Run:
+    """Simulate a drive on the fine grid (the sensors read it later, :class:`_Run`).
 
     Parameters
     ----------
@@ -530,13 +529,10 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
 
     Returns
     -------
-    log : pandas.DataFrame
-        Columns ``time`` [s], ``engine_speed``, ``transmission_speed``,
-        ``wheel_speed`` [rad/s], ``engine_torque``, ``friction_torque`` [Nm],
-        ``gear`` (docs/log-format.md).
-    truth : dict
-        The true model in ``drvid.params/1`` form plus a ``synthetic`` section
-        (see :func:`write_truth`).
+    _Run
+        The shaft speeds on the fine grid, the sensors, the accelerator profile
+        and the truth (``drvid.params/1`` form plus a ``synthetic`` section, see
+        :func:`write_truth`); its methods read the sensors at any instants.
 
     Raises
     ------
@@ -616,27 +612,84 @@ def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
     phases = {k: float(rng_phase.uniform(0.0, 2.0 * math.pi / s.cogs))
               for k, s in sensors.items()}
     lagged = any(f.output == "transmission_speed" for f in ch.sensors)
-    measured: dict[str, np.ndarray] = {}
-    for name, s in sensors.items():
-        w = shafts[name]
-        if name == "transmission_speed" and lagged:
-            alpha = float(p[model.param_names.index(ch.sensors[0].alpha)])
-            c = _measure(t, w, s.cogs, phases[name], t, h)
-            y = first_order_filter(c, h, alpha, w[0])
-            measured[name] = np.interp(t_log, t, y)
-        else:
-            measured[name] = _measure(t, w, s.cogs, phases[name], t_log, h)
-    omega_m_log = np.interp(t_log, t, shafts["engine_speed"])
+    alpha = float(p[model.param_names.index(ch.sensors[0].alpha)]) if lagged else 0.0
+    truth = _truth(spec, veh, model, p, load, slope, x0, w0, M0, profile, lagged)
+    return _Run(spec, t, h, shafts, sensors, phases, alpha, profile, M0, rng_noise, t_log,
+                truth)
+
+
+@dataclass
+class _Run:
+    """A simulated drive on the fine grid, before it is read by sensors and a logger."""
+
+    spec: DriveSpec
+    t: np.ndarray
+    h: float
+    shafts: dict[str, np.ndarray]
+    sensors: dict[str, SensorSpec]
+    phases: dict[str, float]
+    alpha: float                      # transmission sensor lag [s], 0 for none
+    profile: dict
+    M0: float
+    rng_noise: dict[str, np.random.Generator]
+    t_log: np.ndarray
+    truth: dict[str, Any]
+
+    def reading(self, name: str, at: np.ndarray) -> np.ndarray:
+        """The speed sensor ``name``'s readings at the instants ``at`` (without noise)."""
+        s, t, w = self.sensors[name], self.t, self.shafts[name]
+        if name == "transmission_speed" and self.alpha > 0:
+            c = _measure(t, w, s.cogs, self.phases[name], t, self.h)
+            return np.interp(at, t, first_order_filter(c, self.h, self.alpha, w[0]))
+        return _measure(t, w, s.cogs, self.phases[name], at, self.h)
+
+    def logged(self, name: str, at: np.ndarray) -> np.ndarray:
+        """Readings with the sensor's noise and quantisation."""
+        return _logged(self.reading(name, at), self.sensors[name], self.rng_noise[name])
+
+    def engine_torque(self, at: np.ndarray) -> np.ndarray:
+        return fuel_torque(self.profile, self.M0, at)
+
+    def friction_torque(self, at: np.ndarray) -> np.ndarray:
+        return _friction(self.spec.friction, np.interp(at, self.t, self.shafts["engine_speed"]))
+
+
+def synthesize(spec: DriveSpec, vehicle: Vehicle | str | None = None
+               ) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Simulate a drive and log it like the thesis trials.
+
+    Parameters
+    ----------
+    spec
+        The drive (model, gear, road, profile, sensors, logger, seed).
+    vehicle
+        The vehicle (default: the bundled default vehicle).
+
+    Returns
+    -------
+    log : pandas.DataFrame
+        Columns ``time`` [s], ``engine_speed``, ``transmission_speed``,
+        ``wheel_speed`` [rad/s], ``engine_torque``, ``friction_torque`` [Nm],
+        ``gear`` (docs/log-format.md), one row per logging instant.
+    truth : dict
+        The true model in ``drvid.params/1`` form plus a ``synthetic`` section
+        (see :func:`write_truth`).
+
+    Raises
+    ------
+    ModelError, InputError, SolverError
+        As :func:`simulate_drive`.
+    """
+    run = simulate_drive(spec, vehicle)
+    t_log = run.t_log
     log = pd.DataFrame({
         "time": np.round(t_log, TIME_DECIMALS),
-        **{name: _logged(measured[name], sensors[name], rng_noise[name]) for name in sensors},
-        "engine_torque": np.round(fuel_torque(profile, M0, t_log), TORQUE_DECIMALS),
-        "friction_torque": np.round(_friction(spec.friction, omega_m_log), TORQUE_DECIMALS),
-        "gear": np.full(len(t_log), gear, dtype=np.int64),
+        **{name: run.logged(name, t_log) for name in run.sensors},
+        "engine_torque": np.round(run.engine_torque(t_log), TORQUE_DECIMALS),
+        "friction_torque": np.round(run.friction_torque(t_log), TORQUE_DECIMALS),
+        "gear": np.full(len(t_log), spec.gear, dtype=np.int64),
     })
-
-    truth = _truth(spec, veh, model, p, load, slope, x0, w0, M0, profile, lagged)
-    return log, truth
+    return log, run.truth
 
 
 def _truth(spec: DriveSpec, veh: Vehicle, model: DrivelineModel, p: np.ndarray, load: float,

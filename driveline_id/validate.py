@@ -68,7 +68,7 @@ import numpy as np
 
 from .errors import ConfigError, InputError, ModelError
 from .innovations import Readings, predict_readings
-from .logs import read_column_map, read_log
+from .logs import RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model
 from .models.library import COG_PARAMETERS
 from .params import ParamsFile
@@ -408,6 +408,12 @@ def _data_settings(pf: ParamsFile) -> tuple[float, float | None, str | None, boo
     return float(rate), (float(filt) if filt else None), cols, cog is not False
 
 
+def _recording(pf: ParamsFile) -> RecordingOptions:
+    """How the fit decoded raw CAN recordings (``data.dbc``, ``data.j1939``)."""
+    d = pf.data or {}
+    return RecordingOptions(d.get("dbc") or None, bool(d.get("j1939", False)))
+
+
 def _data_cogs(pf: ParamsFile, vehicle: Vehicle, cog_correction: bool | None
                ) -> dict[str, float] | None:
     """The cogs the speed samples are moved back with: the params file's own cogs for a
@@ -456,7 +462,8 @@ def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
         if not Path(path).exists():
             raise InputError(f"{pf.path} was fitted on {f}, which is not found; run from the "
                              f"folder of the fit or name the log: drvid validate {pf.path} LOG")
-        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0)
+        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0,
+                       recording=_recording(pf))
         prep = _prepare(log, pf, vehicle, cog_correction)
         _, val = split(prep, fraction=float(frac) if frac is not None else 0.5,
                        split_time=split_time)
@@ -476,7 +483,8 @@ def other_logs(paths: Sequence[str], pf: ParamsFile, vehicle: Vehicle, *,
     cmap = read_column_map(columns or cols) if (columns or cols) else None
     out = []
     for path in paths:
-        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0)
+        log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0,
+                       recording=_recording(pf))
         prep = _prepare(log, pf, vehicle, cog_correction)
         out.append(ValidationData(str(path), log.sha256, "all", prep, list(log.warnings)))
     return out

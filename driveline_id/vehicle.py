@@ -78,6 +78,9 @@ class Vehicle:
     columns: dict[str, ColumnSpec] = field(default_factory=dict)
     description: str = ""
     sensor_cogs: dict[str, int] = field(default_factory=dict)
+    #: engine reference torque [Nm] (J1939 SPN 544) for logs that give torque in per cent
+    #: and do not send it themselves; None: unknown
+    reference_torque: float | None = None
 
     @property
     def gears(self) -> range:
@@ -263,7 +266,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     if not isinstance(doc, dict):
         raise ConfigError(f"vehicle config {source}: expected a mapping at the top level")
     known_top = {"schema", "name", "description", "truck", "ratios", "physical", "limits",
-                 "columns", "sensors"}
+                 "columns", "sensors", "engine"}
     unknown = sorted(set(doc) - known_top)
     if unknown:
         raise ConfigError(
@@ -303,8 +306,20 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     columns = parse_columns(doc.get("columns", {}), f"vehicle config {source}")
     desc = doc.get("description", "")
     cogs = _sensor_cogs(doc.get("sensors") or {}, source)
+    engine = _section(doc, "engine", source) if doc.get("engine") is not None else {}
+    bad = sorted(set(engine) - {"reference_torque"})
+    if bad:
+        raise ConfigError(f"vehicle config {source}: unknown key engine.{bad[0]} "
+                          f"(known: reference_torque)")
+    ref = engine.get("reference_torque")
+    if ref is not None:
+        ref = _number(ref, "engine.reference_torque", source)
+        if ref <= 0:
+            raise ConfigError(f"vehicle config {source}: key engine.reference_torque must be "
+                              f"> 0 (Nm)")
     return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
-                   limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs)
+                   limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs,
+                   reference_torque=ref)
 
 
 def _sensor_cogs(sec: Any, source: str) -> dict[str, int]:

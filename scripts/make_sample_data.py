@@ -9,7 +9,9 @@ alpha = 0.10 s, on the default vehicle, driven with repeated accelerator steps
     python scripts/make_sample_data.py --out DIR  # somewhere else
 
 Each log gets ``<name>.truth.yaml`` (the true parameters, drvid.params/1 form);
-trial1 is also written as Parquet. The same software gives byte-identical files.
+trial1 is also written as Parquet. ``j1939_gear1.mf4`` is a drive like trial1 (60 s)
+recorded as a truck's CAN logger records it: raw J1939 frames in MDF4. The same
+software gives byte-identical CSV, Parquet and truth files.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ TRIALS = {
     "trial4": (8, 0.0, 4, "gear 8, flat road (thesis trial 4, fig. 3.8)"),
 }
 PARQUET = ("trial1",)
+#: name -> (gear, seed, duration [s]) of the raw J1939 recordings (MDF4)
+RECORDINGS = {"j1939_gear1": (1, 11, 60.0)}
 
 
 def make(out_dir: Path, only: list[str] | None = None, verbose: bool = False) -> list[Path]:
@@ -56,6 +60,21 @@ def make(out_dir: Path, only: list[str] | None = None, verbose: bool = False) ->
         if verbose:
             print(f"{name}: {what}, seed {seed}, {len(log)} rows -> "
                   + ", ".join(f.name for f in files))
+    for name, (gear, seed, duration) in RECORDINGS.items():
+        if only is not None and name not in only:
+            continue
+        from driveline_id.can_recording import record_j1939, write_can_mf4
+
+        spec = DriveSpec(model=MODEL, gear=gear, duration=duration, seed=seed,
+                         values={"alpha": ALPHA})
+        frames, truth = record_j1939(spec)
+        files = [out_dir / f"{name}.mf4", out_dir / f"{name}.truth.yaml"]
+        write_can_mf4(files[0], frames)
+        write_truth(files[1], truth)
+        written += files
+        if verbose:
+            print(f"{name}: gear {gear}, seed {seed}, {len(frames)} J1939 frames -> "
+                  + ", ".join(f.name for f in files))
     return written
 
 
@@ -66,9 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("trials", nargs="*", metavar="TRIAL",
                     help=f"trials to write: {', '.join(TRIALS)} (default: all)")
     args = ap.parse_args(argv)
-    unknown = [t for t in args.trials if t not in TRIALS]
+    unknown = [t for t in args.trials if t not in TRIALS and t not in RECORDINGS]
     if unknown:
-        ap.error(f"unknown trial {unknown[0]!r}; known: {', '.join(TRIALS)}")
+        ap.error(f"unknown trial {unknown[0]!r}; known: {', '.join([*TRIALS, *RECORDINGS])}")
     args.out.mkdir(parents=True, exist_ok=True)
     make(args.out, only=args.trials or None, verbose=True)
     return 0

@@ -313,7 +313,10 @@ def test_clean_model1_log_gives_no_finding(tmp_path_factory):
 def test_hidden_sensor_lag_is_named_and_alpha_recovered(tmp_path_factory):
     path, _ = _log(tmp_path_factory, "lag", model="model1+transmission_sensor_lag", gear=1,
                    seed=21, values={"alpha": 0.085})
-    d = _run(path, max_steps=1)
+    # the look-alikes of a lag: a softer shaft or clutch shifts the phase too (all six
+    # candidates: the clean-log test and benchmarks/bench_diagnose.py)
+    d = _run(path, max_steps=1, candidates=("transmission_sensor_lag", "clutch_flexibility",
+                                            "drive_shaft_backlash"))
     assert _effects(d) == ["transmission_sensor_lag"], dg.account(d)
     f = d.findings[0]
     # the sensors' cogs are free in every model and take up part of the delay (measured:
@@ -331,7 +334,8 @@ def test_hidden_sensor_lag_is_named_and_alpha_recovered(tmp_path_factory):
 def test_hidden_backlash_is_named_and_width_recovered(tmp_path_factory):
     path, _ = _log(tmp_path_factory, "bl", model="model1+drive_shaft_backlash", gear=1,
                    seed=23, values={"alpha_b": 0.025})
-    d = _run(path, max_steps=1)
+    d = _run(path, max_steps=1, candidates=("drive_shaft_backlash", "clutch_nonlinearity",
+                                            "transmission_sensor_lag"))
     assert _effects(d) == ["drive_shaft_backlash"], dg.account(d)
     f = d.findings[0]
     assert f.reduction_percent > 50
@@ -347,7 +351,8 @@ def test_hidden_nonlinear_clutch_is_named(tmp_path_factory):
     may be reported as the alternative."""
     path, _ = _log(tmp_path_factory, "clutch", model="model3", gear=12, seed=24,
                    friction=(20.0, 0.1))
-    d = _run(path, max_steps=1)
+    d = _run(path, max_steps=1, candidates=("clutch_nonlinearity", "clutch_flexibility",
+                                            "drive_shaft_backlash", "transmission_sensor_lag"))
     assert len(d.findings) == 1, dg.account(d)
     f = d.findings[0]
     named = {f.effect, *f.alternatives}
@@ -392,7 +397,7 @@ def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
         assert prop and "(3.4)-(3.5)" in prop[0].reason
 
 
-@pytest.mark.slow
+@pytest.mark.known_failure
 @pytest.mark.xfail(strict=True, reason="known failure: after the backlash is added (93 % "
                    "smaller gap), the sensor lag's refit from the backlash model does not "
                    "converge in 300 iterations, warm or cold, with the cogs free")

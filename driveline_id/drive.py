@@ -1,0 +1,268 @@
+"""Recordings whose signals each keep their own clock: long tables, MDF4, CAN logs.
+
+A CAN logger or a measurement tool records every signal at its own instants
+(J1939 messages come at 10-100 Hz, asynchronously). :class:`Drive` holds such a
+recording as one :class:`Channel` per signal (instants, SI values, where it came
+from) and turns a stretch of it into a :class:`~driveline_id.logs.Log`:
+
+* the log's time axis is the union of the speed channels' instants over the
+  stretch all required channels cover; each speed signal is NaN where its own
+  sensor gave no reading, so that resampling, the cog-wheel timing and the
+  residual tests at the logged instants each use a channel's own instants;
+* the torques, inputs of the model, are interpolated linearly from their own
+  instants onto that axis (the resampling onto the fit's grid interpolates them
+  in the same way);
+* the gear is a channel of its own; a stretch must be in one gear (whole drives
+  are cut into such stretches by :mod:`driveline_id.segments`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .logs import (
+    MAX_TIME_GAP,
+    MIN_ROWS,
+    SPEED_MAX,
+    SPEED_MIN,
+    SPEEDS,
+    TORQUE_MAX,
+    TORQUES,
+    Log,
+)
+from .vehicle import Vehicle
+
+#: the signals of a log, in the order of docs/log-format.md
+LOG_SIGNALS = (*SPEEDS, *TORQUES)
+
+
+@dataclass
+class Channel:
+    """One signal on its own clock, in SI units (s, rad/s, Nm; the gear a number)."""
+
+    name: str
+    time: np.ndarray
+    value: np.ndarray
+    source: str                    # where it came from: column, channel, SPN and sender
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.time, dtype=float)
+        v = np.asarray(self.value, dtype=float)
+        keep = np.isfinite(t) & np.isfinite(v)
+        t, v = t[keep], v[keep]
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+        # a repeated instant keeps its last value (a logger that wrote a message twice)
+        last = np.r_[t[1:] != t[:-1], True] if t.size else np.zeros(0, bool)
+        self.time, self.value = t[last], v[last]
+
+    def __len__(self) -> int:
+        return int(self.time.size)
+
+    def between(self, t0: float, t1: float) -> Channel:
+        keep = (self.time >= t0) & (self.time <= t1)
+        return Channel(self.name, self.time[keep], self.value[keep], self.source)
+
+
+@dataclass
+class Drive:
+    """A recording: channels on their own clocks, with provenance.
+
+    Attributes
+    ----------
+    path, sha256
+        The file and its hash.
+    channels
+        Signal name (``engine_speed``, ..., ``gear``) -> :class:`Channel`.
+    notes
+        What reading did (decoded messages, senders, skipped frames), one line each.
+    """
+
+    path: str
+    sha256: str
+    channels: dict[str, Channel]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """The time all log signals cover [s]."""
+        chans = [self.channels[s] for s in LOG_SIGNALS if s in self.channels and
+                 len(self.channels[s])]
+        if not chans:
+            return 0.0, 0.0
+        return max(c.time[0] for c in chans), min(c.time[-1] for c in chans)
+
+    def missing(self) -> list[str]:
+        """Log signals the recording does not have."""
+        return [s for s in LOG_SIGNALS if s not in self.channels or not len(self.channels[s])]
+
+    def gear_at(self, t: np.ndarray) -> np.ndarray:
+        """The gear channel's last value at or before each instant (NaN before the first)."""
+        g = self.channels.get("gear")
+        if g is None or not len(g):
+            return np.full(np.shape(t), np.nan)
+        k = np.searchsorted(g.time, t, side="right") - 1
+        out = np.where(k >= 0, g.value[np.clip(k, 0, None)], np.nan)
+        return out
+
+    def to_log(self, vehicle: Vehicle, *, t0: float | None = None, t1: float | None = None,
+               gear: int | None = None, min_duration: float = 5.0) -> Log:
+        """The stretch ``t0..t1`` (default: all the signals cover) as a :class:`Log`.
+
+        Raises
+        ------
+        InputError
+            Naming the file and the signal, for a missing signal, a gap longer than
+            1 s in one signal, implausible values, or a gear that changes or is not
+            known (without ``gear``).
+        """
+        name = self.path
+        miss = self.missing()
+        if miss:
+            have = ", ".join(sorted(self.channels)) or "none"
+            raise InputError(
+                f"{name}: no {', '.join(m.replace('_', ' ') for m in miss)} signal in the "
+                f"recording (signals found: {have}); map the recording's name for it in a "
+                f"column map (--columns FILE), or for a raw CAN recording give a DBC that "
+                f"defines it (--dbc FILE) or decode it as J1939 (--j1939)."
+            )
+        a, b = self.span
+        a = a if t0 is None else max(a, float(t0))
+        b = b if t1 is None else min(b, float(t1))
+        if not b - a >= min_duration:
+            raise InputError(
+                f"{name}: the signals cover each other over {max(b - a, 0):.2f} s "
+                f"(time {a:.3f}-{b:.3f} s); at least {min_duration:g} s are needed."
+            )
+        parts = {s: self.channels[s].between(a, b) for s in LOG_SIGNALS}
+        for s, c in parts.items():
+            _check_channel(name, s, c)
+        t = np.unique(np.concatenate([parts[s].time for s in SPEEDS]))
+        if t.size < MIN_ROWS:
+            raise InputError(f"{name}: only {t.size} speed readings between time {a:.3f} s and "
+                             f"{b:.3f} s; at least {MIN_ROWS} are needed.")
+        arrays = {}
+        for s in SPEEDS:
+            x = np.full(t.size, np.nan)
+            x[np.searchsorted(t, parts[s].time)] = parts[s].value
+            arrays[s] = x
+        for s in TORQUES:
+            arrays[s] = np.interp(t, parts[s].time, parts[s].value)
+        g = self._stretch_gear(t, gear, vehicle)
+        sources = {s: f"{parts[s].source}, {len(parts[s])} values" for s in LOG_SIGNALS}
+        if "gear" in self.channels and gear is None:
+            sources["gear"] = self.channels["gear"].source
+        return Log(path=name, sha256=self.sha256, time=t, gear=g, warnings=[],
+                   own_clocks=True, notes=list(self.notes), sources=sources, **arrays)
+
+    def _stretch_gear(self, t: np.ndarray, gear: int | None, vehicle: Vehicle) -> int:
+        if gear is not None:
+            try:
+                return vehicle.check_gear(gear)
+            except Exception:
+                raise InputError(f"{self.path}: gear {gear} (from --gear) does not exist for "
+                                 f"vehicle {vehicle.name!r} (gears {vehicle.gears[0]}-"
+                                 f"{vehicle.gears[-1]})") from None
+        g = self.gear_at(t)
+        if np.isnan(g).all():
+            raise InputError(f"{self.path}: no gear signal in the recording and no --gear "
+                             f"given; the gear must be known to fit. Pass --gear G, or map "
+                             f"the recording's gear signal in a column map.")
+        known = g[np.isfinite(g)]
+        change = np.flatnonzero(known[1:] != known[:-1])
+        if change.size:
+            k = int(np.flatnonzero(np.isfinite(g))[change[0] + 1])
+            raise InputError(
+                f"{self.path}: the gear changes from {known[change[0]]:g} to "
+                f"{known[change[0] + 1]:g} at time {t[k]:.3f} s; a fit of one stretch needs "
+                f"one gear. `drvid segments {self.path}` lists the stretches in one gear; "
+                f"`drvid fit` on the whole drive fits them together.")
+        v = float(known[0])
+        if v != round(v) or int(v) not in vehicle.gears:
+            raise InputError(f"{self.path}: gear {v:g} (signal {self.channels['gear'].source}) "
+                             f"does not exist for vehicle {vehicle.name!r} (gears "
+                             f"{vehicle.gears[0]}-{vehicle.gears[-1]}); check the signal or "
+                             f"pass --gear G.")
+        return int(v)
+
+
+def _check_channel(name: str, sig: str, c: Channel) -> None:
+    """A signal's own gaps and plausibility (the checks of a CSV column, on its clock)."""
+    label = sig.replace("_", " ")
+    if len(c) < 2:
+        raise InputError(f"{name}: {label} ({c.source}) has {len(c)} value(s) in the stretch; "
+                         f"a fit needs it throughout.")
+    dt = np.diff(c.time)
+    k = int(np.argmax(dt))
+    if dt[k] > MAX_TIME_GAP:
+        raise InputError(
+            f"{name}: {label} ({c.source}) has no value from time {c.time[k]:.3f} s to "
+            f"{c.time[k + 1]:.3f} s ({dt[k]:.2f} s); the longest interval accepted is "
+            f"{MAX_TIME_GAP:g} s. Fit the stretches before and after the gap separately.")
+    x = c.value
+    if sig in SPEEDS:
+        bad = np.flatnonzero((x > SPEED_MAX[sig]) | (x < SPEED_MIN))
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(
+                f"{name}: {label} {x[i]:.2f} rad/s at time {c.time[i]:.3f} s ({c.source}) is "
+                f"implausible (accepted {SPEED_MIN:g} to {SPEED_MAX[sig]:g} rad/s); check the "
+                f"signal's unit and scaling (a column map declares units).")
+    elif sig in TORQUES:
+        bad = np.flatnonzero(np.abs(x) > TORQUE_MAX)
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(
+                f"{name}: {label} {x[i]:.0f} Nm at time {c.time[i]:.3f} s ({c.source}) is "
+                f"implausible (|torque| above {TORQUE_MAX:g} Nm); check the signal's unit, "
+                f"or the reference torque of a torque in per cent.")
+
+
+# --------------------------------------------------------------------------------------
+# long tables: one row per reading (time, signal, value)
+# --------------------------------------------------------------------------------------
+#: the columns of a long table
+LONG_COLUMNS = ("time", "signal", "value")
+
+
+def is_long_header(header: list[str]) -> bool:
+    """Whether a table's header is the long form (time, signal, value)."""
+    return set(LONG_COLUMNS) <= {h.strip().lower() for h in header}
+
+
+def read_long_table(path: str, columns: dict, *, sha256: str, frame) -> Drive:
+    """A long CSV/Parquet table as a :class:`Drive`: ``frame`` holds its columns time,
+    signal, value; the column map's ``column`` entries are the names in ``signal``
+    (and their units), its ``time`` entry the time unit."""
+    from .logs import _numeric, _Where
+
+    cols = {c.strip().lower(): c for c in frame.columns}
+    where = _Where(path, True)
+    t = _numeric(frame[cols["time"]], path, cols["time"], where) * columns["time"].factor
+    v = _numeric(frame[cols["value"]], path, cols["value"], where)
+    names = frame[cols["signal"]].astype("string").str.strip().fillna("").to_numpy()
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise InputError(f"{path}, column {cols['time']!r}, {where.row(int(bad[0]))}: the time "
+                         f"stamp is empty; every row needs one.")
+    chans = {}
+    known = set()
+    for sig in (*LOG_SIGNALS, "gear"):
+        spec = columns.get(sig)
+        if spec is None:
+            continue
+        known.add(spec.column)
+        rows = names == spec.column
+        if not rows.any():
+            continue
+        chans[sig] = Channel(sig, t[rows], v[rows] * spec.factor,
+                             f"signal {spec.column!r} ({spec.unit})")
+    others = sorted(set(names) - known)
+    notes = [f"long table: {len(names)} readings of {len(set(names))} signals"]
+    if others:
+        notes.append(f"signals not used: {', '.join(others[:10])}"
+                     f"{' ...' if len(others) > 10 else ''}")
+    return Drive(path, sha256, chans, notes)
