@@ -11,6 +11,7 @@ from driveline_id import __version__
 #: subcommand name -> module:attribute; imported lazily so --help stays fast
 _COMMANDS = {
     "inspect": "cli.inspect_cmd:inspect",
+    "segments": "cli.segments_cmd:segments",
     "simulate": "cli.simulate_cmd:simulate",
     "fit": "cli.fit_cmd:fit",
     "validate": "cli.validate_cmd:validate",

@@ -266,3 +266,43 @@ def read_long_table(path: str, columns: dict, *, sha256: str, frame) -> Drive:
         notes.append(f"signals not used: {', '.join(others[:10])}"
                      f"{' ...' if len(others) > 10 else ''}")
     return Drive(path, sha256, chans, notes)
+
+
+def read_drive(path: str, vehicle: Vehicle, columns: dict, recording=None) -> Drive:
+    """Any recording as a :class:`Drive`: MDF4, a long table, or a wide CSV/Parquet log
+    (whose columns share its time stamps; empty cells are no readings)."""
+    from pathlib import Path
+
+    from . import mdf
+    from .atomic import note_input
+    from .logs import _numeric, _open_table, _read_frame, _scan_csv, _sha256, _Where
+
+    p = Path(path)
+    name = str(path)
+    if mdf.is_mdf(p) or (recording is not None and (recording.dbc or recording.j1939)):
+        if not mdf.is_mdf(p):
+            raise InputError(f"{name}: --dbc and --j1939 decode raw CAN frames of an MDF4 "
+                             f"recording (.mf4); this file is not one")
+        rec = recording
+        return mdf.read_mdf(p, vehicle, columns, dbc=rec.dbc if rec else None,
+                            j1939_profile=bool(rec and rec.j1939))
+    is_csv, header, sep = _open_table(p, name)
+    note_input(p)
+    sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
+    if is_long_header(header):
+        long_cols = [h for h in header if h.strip().lower() in LONG_COLUMNS]
+        frame = _read_frame(p, name, is_csv, header, sep, long_cols)
+        return read_long_table(name, columns, sha256=sha, frame=frame)
+    wanted = {s: columns[s] for s in ("time", *LOG_SIGNALS, "gear")
+              if s in columns and columns[s].column in header}
+    if "time" not in wanted:
+        raise InputError(f"{name}: no time column {columns['time'].column!r}")
+    frame = _read_frame(p, name, is_csv, header, sep,
+                        list(dict.fromkeys(c.column for c in wanted.values())))
+    where = _Where(name, is_csv)
+    t = _numeric(frame[wanted["time"].column], name, wanted["time"].column, where) \
+        * wanted["time"].factor
+    chans = {s: Channel(s, t, _numeric(frame[c.column], name, c.column, where) * c.factor,
+                        f"column {c.column!r} ({c.unit})")
+             for s, c in wanted.items() if s != "time"}
+    return Drive(name, sha, chans, [])

@@ -739,6 +739,7 @@ def read_log(
     gear: int | None = None,
     min_duration: float = 5.0,
     recording: RecordingOptions | None = None,
+    segment: tuple[float, float] | None = None,
 ) -> Log:
     """Read, validate and convert one drive log (CSV with header, or Parquet).
 
@@ -799,15 +800,15 @@ def read_log(
     cmap = (_complete_columns(columns, "column map") if columns is not None
             else _complete_columns(vehicle.columns, f"vehicle {vehicle.name}"))
     from . import mdf
-    from .drive import is_long_header, read_long_table
+    from .drive import is_long_header, read_drive
 
-    if mdf.is_mdf(p) or (recording is not None and (recording.dbc or recording.j1939)):
-        rec = recording or RecordingOptions()
-        if not mdf.is_mdf(p):
-            raise InputError(f"{name}: --dbc and --j1939 decode raw CAN frames of an MDF4 "
-                             f"recording (.mf4); this file is not one")
-        drive = mdf.read_mdf(p, vehicle, cmap, dbc=rec.dbc, j1939_profile=rec.j1939)
-        return drive.to_log(vehicle, gear=gear, min_duration=min_duration)
+    own_clocks = mdf.is_mdf(p) or (recording is not None and (recording.dbc or recording.j1939))
+    if not own_clocks and segment is None:
+        own_clocks = is_long_header(_open_table(p, name)[1])
+    if own_clocks or segment is not None:
+        drive = read_drive(name, vehicle, cmap, recording)
+        a, b = segment if segment is not None else (None, None)
+        return drive.to_log(vehicle, t0=a, t1=b, gear=gear, min_duration=min_duration)
     if gear is not None:
         try:
             gear = vehicle.check_gear(gear)
@@ -824,12 +825,6 @@ def read_log(
                            else f"the column map of vehicle {vehicle.name!r}")
     is_csv, header, sep = _open_table(p, name)
     note_input(p)
-    if is_long_header(header):
-        sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
-        long_cols = [h for h in header if h.strip().lower() in ("time", "signal", "value")]
-        frame = _read_frame(p, name, is_csv, header, sep, long_cols)
-        drive = read_long_table(name, cmap, sha256=sha, frame=frame)
-        return drive.to_log(vehicle, gear=gear, min_duration=min_duration)
     miss = [(s, cmap[s]) for s in REQUIRED if cmap[s].column not in header]
     if miss:
         used = {cmap[s].column for s in SIGNALS}

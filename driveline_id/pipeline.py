@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, plausibility, watchdog
-from .errors import SolverError, UsageError
+from .errors import InputError, SolverError, UsageError
 from .estimate import (
     Dataset,
     FitOptions,
@@ -24,7 +24,7 @@ from .estimate import (
     fit_percent,
     split_parameter_info,
 )
-from .logs import RecordingOptions, read_column_map, read_log
+from .logs import Log, RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
 from .models.library import COG_PARAMETERS
 from .params import SCHEMA
@@ -74,6 +74,14 @@ class PreparedLog:
     estimation: Prepared
     validation: Prepared | None
     warnings: list[str]
+    segment: tuple[float, float] | None = None   # the stretch of a whole drive [s]
+
+    @property
+    def label(self) -> str:
+        """The log's name in messages: the file, and the stretch of a whole drive."""
+        if self.segment is None:
+            return self.path
+        return f"{self.path} [{self.segment[0]:.1f}-{self.segment[1]:.1f} s]"
 
 
 def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
@@ -87,23 +95,56 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
              if with_validation and settings.split_time is None else 1.0)
     out = []
     for path in paths:
-        log = read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear,
-                       recording=RecordingOptions(settings.dbc, settings.j1939))
-        log = plausibility.limit_log(log, settings.rate_hz, n_states, settings.max_duration,
-                                     share)
-        prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
-                          cogs=data_cog_shift(settings, vehicle))
-        if with_validation and (settings.split_time is not None or settings.split < 1.0):
-            est, val = split(prep, fraction=settings.split, split_time=settings.split_time)
-        else:
-            est, val = prep, None
-        out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
-                               list(log.warnings)))
+        for log, segment in _logs_of(path, settings, vehicle, columns):
+            log = plausibility.limit_log(log, settings.rate_hz, n_states,
+                                         settings.max_duration, share)
+            prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
+                              cogs=data_cog_shift(settings, vehicle))
+            if with_validation and (settings.split_time is not None or settings.split < 1.0):
+                split_time = settings.split_time if segment is None else None
+                est, val = split(prep, fraction=settings.split, split_time=split_time)
+            else:
+                est, val = prep, None
+            out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
+                                   list(log.warnings), segment))
     names = {s: getattr(c, "column", s) for s, c in (columns or vehicle.columns).items()}
     plausibility.check_logs(out, vehicle, settings.rate_hz, n_states,
                             gear_option=settings.gear is not None, columns=names,
                             filter_hz=settings.filter_hz)
     return out
+
+
+def _logs_of(path: str, settings: Settings, vehicle: Vehicle, columns: dict | None
+             ) -> list[tuple[Log, tuple[float, float] | None]]:
+    """The log of ``path``, or, for a whole drive whose gear changes (and no --gear), the
+    usable segments of it (:mod:`driveline_id.segments`), each with its stretch."""
+    recording = RecordingOptions(settings.dbc, settings.j1939)
+    try:
+        return [(read_log(path, vehicle=vehicle, columns=columns, gear=settings.gear,
+                          recording=recording), None)]
+    except InputError as exc:
+        if settings.gear is not None or "the gear changes" not in str(exc):
+            raise
+    from .drive import read_drive
+    from .segments import find_segments
+
+    drive = read_drive(str(path), vehicle, _complete_map(columns, vehicle), recording)
+    segs = find_segments(drive, vehicle)
+    usable = [s for s in segs if s.usable]
+    if not usable:
+        why = "; ".join(sorted({s.reason for s in segs})) or "no speeds to scan"
+        raise InputError(f"{path}: the gear changes and no stretch of the drive is usable for "
+                         f"a fit ({why}); `drvid segments {path}` lists the stretches and why "
+                         f"each was dropped.")
+    return [(drive.to_log(vehicle, t0=s.fit_start, t1=s.fit_end, gear=s.gear),
+             (s.fit_start, s.fit_end)) for s in usable]
+
+
+def _complete_map(columns: dict | None, vehicle: Vehicle) -> dict:
+    from .logs import _complete_columns
+
+    return (_complete_columns(columns, "column map") if columns is not None
+            else _complete_columns(vehicle.columns, f"vehicle {vehicle.name}"))
 
 
 def data_cog_shift(settings: Settings, vehicle: Vehicle) -> dict[str, float] | None:
@@ -293,6 +334,8 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
     doc["flagged"] = sorted(res.flagged())
     doc["data"] = {
         "files": [lg.path for lg in logs], "sha256": [lg.sha256 for lg in logs],
+        **({"segments": [list(lg.segment) if lg.segment else None for lg in logs]}
+           if any(lg.segment for lg in logs) else {}),
         "split": settings.split, "split_time": settings.split_time,
         "resample_hz": settings.rate_hz, "filter_hz": settings.filter_hz,
         "columns": settings.columns,

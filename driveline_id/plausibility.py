@@ -524,9 +524,13 @@ def check_logs(prepared: Sequence[Any], vehicle: Vehicle, rate_hz: float, n_stat
     """
     gear_column = (columns or {}).get("gear", "gear")
     source = "--gear" if gear_option else f"the gear column {gear_column!r}"
-    out = [check_prepared(lg.path, lg.full.t, lg.full.y, lg.full.u, rate_hz, lg.gear,
-                          vehicle, source, filter_hz, columns) for lg in prepared]
-    check_distinct([(lg.path, lg.sha256, lg.full.t, lg.full.y, lg.full.u) for lg in prepared])
+    label = [getattr(lg, "label", lg.path) for lg in prepared]
+    out = [check_prepared(name, lg.full.t, lg.full.y, lg.full.u, rate_hz, lg.gear,
+                          vehicle, source, filter_hz, columns)
+           for name, lg in zip(label, prepared, strict=True)]
+    # the stretches of one drive share the file's hash but not their samples
+    check_distinct([(name, f"{lg.sha256}@{getattr(lg, 'segment', None)}", lg.full.t,
+                     lg.full.y, lg.full.u) for name, lg in zip(label, prepared, strict=True)])
     if len(prepared) > 1:
         samples = sum(len(lg.estimation.t) for lg in prepared)
         longest = max(lg.full.t[-1] - lg.full.t[0] for lg in prepared)

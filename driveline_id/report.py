@@ -79,7 +79,7 @@ def plot_tags(result: ValidationResult) -> list[tuple[ModelValidation, LogValida
     many = len(result.data) > 1
     for mv in result.models:
         for lv in mv.logs:
-            tag = mv.label + (f"_{Path(lv.data.path).stem}" if many else "")
+            tag = mv.label + (f"_{lv.data.tag}" if many else "")
             out.append((mv, lv, tag))
     return out
 
@@ -105,7 +105,7 @@ def zoom_window(t: np.ndarray, y: np.ndarray, seconds: float) -> tuple[float, fl
 
 def _title(mv: ModelValidation, lv: LogValidation) -> str:
     fp = lv.fit_percent
-    return (f"{mv.model_name} ({mv.label}) on {Path(lv.data.path).name} "
+    return (f"{mv.model_name} ({mv.label}) on {Path(lv.data.label).name} "
             f"[{'validation part' if lv.data.part == 'validation' else 'whole log'}]; fit %: "
             + ", ".join(f"{CHANNEL_LABELS[c]} {fp[c]:.1f}" for c in OUTPUT_NAMES))
 

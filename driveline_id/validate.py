@@ -384,10 +384,25 @@ class ValidationData:
     part: str                  # "validation" (of a fitted log) or "all" (another log)
     prepared: Prepared
     warnings: list[str] = field(default_factory=list)
+    index: int | None = None   # position in the params file's data.files
+    segment: tuple[float, float] | None = None   # the stretch of a whole drive [s]
 
     @property
     def gear(self) -> int:
         return self.prepared.gear
+
+    @property
+    def label(self) -> str:
+        """The log's name in tables and plot names (with the stretch of a whole drive)."""
+        if self.segment is None:
+            return self.path
+        return f"{self.path} [{self.segment[0]:.1f}-{self.segment[1]:.1f} s]"
+
+    @property
+    def tag(self) -> str:
+        """The log's part of plot file names."""
+        stem = Path(self.path).stem
+        return stem if self.segment is None else f"{stem}_{self.segment[0]:.0f}s"
 
 
 def _resolve_log(path: str, pf: ParamsFile) -> str:
@@ -456,14 +471,17 @@ def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
     cols = _data_settings(pf)[2]
     cmap = read_column_map(columns or cols) if (columns or cols) else None
     shas = d.get("sha256") or []
+    stretches = d.get("segments") or []
     out = []
     for i, f in enumerate(files):
         path = _resolve_log(str(f), pf)
         if not Path(path).exists():
             raise InputError(f"{pf.path} was fitted on {f}, which is not found; run from the "
                              f"folder of the fit or name the log: drvid validate {pf.path} LOG")
+        stretch = stretches[i] if i < len(stretches) and stretches[i] else None
         log = read_log(path, vehicle=vehicle, columns=cmap, gear=gear, min_duration=0.0,
-                       recording=_recording(pf))
+                       recording=_recording(pf),
+                       segment=tuple(stretch) if stretch else None)
         prep = _prepare(log, pf, vehicle, cog_correction)
         _, val = split(prep, fraction=float(frac) if frac is not None else 0.5,
                        split_time=split_time)
@@ -471,7 +489,8 @@ def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
         if i < len(shas) and shas[i] and shas[i] != log.sha256:
             warns.append(f"{path} has changed since the fit (its SHA-256 differs from the one "
                          f"recorded in {pf.path})")
-        out.append(ValidationData(path, log.sha256, "validation", val, warns))
+        out.append(ValidationData(path, log.sha256, "validation", val, warns, index=i,
+                                  segment=tuple(stretch) if stretch else None))
     return out
 
 
@@ -498,8 +517,8 @@ def _fitted_load(pf: ParamsFile, data: ValidationData) -> float | None:
     d = pf.data or {}
     files = [str(f) for f in d.get("files") or []]
     shas = list(d.get("sha256") or [])
-    idx = None
-    for i, f in enumerate(files):
+    idx = data.index
+    for i, f in enumerate(files if idx is None else ()):
         if (i < len(shas) and shas[i] == data.sha256) or \
                 Path(_resolve_log(f, pf)).resolve() == Path(data.path).resolve():
             idx = i
@@ -789,6 +808,7 @@ def _log_entry(lv: LogValidation) -> dict:
     ev = lv.evaluation
     return {
         "file": lv.data.path, "part": lv.data.part, "gear": lv.data.gear,
+        **({"segment": [round(x, 3) for x in lv.data.segment]} if lv.data.segment else {}),
         "ratios": lv.ratios,
         "time_s": [round(float(ev.t[0]), 4), round(float(ev.t[-1]), 4)],
         "samples": ev.n,
