@@ -296,6 +296,10 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
             "initial_state": {"names": m.state_names, "values": res.states[d][0]},
             "fit": {"estimation": _figures(res.datasets[d].y, res.y_hat[d], m.i_t, m.i_f)},
         }
+        if lg.segment is not None:
+            # a stretch of a whole drive: where it is and its gear's lumped parameters
+            tr["segment"] = [float(lg.segment[0]), float(lg.segment[1])]
+            tr["lumped"] = {n: float(res.values[d][n]) for n in m.param_names if n != "l"}
         if vals[d] is not None:
             v = vals[d]
             tr["fit"]["validation"] = _figures(v.y, v.y_hat, v.i_t, v.i_f)

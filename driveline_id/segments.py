@@ -7,9 +7,10 @@ instant of a 10 Hz scan of the recording,
 * the gear is constant and known: from the gear signal (0 or a gear the vehicle
   lacks is neutral), or, without one, the gear whose lumped ratio i_t i_f is
   nearest engine over wheel speed;
-* the clutch is closed: engine over transmission speed is the gear's i_t within
-  :data:`CLUTCH_SLIP` (clutch and gearbox are stiff: their twist moves the ratio by
-  far less), or, without a transmission speed, engine over wheel speed over i_f
+* the clutch is closed: engine over transmission speed, both averaged over
+  :data:`RATIO_SECONDS`, is the gear's i_t within :data:`CLUTCH_SLIP` (clutch and
+  gearbox are stiff: their twist moves the ratio far less than a slipping
+  clutch), or, without a transmission speed, engine over wheel speed over i_f
   within :func:`~driveline_id.plausibility.gear_tolerance` (the drive shafts'
   twist swings that ratio; half the distance to the neighbouring gears, 3-25 %);
 * the vehicle moves: the wheel turns faster than :data:`MOVING_WHEEL_SPEED`.
@@ -38,8 +39,11 @@ SCAN_RATE = 10.0
 MOVING_WHEEL_SPEED = 0.5
 #: time cut from each end of a usable run [s]
 EDGE_SECONDS = 0.5
-#: largest relative slip of engine over transmission speed with the clutch closed
-CLUTCH_SLIP = 0.03
+#: largest relative slip of engine over transmission speed with the clutch closed, on
+#: speeds averaged over RATIO_SECONDS (a lagging transmission sensor, 0.1 s, moves the
+#: instantaneous ratio by 2-3 % in the top gears' oscillations; a slipping clutch by tens)
+CLUTCH_SLIP = 0.05
+RATIO_SECONDS = 1.0
 #: shortest stretch kept [s]
 MIN_SEGMENT_SECONDS = 10.0
 
@@ -77,8 +81,9 @@ def _scan(drive: Drive) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 def _states(t: np.ndarray, x: dict[str, np.ndarray], vehicle: Vehicle
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per scan instant: the gear (0: none), whether the clutch is closed, whether moving."""
-    w_e, w_w = x["engine_speed"], x["wheel_speed"]
-    w_t = x.get("transmission_speed")
+    n = int(round(RATIO_SECONDS * SCAN_RATE))
+    w_e, w_w = _mean(x["engine_speed"], n), _mean(x["wheel_speed"], n)
+    w_t = _mean(x["transmission_speed"], n) if "transmission_speed" in x else None
     i_t = np.asarray(vehicle.i_t)
     g = x["gear"]
     if np.isfinite(g).any():
@@ -102,6 +107,16 @@ def _states(t: np.ndarray, x: dict[str, np.ndarray], vehicle: Vehicle
         closed[sel] = np.isfinite(r) & (np.abs(r / i_t[gear - 1] - 1.0) <= tol)
     moving = np.isfinite(w_w) & (w_w > MOVING_WHEEL_SPEED)
     return g, closed, moving
+
+
+def _mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving mean over ``n`` samples (NaN where the window has none)."""
+    ok = np.isfinite(x)
+    k = np.ones(n)
+    num = np.convolve(np.where(ok, x, 0.0), k, mode="same")
+    den = np.convolve(ok.astype(float), k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
 
 
 def find_segments(drive: Drive, vehicle: Vehicle,

@@ -10,7 +10,9 @@ alpha = 0.10 s, on the default vehicle, driven with repeated accelerator steps
 
 Each log gets ``<name>.truth.yaml`` (the true parameters, drvid.params/1 form);
 trial1 is also written as Parquet. ``j1939_gear1.mf4`` is a drive like trial1 (60 s)
-recorded as a truck's CAN logger records it: raw J1939 frames in MDF4. The same
+recorded as a truck's CAN logger records it: raw J1939 frames in MDF4;
+``drive_j1939.mf4`` a whole drive (idle, launch, gears 2-6 and back to 5, five
+shifts with the clutch open) recorded the same way. The same
 software gives byte-identical CSV, Parquet and truth files.
 """
 
@@ -37,6 +39,8 @@ TRIALS = {
 PARQUET = ("trial1",)
 #: name -> (gear, seed, duration [s]) of the raw J1939 recordings (MDF4)
 RECORDINGS = {"j1939_gear1": (1, 11, 60.0)}
+#: name -> (gears, seed, stretch [s]) of whole drives recorded as raw J1939 (MDF4)
+DRIVES = {"drive_j1939": ((2, 3, 4, 5, 6, 5), 12, 30.0)}
 
 
 def make(out_dir: Path, only: list[str] | None = None, verbose: bool = False) -> list[Path]:
@@ -75,6 +79,20 @@ def make(out_dir: Path, only: list[str] | None = None, verbose: bool = False) ->
         if verbose:
             print(f"{name}: gear {gear}, seed {seed}, {len(frames)} J1939 frames -> "
                   + ", ".join(f.name for f in files))
+    for name, (gears, seed, stretch) in DRIVES.items():
+        if only is not None and name not in only:
+            continue
+        from driveline_id.can_recording import record_whole_drive, write_can_mf4
+
+        frames, truth = record_whole_drive(gears, seed=seed, stretch=stretch, model=MODEL,
+                                           values={"alpha": ALPHA})
+        files = [out_dir / f"{name}.mf4", out_dir / f"{name}.truth.yaml"]
+        write_can_mf4(files[0], frames)
+        write_truth(files[1], truth)
+        written += files
+        if verbose:
+            print(f"{name}: gears {gears}, seed {seed}, {len(frames)} J1939 frames -> "
+                  + ", ".join(f.name for f in files))
     return written
 
 
@@ -85,9 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("trials", nargs="*", metavar="TRIAL",
                     help=f"trials to write: {', '.join(TRIALS)} (default: all)")
     args = ap.parse_args(argv)
-    unknown = [t for t in args.trials if t not in TRIALS and t not in RECORDINGS]
+    known = [*TRIALS, *RECORDINGS, *DRIVES]
+    unknown = [t for t in args.trials if t not in known]
     if unknown:
-        ap.error(f"unknown trial {unknown[0]!r}; known: {', '.join([*TRIALS, *RECORDINGS])}")
+        ap.error(f"unknown trial {unknown[0]!r}; known: {', '.join(known)}")
     args.out.mkdir(parents=True, exist_ok=True)
     make(args.out, only=args.trials or None, verbose=True)
     return 0

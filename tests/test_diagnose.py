@@ -397,6 +397,7 @@ def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
         assert prop and "(3.4)-(3.5)" in prop[0].reason
 
 
+@pytest.mark.slow
 @pytest.mark.known_failure
 @pytest.mark.xfail(strict=True, reason="known failure: after the backlash is added (93 % "
                    "smaller gap), the sensor lag's refit from the backlash model does not "

@@ -232,3 +232,94 @@ def test_bad_recordings_get_one_message_exit_1_and_no_output(j1939_drive, tmp_pa
     p5 = tmp_path / "no_etc1.mf4"
     write_can_mf4(p5, no_etc1)
     fails(["fit", str(p5), "--j1939"], "no transmission speed signal")
+
+
+# --------------------------------------------------------------------------------------
+# whole drives
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def whole_drive(tmp_path_factory):
+    from driveline_id.can_recording import record_whole_drive
+
+    d = tmp_path_factory.mktemp("whole")
+    frames, truth = record_whole_drive(seed=5, stretch=30.0)
+    path = d / "drive.mf4"
+    write_can_mf4(path, frames)
+    return str(path), frames, truth
+
+
+def test_segments_match_the_shift_times_and_say_why_the_rest_is_dropped(whole_drive, tmp_path):
+    path, _, truth = whole_drive
+    out = tmp_path / "seg.yaml"
+    r = CliRunner().invoke(main, ["segments", path, "--j1939", "--out", str(out),
+                                  "--plot", str(tmp_path / "seg.png")])
+    assert r.exit_code == 0, r.output
+    segs = yaml.safe_load(out.read_text())["segments"]
+    usable = [s for s in segs if s["usable"]]
+    assert [s["gear"] for s in usable] == [s["gear"] for s in truth["segments"]] == \
+        [2, 3, 4, 5, 6, 5]
+    for s, t in zip(usable, truth["segments"], strict=True):
+        assert abs(s["start"] - t["start"]) <= 0.5 and abs(s["end"] - t["end"]) <= 0.5
+    reasons = {s["reason"] for s in segs if not s["usable"]}
+    assert {"not moving", "no gear engaged (neutral or shifting)"} <= reasons
+    assert any("clutch open or slipping" in x for x in reasons)      # the launch
+    assert (tmp_path / "seg.png").stat().st_size > 10000
+
+
+def test_a_whole_drive_is_fitted_with_one_command(whole_drive, tmp_path):
+    """Gears 2-6, five shifts, idle: k and J2 within 5 %, each gear's lumped J1 within
+    10 % of the truth; the same drive as a long table gives the same parameters."""
+    path, frames, truth = whole_drive
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", path, "--j1939", "--model", "model1", "--quiet",
+                                  "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load(out.read_text())
+    phys = truth["segments"][0]["parameters"]
+    for name in ("k", "J2"):
+        assert doc["parameters"][name]["value"] == pytest.approx(phys[name], rel=0.05)
+    assert len(doc["trials"]) == 6 and len(doc["data"]["segments"]) == 6
+    for tr, seg in zip(doc["trials"], truth["segments"], strict=True):
+        assert tr["gear"] == seg["gear"]
+        assert tr["lumped"]["J1"] == pytest.approx(seg["parameters"]["J1"], rel=0.10)
+    # validate re-reads the stretches, each with its own fitted load
+    r = CliRunner().invoke(main, ["validate", str(out), "--out", str(tmp_path / "v.yaml"),
+                                  "--no-plots"])
+    assert r.exit_code == 0, r.output
+    # the same drive, decoded, as a long table (time, signal, value)
+    log_rows = []
+    rec = j1939.decode([f[0] for f in frames], [f[1] for f in frames], [f[2] for f in frames])
+    names = {"engine_speed": ("engine_speed", j1939.RPM),
+             "transmission_output_shaft_speed": ("transmission_speed", j1939.RPM),
+             "wheel_based_vehicle_speed": ("wheel_speed", j1939.KMH / 0.52),
+             "transmission_current_gear": ("gear", 1.0),
+             "nominal_friction_percent_torque": ("friction_torque", 24.0)}
+    for spn, (sig, f) in names.items():
+        s = rec.signals[spn]
+        log_rows.append(pd.DataFrame({"time": s.time, "signal": sig, "value": s.value * f}))
+    tq = rec.signals["actual_engine_percent_torque"]
+    frac = rec.signals["actual_engine_percent_torque_fraction"]
+    log_rows.append(pd.DataFrame({"time": tq.time, "signal": "engine_torque",
+                                  "value": (tq.value + frac.value) * 24.0}))
+    long = tmp_path / "drive_long.csv"
+    pd.concat(log_rows).sort_values("time", kind="stable").to_csv(long, index=False)
+    out2 = tmp_path / "p2.yaml"
+    r = CliRunner().invoke(main, ["fit", str(long), "--model", "model1", "--quiet",
+                                  "--out", str(out2)])
+    assert r.exit_code == 0, r.output
+    doc2 = yaml.safe_load(out2.read_text())
+    for name in ("J1", "J2", "k", "c"):
+        assert doc2["parameters"][name]["value"] == \
+            pytest.approx(doc["parameters"][name]["value"], rel=1e-6)
+
+
+def test_a_drive_without_a_usable_segment_is_one_clear_error(whole_drive, tmp_path):
+    path, frames, _ = whole_drive
+    # keep only the idle and the launch: nothing in one gear with the clutch closed
+    early = [f for f in frames if f[0] < 11.0]
+    p = tmp_path / "idle.mf4"
+    write_can_mf4(p, early)
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", str(p), "--j1939", "--out", str(out)])
+    assert r.exit_code == 1 and "no stretch of the drive is usable" in r.output, r.output
+    assert "drvid segments" in r.output and not out.exists()

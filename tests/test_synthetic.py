@@ -383,7 +383,7 @@ def test_cli_errors(tmp_path, args, code, message):
 
 def test_cli_rejects_bad_out(tmp_path):
     r = CliRunner().invoke(main, ["simulate", "--out", str(tmp_path / "x.txt")])
-    assert r.exit_code == 2 and ".csv or .parquet" in r.output
+    assert r.exit_code == 2 and ".csv, .parquet or .mf4" in r.output
     r = CliRunner().invoke(main, ["simulate", "--duration", "2",
                                   "--out", str(tmp_path / "no" / "x.csv")])
     assert r.exit_code == 1 and "does not exist" in r.output
