@@ -204,21 +204,17 @@ def _check_channel(name: str, sig: str, c: Channel) -> None:
             f"{MAX_TIME_GAP:g} s. Fit the stretches before and after the gap separately.")
     x = c.value
     if sig in SPEEDS:
-        bad = np.flatnonzero((x > SPEED_MAX[sig]) | (x < SPEED_MIN))
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(
-                f"{name}: {label} {x[i]:.2f} rad/s at time {c.time[i]:.3f} s ({c.source}) is "
-                f"implausible (accepted {SPEED_MIN:g} to {SPEED_MAX[sig]:g} rad/s); check the "
-                f"signal's unit and scaling (a column map declares units).")
-    elif sig in TORQUES:
-        bad = np.flatnonzero(np.abs(x) > TORQUE_MAX)
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(
-                f"{name}: {label} {x[i]:.0f} Nm at time {c.time[i]:.3f} s ({c.source}) is "
-                f"implausible (|torque| above {TORQUE_MAX:g} Nm); check the signal's unit, "
-                f"or the reference torque of a torque in per cent.")
+        bad = (x > SPEED_MAX[sig]) | (x < SPEED_MIN)
+        what = ("rad/s", f"(accepted {SPEED_MIN:g} to {SPEED_MAX[sig]:g} rad/s); check the "
+                f"signal's unit and scaling (a column map declares units)")
+    else:
+        bad = np.abs(x) > TORQUE_MAX
+        what = ("Nm", f"(|torque| above {TORQUE_MAX:g} Nm); check the signal's unit, or the "
+                f"reference torque of a torque in per cent")
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{name}: {label} {x[i]:.2f} {what[0]} at time {c.time[i]:.3f} s "
+                         f"({c.source}) is implausible {what[1]}.")
 
 
 # --------------------------------------------------------------------------------------

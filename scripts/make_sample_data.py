@@ -64,36 +64,34 @@ def make(out_dir: Path, only: list[str] | None = None, verbose: bool = False) ->
         if verbose:
             print(f"{name}: {what}, seed {seed}, {len(log)} rows -> "
                   + ", ".join(f.name for f in files))
-    for name, (gear, seed, duration) in RECORDINGS.items():
-        if only is not None and name not in only:
-            continue
-        from driveline_id.can_recording import record_j1939, write_can_mf4
+    from driveline_id.can_recording import record_j1939, record_whole_drive
 
-        spec = DriveSpec(model=MODEL, gear=gear, duration=duration, seed=seed,
-                         values={"alpha": ALPHA})
-        frames, truth = record_j1939(spec)
-        files = [out_dir / f"{name}.mf4", out_dir / f"{name}.truth.yaml"]
-        write_can_mf4(files[0], frames)
-        write_truth(files[1], truth)
-        written += files
-        if verbose:
-            print(f"{name}: gear {gear}, seed {seed}, {len(frames)} J1939 frames -> "
-                  + ", ".join(f.name for f in files))
-    for name, (gears, seed, stretch) in DRIVES.items():
-        if only is not None and name not in only:
-            continue
-        from driveline_id.can_recording import record_whole_drive, write_can_mf4
-
-        frames, truth = record_whole_drive(gears, seed=seed, stretch=stretch, model=MODEL,
-                                           values={"alpha": ALPHA})
-        files = [out_dir / f"{name}.mf4", out_dir / f"{name}.truth.yaml"]
-        write_can_mf4(files[0], frames)
-        write_truth(files[1], truth)
-        written += files
-        if verbose:
-            print(f"{name}: gears {gears}, seed {seed}, {len(frames)} J1939 frames -> "
-                  + ", ".join(f.name for f in files))
+    recordings = {
+        **{name: (lambda g=gear, sd=seed, d=duration: record_j1939(DriveSpec(
+            model=MODEL, gear=g, duration=d, seed=sd, values={"alpha": ALPHA})),
+            f"gear {gear}, seed {seed}") for name, (gear, seed, duration) in RECORDINGS.items()},
+        **{name: (lambda g=gears, sd=seed, st=stretch: record_whole_drive(
+            g, seed=sd, stretch=st, model=MODEL, values={"alpha": ALPHA}),
+            f"gears {gears}, seed {seed}") for name, (gears, seed, stretch) in DRIVES.items()},
+    }
+    for name, (record, what) in recordings.items():
+        if only is None or name in only:
+            written += _write_recording(out_dir, name, record, what if verbose else None)
     return written
+
+
+def _write_recording(out_dir: Path, name: str, record, what: str | None) -> list[Path]:
+    """Simulate and write one raw J1939 recording (MDF4) and its truth file."""
+    from driveline_id.can_recording import write_can_mf4
+
+    frames, truth = record()
+    files = [out_dir / f"{name}.mf4", out_dir / f"{name}.truth.yaml"]
+    write_can_mf4(files[0], frames)
+    write_truth(files[1], truth)
+    if what is not None:
+        print(f"{name}: {what}, {len(frames)} J1939 frames -> "
+              + ", ".join(f.name for f in files))
+    return files
 
 
 def main(argv: list[str] | None = None) -> int:
