@@ -24,6 +24,7 @@ from .common import (
     gear_option,
     handle_errors,
     protect_outputs,
+    recording_options,
     vehicle_file,
     vehicle_option,
 )
@@ -98,11 +99,12 @@ def _resolve_log(path: str, params_path: str) -> str:
               help="Folder for the HTML report and plots.")
 @click.option("--no-report", is_flag=True, help="Write no plots.")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@recording_options
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
              time_limit, alpha_level, sensors, one_way, out, out_params, report_dir,
-             no_report, quiet):
+             no_report, quiet, j1939, dbc):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log
@@ -134,13 +136,14 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     inputs = list(inputs)
     protect_outputs([("--out", out), ("--out-params", out_params)],
                     [*inputs, DEFAULT_PARAMS if not inputs and model is None else None,
-                     columns_file, vehicle_file(vehicle)])
+                     columns_file, vehicle_file(vehicle), dbc])
     init: dict[str, float] = {}
     ratios = None
     fixed: dict[str, float] = {}
     defaults = {"split": 0.5, "split_time": None, "rate": 100.0, "filter": 6.0,
                 "columns": None}
     vehicle_name = vehicle
+    recording: dict = {}
     if model is not None:
         if not inputs:
             raise click.UsageError("--model needs at least one LOG to fit")
@@ -167,6 +170,12 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
             fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values}
             ratios = pf.ratios
             data = pf.data or {}
+            if data.get("segments") and not logs:
+                raise InputError(
+                    f"{params_path} was fitted on the stretches of a whole drive; diagnose "
+                    f"works on logs in one gear: give one (e.g. a stretch exported with "
+                    f"`drvid inspect --write`, or a log in one gear) on the command line")
+            recording = {"dbc": data.get("dbc"), "j1939": bool(data.get("j1939", False))}
             if not logs:
                 logs = [_resolve_log(f, params_path) for f in (data.get("files") or [])]
                 if not logs:
@@ -191,7 +200,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                         rate_hz=float(rate_hz if rate_hz is not None else defaults["rate"]),
                         filter_hz=(filter_hz if filter_hz is not None else defaults["filter"])
                         or None,
-                        columns=columns_file or defaults["columns"])
+                        columns=columns_file or defaults["columns"],
+                        dbc=dbc or recording.get("dbc"),
+                        j1939=j1939 or bool(recording.get("j1939", False)))
     try:
         veh = load_vehicle(settings.vehicle)
     except InputError:

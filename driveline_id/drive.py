@@ -128,6 +128,7 @@ class Drive:
                 f"recording (signals found: {have}); map the recording's name for it in a "
                 f"column map (--columns FILE), or for a raw CAN recording give a DBC that "
                 f"defines it (--dbc FILE) or decode it as J1939 (--j1939)."
+                + "".join(f" The recording: {n}." for n in self.notes if "not used" in n)
             )
         a, b = self.span
         a = a if t0 is None else max(a, float(t0))

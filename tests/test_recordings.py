@@ -87,6 +87,18 @@ def test_long_table_gives_the_same_fit_as_the_wide_log(tmp_path):
         assert b.theta[name] == pytest.approx(a.theta[name], rel=1e-6)
 
 
+def test_a_long_table_without_the_signals_names_what_it_has(tmp_path):
+    p = tmp_path / "long.csv"
+    p.write_text("time,signal,value\n0,n_eng,1\n0.1,n_eng,2\n0.2,M_eng,5\n")
+    r = CliRunner().invoke(main, ["fit", str(p), "--out", str(tmp_path / "p.yaml")])
+    assert r.exit_code == 1 and "no engine speed" in r.output
+    assert "signals not used: M_eng, n_eng" in r.output and "Traceback" not in r.output
+    p.write_text("time,signal,value\n0,engine_speed,fast\n")
+    r = CliRunner().invoke(main, ["fit", str(p), "--out", str(tmp_path / "p.yaml")])
+    assert r.exit_code == 1 and "column 'value', row 1" in r.output and "'fast'" in r.output
+    assert not (tmp_path / "p.yaml").exists()
+
+
 def test_decoded_mdf4_channels_are_read_by_the_column_map(tmp_path):
     df, _ = synthesize(DriveSpec(model="model1", gear=3, duration=20.0, seed=63))
     rpm = 60.0 / (2.0 * np.pi)
