@@ -8,17 +8,23 @@ import click
 
 from driveline_id import __version__
 
-#: subcommand name -> module:attribute; imported lazily so --help stays fast
+#: subcommand name -> (module:attribute, the line ``drvid --help`` shows); imported only
+#: when run or asked for its own help, so that ``drvid --help`` stays fast
 _COMMANDS = {
-    "inspect": "cli.inspect_cmd:inspect",
-    "segments": "cli.segments_cmd:segments",
-    "simulate": "cli.simulate_cmd:simulate",
-    "fit": "cli.fit_cmd:fit",
-    "validate": "cli.validate_cmd:validate",
-    "diagnose": "cli.diagnose_cmd:diagnose",
-    "synth": "cli.synth_cmd:synth",
-    "fit-batch": "cli.batch_cmd:fit_batch",
-    "summarize": "cli.batch_cmd:summarize",
+    "inspect": ("cli.inspect_cmd:inspect",
+                "Check a log before fitting: rows, sampling, gear, signal ranges."),
+    "segments": ("cli.segments_cmd:segments",
+                 "List the stretches of a whole drive usable for identification."),
+    "simulate": ("cli.simulate_cmd:simulate",
+                 "Write a synthetic drive log and its true parameters."),
+    "fit": ("cli.fit_cmd:fit", "Estimate the parameters of a driveline model from LOGS."),
+    "validate": ("cli.validate_cmd:validate",
+                 "Simulate fitted models on held-out data: fit %, residual tests, plots."),
+    "diagnose": ("cli.diagnose_cmd:diagnose",
+                 "Find the effect a model is missing, add it, show the gap shrink."),
+    "synth": ("cli.synth_cmd:synth", "Design speed and gear-shift controllers."),
+    "fit-batch": ("cli.batch_cmd:fit_batch", "Fit every log of a fleet, in parallel on dask."),
+    "summarize": ("cli.batch_cmd:summarize", "Parameter spread of a fleet from fit-batch."),
 }
 
 
@@ -26,24 +32,24 @@ class LazyGroup(click.Group):
     """A group whose subcommands are imported only when used."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return [n for n in _COMMANDS if self._load(n) is not None]
+        return list(_COMMANDS)
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         return self._load(cmd_name)
 
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # the listing from the table: importing every command would take seconds
+        rows = [(name, line) for name, (_, line) in _COMMANDS.items()]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
     @staticmethod
     def _load(name: str) -> click.Command | None:
-        target = _COMMANDS.get(name)
-        if target is None:
+        entry = _COMMANDS.get(name)
+        if entry is None:
             return None
-        module, attr = target.split(":")
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name == module:
-                return None
-            raise
-        return getattr(mod, attr)
+        module, attr = entry[0].split(":")
+        return getattr(importlib.import_module(module), attr)
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

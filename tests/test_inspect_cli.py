@@ -177,3 +177,24 @@ def test_parquet_input(tmp_path):
     strip = [ln for ln in a.splitlines() if not ln.startswith(drop)]
     assert strip == [ln for ln in b.splitlines() if not ln.startswith(drop)]
     assert isinstance(pd.read_parquet(tmp_path / "a.parquet"), pd.DataFrame)
+
+
+def test_drvid_help_lists_every_command_without_importing_them():
+    import subprocess
+    import sys
+
+    from cli.main import _COMMANDS, LazyGroup
+
+    code = ("import sys; from click.testing import CliRunner; from cli.main import main; "
+            "r = CliRunner().invoke(main, ['--help']); print(r.output); "
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy', 'casadi', "
+            "'driveline_id.pipeline'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    for name in _COMMANDS:
+        assert f"  {name} " in out
+    assert out.strip().endswith("[]"), out       # no heavy module was imported
+    # every listed command exists, and unknown names are not commands
+    for name in _COMMANDS:
+        assert LazyGroup._load(name).name in (name, name.replace("-", "_"))
+    assert LazyGroup._load("gravity") is None
