@@ -73,6 +73,18 @@ def format_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def _selection(text: str | None) -> tuple[int, ...] | None:
+    from driveline_id.segments import parse_selection
+
+    if text is None:
+        return None
+    try:
+        return parse_selection(text)
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a list of segment numbers like 1,3-4",
+                                 param_hint="--segments") from None
+
+
 @click.command("fit")
 @click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--model", "model", default=DEFAULT_MODEL, show_default=True,
@@ -112,11 +124,14 @@ def format_table(doc: dict) -> str:
               help="Take speed time stamps as logged instead of moving each sample back by "
                    "the cog-wheel sensor's mean delay (vehicle config 'sensors').")
 @recording_options
+@click.option("--segments", "segments", default=None, metavar="1,3-4",
+              help="Of a whole drive, fit only these usable stretches (numbered as `drvid "
+                   "segments` lists them) [default: all].")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
 def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
         rate_hz, filter_hz, fix, free, init, max_iter, max_time, max_duration, out, no_cog,
-        j1939, dbc, quiet):
+        j1939, dbc, segments, quiet):
     """Estimate the parameters of a driveline model from one or more LOGS.
 
     Multiple shooting on the thesis's cost (3.2) with CasADi and IPOPT. Several
@@ -154,7 +169,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                         free=tuple(free), init=init_values, columns=columns_file,
                         max_iter=max_iter, cog_correction=not no_cog,
                         max_duration=max_duration, max_time=max_time or None,
-                        dbc=dbc, j1939=j1939)
+                        dbc=dbc, j1939=j1939, segments=_selection(segments))
     progress = None if quiet else stderr_progress(2.0)
     if not quiet:
         for note in init_notes:

@@ -27,6 +27,8 @@ Example:
   drvid simulate --gear 1 --seed 4 --out drive.mf4
   # -> drive.mf4: raw J1939 CAN frames as a CAN logger records them (EEC1, EEC3,
   #    EC1, ETC1, ETC2, CCVS1 at their own rates); fit with drvid fit drive.mf4 --j1939
+  drvid simulate --gears 2,3,4,5,6 --duration 30 --seed 5 --out whole.mf4
+  # -> a whole drive: idle, launch, 30 s in each gear, shifts; drvid segments whole.mf4 --j1939
 """
 
 
@@ -95,6 +97,10 @@ def default_truth_path(out: str) -> Path:
                    "alpha=0.12; l=LOAD [Nm] overrides --slope.")
 @click.option("--initial-speed", type=click.FloatRange(min=0, min_open=True), default=None,
               metavar="W", help="Initial wheel speed [rad/s] [default: engine at 120 rad/s].")
+@click.option("--gears", "gears", default=None, metavar="G,G,...",
+              help="A whole drive (with --out FILE.mf4): idle, a launch, a --duration "
+                   "stretch in each of these gears, shifts with the clutch open, e.g. "
+                   "--gears 2,3,4,5,6.")
 @vehicle_option
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
               metavar="FILE.csv|FILE.parquet|FILE.mf4",
@@ -104,8 +110,8 @@ def default_truth_path(out: str) -> Path:
               help="Truth file to write [default: the log's name with .truth.yaml].")
 @handle_errors
 def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
-             set_items: tuple[str, ...], initial_speed: float | None, vehicle: str | None,
-             out_file: str, truth_file: str | None) -> None:
+             set_items: tuple[str, ...], initial_speed: float | None, gears: str | None,
+             vehicle: str | None, out_file: str, truth_file: str | None) -> None:
     """Write a synthetic drive log like the thesis trials, and its true parameters.
 
     The truck is driven with repeated accelerator steps while the driver keeps
@@ -136,15 +142,31 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
         _check_set(values, model, gear, vehicle)
     spec = DriveSpec(model=model, gear=gear, slope_percent=slope, duration=duration, seed=seed,
                      values=values or None, initial_wheel_speed=initial_speed)
+    if gears is not None and suffix != ".mf4":
+        raise click.BadParameter("a whole drive is written as a raw J1939 recording: "
+                                 "--out FILE.mf4", param_hint="--gears")
     if suffix == ".mf4":
-        from driveline_id.can_recording import record_j1939, write_can_mf4
+        from driveline_id.can_recording import record_j1939, record_whole_drive, write_can_mf4
 
-        frames, truth = record_j1939(spec, vehicle=vehicle)
+        if gears is not None:
+            try:
+                seq = tuple(int(g) for g in gears.split(","))
+            except ValueError:
+                raise click.BadParameter(f"{gears!r} is not a list of gears like 2,3,4",
+                                         param_hint="--gears") from None
+            if len(seq) < 1 or any(g < 1 for g in seq):
+                raise click.BadParameter(f"{gears!r}: gears are 1 or more", param_hint="--gears")
+            frames, truth = record_whole_drive(seq, seed=seed, stretch=duration, model=model,
+                                               values=values or None, vehicle=vehicle)
+        else:
+            frames, truth = record_j1939(spec, vehicle=vehicle)
         write_can_mf4(out_file, frames)
         write_truth(truth_path, truth)
         rec = truth["synthetic"]["recording"]
+        what = (f"gears {gears} ({len(truth['segments'])} stretches of {duration:g} s)"
+                if gears is not None else f"gear {truth['gear']}")
         click.echo(f"Wrote {out_file}: {len(frames)} raw J1939 frames over "
-                   f"{frames[-1][0]:.2f} s, gear {truth['gear']}, seed {seed}; messages "
+                   f"{frames[-1][0]:.2f} s, {what}, seed {seed}; messages "
                    + ", ".join(f"{k} {v}" for k, v in rec["messages"].items())
                    + f"; reference torque {rec['reference_torque_Nm']:g} Nm (EC1, BAM)")
         click.echo(f"Wrote {truth_path} (true parameters, load "

@@ -59,6 +59,7 @@ class Settings:
     cog_correction: bool = True
     max_duration: float | None = None    # s: fit only the first part of each log
     max_time: float | None = None        # s: stop the solver after this long
+    segments: tuple[int, ...] | None = None   # usable stretches of a whole drive (1-based)
     dbc: str | None = None               # DBC file for raw CAN frames of an MDF4 recording
     j1939: bool = False                  # raw CAN frames of an MDF4 recording are J1939
 
@@ -131,6 +132,12 @@ def _logs_of(path: str, settings: Settings, vehicle: Vehicle, columns: dict | No
     drive = read_drive(str(path), vehicle, _complete_map(columns, vehicle), recording)
     segs = find_segments(drive, vehicle)
     usable = [s for s in segs if s.usable]
+    if usable and settings.segments:
+        bad = [k for k in settings.segments if k > len(usable)]
+        if bad:
+            raise UsageError(f"--segments {bad[0]}: {path} has {len(usable)} usable segment(s) "
+                             f"(`drvid segments {path}` numbers them)")
+        usable = [usable[k - 1] for k in settings.segments]
     if not usable:
         why = "; ".join(sorted({s.reason for s in segs})) or "no speeds to scan"
         raise InputError(f"{path}: the gear changes and no stretch of the drive is usable for "

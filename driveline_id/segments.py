@@ -158,12 +158,35 @@ def find_segments(drive: Drive, vehicle: Vehicle,
 
 def segment_table(segs: list[Segment]) -> list[str]:
     """The segments as text lines."""
-    lines = [f"{'start':>9} {'end':>9} {'gear':>4} {'duration':>9} {'score':>7}  status"]
+    lines = [f"{'#':>3} {'start':>9} {'end':>9} {'gear':>4} {'duration':>9} {'score':>7}  "
+             f"status"]
+    k = 0
     for s in segs:
         gear = str(s.gear) if s.gear else "-"
-        lines.append(f"{s.start:9.2f} {s.end:9.2f} {gear:>4} {s.duration:8.1f}s "
+        k += s.usable
+        num = str(k) if s.usable else ""
+        lines.append(f"{num:>3} {s.start:9.2f} {s.end:9.2f} {gear:>4} {s.duration:8.1f}s "
                      f"{s.score:6.0f}   {'usable' if s.usable else 'dropped: ' + s.reason}")
     n = sum(s.usable for s in segs)
     lines.append(f"{n} usable segment(s), {sum(s.duration for s in segs if s.usable):.1f} s "
-                 f"(score: RMS of u = M_m - M_fr:m in 0.1-6 Hz [Nm])")
+                 f"(score: RMS of u = M_m - M_fr:m in 0.1-6 Hz [Nm]; # is what "
+                 f"`drvid fit --segments` selects)")
     return lines
+
+
+def parse_selection(text: str) -> tuple[int, ...]:
+    """``"1,3-4"`` -> ``(1, 3, 4)``: usable segments by their number (1-based).
+
+    Raises
+    ------
+    ValueError
+        For anything else.
+    """
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.strip().partition("-")
+        lo, hi = int(a), int(b) if b else int(a)
+        if lo < 1 or hi < lo:
+            raise ValueError(part)
+        out.extend(range(lo, hi + 1))
+    return tuple(dict.fromkeys(out))
