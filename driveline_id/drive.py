@@ -37,6 +37,9 @@ from .vehicle import Vehicle
 
 #: the signals of a log, in the order of docs/log-format.md
 LOG_SIGNALS = (*SPEEDS, *TORQUES)
+#: signals a recording may lack: many trucks send no transmission output speed; the fit
+#: then uses the engine and wheel speeds (cost (3.2) without its transmission term)
+OPTIONAL = ("transmission_speed",)
 
 
 @dataclass
@@ -120,7 +123,8 @@ class Drive:
             known (without ``gear``).
         """
         name = self.path
-        miss = self.missing()
+        miss = [s for s in self.missing() if s not in OPTIONAL]
+        absent = [s for s in self.missing() if s in OPTIONAL]
         if miss:
             have = ", ".join(sorted(self.channels)) or "none"
             raise InputError(
@@ -138,25 +142,28 @@ class Drive:
                 f"{name}: the signals cover each other over {max(b - a, 0):.2f} s "
                 f"(time {a:.3f}-{b:.3f} s); at least {min_duration:g} s are needed."
             )
-        parts = {s: self.channels[s].between(a, b) for s in LOG_SIGNALS}
+        parts = {s: self.channels[s].between(a, b) for s in LOG_SIGNALS if s not in absent}
         for s, c in parts.items():
             _check_channel(name, s, c)
-        t = np.unique(np.concatenate([parts[s].time for s in SPEEDS]))
+        t = np.unique(np.concatenate([parts[s].time for s in SPEEDS if s in parts]))
         if t.size < MIN_ROWS:
             raise InputError(f"{name}: only {t.size} speed readings between time {a:.3f} s and "
                              f"{b:.3f} s; at least {MIN_ROWS} are needed.")
         arrays = {}
         for s in SPEEDS:
             x = np.full(t.size, np.nan)
-            x[np.searchsorted(t, parts[s].time)] = parts[s].value
+            if s in parts:
+                x[np.searchsorted(t, parts[s].time)] = parts[s].value
             arrays[s] = x
         for s in TORQUES:
             arrays[s] = np.interp(t, parts[s].time, parts[s].value)
         g = self._stretch_gear(t, gear, vehicle)
-        sources = {s: f"{parts[s].source}, {len(parts[s])} values" for s in LOG_SIGNALS}
+        sources = {s: f"{parts[s].source}, {len(parts[s])} values" for s in parts}
         if "gear" in self.channels and gear is None:
             sources["gear"] = self.channels["gear"].source
-        return Log(path=name, sha256=self.sha256, time=t, gear=g, warnings=[],
+        warnings = [f"no {s.replace('_', ' ')} in the recording: fitted on the other speeds "
+                    f"(cost (3.2) without its {s.split('_')[0]} term)" for s in absent]
+        return Log(path=name, sha256=self.sha256, time=t, gear=g, warnings=warnings,
                    own_clocks=True, notes=list(self.notes), sources=sources, **arrays)
 
     def _stretch_gear(self, t: np.ndarray, gear: int | None, vehicle: Vehicle) -> int:

@@ -108,6 +108,12 @@ class Dataset:
         """Whether the data can be prepared again with other sensor timing."""
         return getattr(self.prepared, "raw", None) is not None
 
+    @property
+    def present(self) -> np.ndarray:
+        """Which of the three speeds the log has (a recording may lack the transmission
+        speed): a missing one is NaN and drops out of cost (3.2)."""
+        return np.isfinite(self.y).any(axis=0)
+
     @classmethod
     def from_prepared(cls, prep) -> Dataset:
         """From a :class:`driveline_id.preprocess.Prepared`."""
@@ -204,9 +210,16 @@ def cost_weights(i_t: float, i_f: float) -> np.ndarray:
 
 
 def cost_32(y: np.ndarray, y_hat: np.ndarray, i_t: float, i_f: float) -> float:
-    """Cost (3.2) of outputs ``y_hat`` against measurements ``y``, both (N, 3)."""
+    """Cost (3.2) of outputs ``y_hat`` against measurements ``y``, both (N, 3); a speed
+    the log lacks (NaN) has no term."""
     e = np.asarray(y) - np.asarray(y_hat)
+    e = np.where(np.isfinite(e), e, 0.0)
     return float(np.sum(e * e * cost_weights(i_t, i_f)))
+
+
+def channel_weights(i_t: float, i_f: float, present: np.ndarray) -> np.ndarray:
+    """The weights of (3.2) on the speeds a log has (0 on a missing one)."""
+    return cost_weights(i_t, i_f) * np.asarray(present, dtype=float)
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> np.ndarray:
@@ -312,6 +325,8 @@ def initial_states_from_data(model: DrivelineModel, ds: Dataset, p: np.ndarray) 
     N = len(ds.t)
     X = np.zeros((N, model.n_states))
     ym, yt, yw = ds.y[:, 0], ds.y[:, 1], ds.y[:, 2]
+    if not np.isfinite(yt).any():
+        yt = ym / model.i_t                  # a log without transmission speed
     # the transmission shaft from the engine speed: the transmission sensor lags (3.6)
     # and a lagged guess would start the clutch far from continuity
     speeds = {"theta_m_dot": ym, "theta_t_dot": ym / model.i_t, "theta_p_dot": ym / model.i_t,
@@ -607,8 +622,8 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
         Yhat = ca.horzcat(Yint, h(X[:, -1], float(ds.u[K * M]), p_d))
         N = Nu
         used.append(ds.head(Nu))
-        sw = np.sqrt(cost_weights(m.i_t, m.i_f)).reshape(3, 1)
-        R = (ca.DM(ds.y[:Nu].T) - Yhat) * ca.repmat(ca.DM(sw), 1, N)
+        sw = np.sqrt(channel_weights(m.i_t, m.i_f, ds.present)).reshape(3, 1)
+        R = (ca.DM(np.nan_to_num(ds.y[:Nu]).T) - Yhat) * ca.repmat(ca.DM(sw), 1, N)
         r_parts.append(ca.vec(R))
         layout.append({"N": N, "n": m.n_states, "D": D, "l_scale": l_scale, "p_start": p_start,
                        "l_guess": l_guess, "K": K, "M": M, "Fint": Fint, "useg": useg,
@@ -829,7 +844,7 @@ def _block_nlp(w, th, layout, datasets, lumped_vector, N_total, curvature, par, 
         fh = ca.Function("interval_hess", [xs, useg, yseg, ths, lss, lam, lf], [ca.vec(Hl)])
         # final node: its own residual
         xK = ca.SX.sym("xK", n)
-        rK = (ca.DM(datasets[d].y[K * M])
+        rK = (ca.DM(np.nan_to_num(datasets[d].y[K * M]))
               - lay["h"](ca.DM(D) * xK, float(datasets[d].u[K * M]), p)) * sw
         vK = ca.vertcat(xK, ths, lss) if has_l else ca.vertcat(xK, ths)
         JK = ca.jacobian(rK, vK)
@@ -841,7 +856,8 @@ def _block_nlp(w, th, layout, datasets, lumped_vector, N_total, curvature, par, 
         Xs = lay["Xs"]
         lsym = lay["ls"] if has_l else ca.MX(0.0)
         U = ca.DM(lay["useg"])
-        Y = ca.DM(datasets[d].y[:K * M].T)    # columns kM..kM+M-1 belong to interval k
+        # columns kM..kM+M-1 belong to interval k; a missing speed has weight 0 (sw)
+        Y = ca.DM(np.nan_to_num(datasets[d].y[:K * M]).T)
         Xn, R = fe.map(K, par, threads)(Xs[:, :-1], U, Y, th, lsym)
         g_parts.append(ca.vec(Xs[:, 1:] - Xn))
         rK2, gK = fK(Xs[:, -1], th, lsym)
@@ -1119,10 +1135,10 @@ def _covariance_kkt(deriv: dict, wopt: np.ndarray, n_g: int, n_theta: int, model
     # residual variance (weighted (3.2) residuals) and their autocorrelation time
     res, kappas, n_res = [], [], 0
     for m, ds, yh in zip(models, datasets, yhat_all, strict=True):
-        e = (ds.y - yh) * np.sqrt(cost_weights(m.i_t, m.i_f))
+        e = np.nan_to_num(ds.y - yh) * np.sqrt(channel_weights(m.i_t, m.i_f, ds.present))
         res.append(e)
-        n_res += e.size
-        for c in range(3):
+        n_res += e.shape[0] * int(ds.present.sum())
+        for c in np.flatnonzero(ds.present):
             kappas.append((autocorrelation_time(e[:, c]), float(np.sum(e[:, c] ** 2))))
     ssq = sum(float(np.sum(e * e)) for e in res)
     N_total = sum(len(ds.t) for ds in datasets)
@@ -1154,8 +1170,8 @@ def _covariance(models, datasets, free_names, scales, theta_s, lumped_vector, th
         X = ca.horzcat(x0, Xt)
         h = m.reading_function(ds.cog_shift) if m.has_cog_sensors else m.h
         Y = h.map(N)(X, ca.DM(ds.u).T, p_d)
-        sw = np.sqrt(cost_weights(m.i_t, m.i_f)).reshape(3, 1)
-        R = ca.vec((ca.DM(ds.y.T) - Y) * ca.repmat(ca.DM(sw), 1, N))
+        sw = np.sqrt(channel_weights(m.i_t, m.i_f, ds.present)).reshape(3, 1)
+        R = ca.vec((ca.DM(np.nan_to_num(ds.y).T) - Y) * ca.repmat(ca.DM(sw), 1, N))
         args = [th, x0, lsym]
         Jf = ca.Function("jr", args, [R, ca.jacobian(R, ca.vertcat(*args))])
         x0v = states[d][0]

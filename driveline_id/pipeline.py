@@ -244,8 +244,9 @@ def run_fit(paths: Sequence[str], settings: Settings,
     logs = prepare_logs(paths, settings, veh)
     init = dict(settings.init)
     dog = watchdog.Watchdog(max_time=settings.max_time, progress=progress)
+    fix = {**_unseen_parameters(settings.model, logs, veh), **settings.fix}
     opts = FitOptions(discretisation=settings.discretisation, substeps=settings.substeps,
-                      fix=dict(settings.fix), free=tuple(settings.free), init=init,
+                      fix=fix, free=tuple(settings.free), init=init,
                       max_iter=settings.max_iter, progress=dog, ipopt=dog.ipopt_options())
     vals: list[Evaluation | None] = []
     with dog.guard():                 # Ctrl-C: stop at the next iteration, exit 130
@@ -259,6 +260,29 @@ def run_fit(paths: Sequence[str], settings: Settings,
                                  vehicle=veh, ratios=res.models[d].ratios,
                                  discretisation=settings.discretisation))
     return res, logs, vals, veh
+
+
+def _unseen_parameters(model: str, logs: Sequence[PreparedLog], vehicle: Vehicle
+                       ) -> dict[str, float]:
+    """Parameters of the transmission speed's reading (its sensor lag, its cogs) that no
+    log can determine because none has a transmission speed: held at the vehicle's
+    values, with a warning on each log."""
+    if any(np.isfinite(lg.full.y[:, 1]).any() for lg in logs):
+        return {}
+    m = build_model(model, gear=logs[0].gear, vehicle=vehicle)
+    held = {}
+    if "alpha" in m.param_names:
+        held["alpha"] = float(vehicle.physical.get("alpha", 0.1))
+    cogs = COG_PARAMETERS.get("transmission_speed")
+    if cogs in m.param_names and vehicle.sensor_cogs.get("transmission_speed"):
+        held[cogs] = float(vehicle.sensor_cogs["transmission_speed"])
+    if held:
+        note = ("no log has a transmission speed: " + ", ".join(
+            f"{k} held at {v:g}" for k, v in held.items()) + " (the vehicle's), as the data "
+            "cannot tell them")
+        for lg in logs:
+            lg.warnings.append(note)
+    return held
 
 
 def _figures(y, y_hat, i_t, i_f) -> dict:

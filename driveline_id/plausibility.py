@@ -337,6 +337,10 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
     InputError
         One message naming the file, the measure, its value and its threshold.
     """
+    if not np.isfinite(y[:, 1]).any():
+        # a log without transmission speed: the gate checks engine over wheel speed
+        y = y.copy()
+        y[:, 1] = y[:, 2] * vehicle.i_f
     m = measure(y, u, rate_hz, vehicle)
     span = f"time {t[0]:.2f}-{t[-1]:.2f} s"
     # 1. the vehicle moves

@@ -294,6 +294,9 @@ def prepare_grid(raw: RawSamples, rate_hz: float, filter_hz: float | None,
         n_cogs = (cogs or {}).get(name)
         # a channel on its own clock is NaN at the other channels' instants
         ok = np.isfinite(raw.y[:, c])
+        if not ok.any():
+            x[:, c] = np.nan                 # a speed the log lacks
+            continue
         if n_cogs or not ok.all():
             t_c, y_c = raw.t[ok], raw.y[ok, c]
             if n_cogs:

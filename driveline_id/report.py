@@ -205,6 +205,11 @@ def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
         t = lv.tests[ch]
         w, x = t.whiteness, t.independence
         ax = axes[j, 0]
+        if w.n == 0:
+            for a in axes[j]:
+                a.text(0.5, 0.5, f"{CHANNEL_LABELS[ch]}: not in the log", ha="center",
+                       va="center", transform=a.transAxes, fontsize=9)
+            continue
         lags = np.concatenate(([0], w.lags))
         vals = np.concatenate(([1.0], w.values))
         ax.axhspan(-w.bound, w.bound, color="tab:blue", alpha=0.15)
@@ -222,7 +227,7 @@ def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
                      fontsize=8)
     axes[-1, 0].set_xlabel("lag [readings]")
     axes[-1, 1].set_xlabel("lag [readings] (> 0: e after u)")
-    n = min(lv.test_samples.values())
+    n = min((v for v in lv.test_samples.values() if v), default=0)
     fig.suptitle(f"residual tests, {mv.model_name} ({mv.label}): one-step prediction errors "
                  f"at the logging instants, N = {n}; shaded: 95 % bound 1.96/sqrt(N)",
                  fontsize=9)

@@ -87,6 +87,9 @@ def sensor_lines(sensors: dict) -> list[str]:
         if not isinstance(e, dict):
             lines.append(str(e))
             continue
+        if not math.isfinite(e.get("median_speed_rad_s", math.nan)):
+            lines.append(f"{signal.replace('_', ' ')} sensor: not in the log")
+            continue
         if not is_determined(e):
             cfg = e.get("config_cogs")
             lines.append(f"{signal.replace('_', ' ')} sensor: not determined by these data "

@@ -154,6 +154,8 @@ class CorrelationTest:
 
     @property
     def verdict(self) -> str:
+        if self.n == 0:
+            return "n/a"             # a speed the log lacks
         return "pass" if self.passed else "fail"
 
     def as_dict(self) -> dict:
@@ -282,13 +284,17 @@ def residual_tests(readings: Readings, *, lags: int = DEFAULT_LAGS,
     tests, lags_used
     """
     series = [readings.channel(c) for c in range(3)]
-    n_min = min(len(e) for _, e, _ in series)
+    # a speed the log lacks has no readings and no tests
+    n_min = min((len(e) for _, e, _ in series if len(e)), default=0)
     if n_min < 20:
         raise InputError(f"only {n_min} logged readings of a speed to test; validate on "
                          f"longer data")
     lags_used = max(1, min(int(lags), n_min // 4))
-    tests = {name: ChannelTests(whiteness_test(e, lags_used, level),
-                                independence_test(e, u, lags_used, level))
+    none = np.zeros(0)
+    tests = {name: (ChannelTests(whiteness_test(e, lags_used, level),
+                                 independence_test(e, u, lags_used, level)) if len(e) else
+                    ChannelTests(CorrelationTest("autocorrelation", none, none, math.nan, 0),
+                                 CorrelationTest("cross_correlation", none, none, math.nan, 0)))
              for name, (_, e, u) in zip(OUTPUT_NAMES, series, strict=True)}
     return tests, lags_used
 
@@ -613,11 +619,15 @@ class ModelValidation:
 
     @property
     def verdicts(self) -> dict[str, dict[str, str]]:
-        """Per channel: a test passes only if it passes on every log."""
+        """Per channel: a test passes only if it passes on every log that has the channel
+        ("n/a" where no log has it)."""
         out = {}
         for ch in OUTPUT_NAMES:
-            out[ch] = {k: ("pass" if all(lv.verdicts[ch][k] == "pass" for lv in self.logs)
-                           else "fail") for k in ("whiteness", "independence")}
+            out[ch] = {}
+            for k in ("whiteness", "independence"):
+                v = [lv.verdicts[ch][k] for lv in self.logs if lv.verdicts[ch][k] != "n/a"]
+                out[ch][k] = "n/a" if not v else "pass" if all(x == "pass" for x in v) \
+                    else "fail"
         return out
 
 
@@ -900,8 +910,9 @@ def format_table(result: ValidationResult) -> str:
         what = "validation part" if d.part == "validation" else "whole log"
         lines.append(f"data: {d.path} ({what}, {p.t[0]:.2f}-{p.t[-1]:.2f} s, gear {d.gear}, "
                      f"{len(p)} samples at {p.rate_hz:g} Hz)")
+    n_tested = [min((v for v in lv.test_samples.values() if v), default=0) for lv in ms[0].logs]
     lines.append(f"residual tests on one-step prediction errors at the logging instants "
-                 f"(N = {', '.join(str(min(lv.test_samples.values())) for lv in ms[0].logs)}"
+                 f"(N = {', '.join(map(str, n_tested))}"
                  f" readings per speed), lags up to {result.lags}, level {result.level:g}")
     lines.append("")
 
@@ -923,7 +934,7 @@ def format_table(result: ValidationResult) -> str:
             cells = []
             for mv in ms:
                 v = mv.verdicts[ch][kind]
-                if len(mv.logs) == 1:
+                if len(mv.logs) == 1 and v != "n/a":
                     t = getattr(mv.logs[0].tests[ch], kind)
                     v = f"{v} (p = {t.p_value:.2g})"
                 cells.append(v)

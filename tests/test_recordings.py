@@ -54,6 +54,32 @@ def test_simulated_j1939_recording_fits_k_and_j2_within_5_percent(j1939_drive, t
     assert r.exit_code == 0, r.output
 
 
+@pytest.mark.parametrize("seed", [62, 63])
+def test_a_recording_without_transmission_speed_recovers_k_and_j2(tmp_path, seed):
+    """Many trucks send no ETC1: the fit uses the engine and wheel speeds, (3.2) without its
+    transmission term; the transmission sensor's lag and cogs are held and said so."""
+    frames, truth = record_j1939(DriveSpec(model="model1", gear=1, duration=60.0, seed=seed))
+    path = tmp_path / "no_etc1.mf4"
+    write_can_mf4(path, [f for f in frames if j1939.split_id(f[1])[0] != 61442])
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", str(path), "--j1939", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "no transmission speed in the recording" in r.output
+    assert "alpha held at 0.1, cogs_transmission held at 40" in r.output
+    assert "transmission speed sensor: not in the log" in r.output
+    doc = yaml.safe_load(out.read_text())
+    for name in ("k", "J2"):
+        assert doc["parameters"][name]["value"] == \
+            pytest.approx(truth["parameters"][name]["value"], rel=0.05)
+    assert doc["parameters"]["alpha"]["fixed"] is True
+    r = CliRunner().invoke(main, ["validate", str(out), "--out", str(tmp_path / "v.yaml"),
+                                  "--no-plots"])
+    assert r.exit_code == 0, r.output
+    v = yaml.safe_load((tmp_path / "v.yaml").read_text())
+    text = yaml.safe_dump(v)
+    assert "n/a" in text
+
+
 def test_each_j1939_signal_keeps_its_own_clock(j1939_drive):
     path, frames, _ = j1939_drive
     log = read_log(path, recording=RecordingOptions(j1939=True))
@@ -239,11 +265,11 @@ def test_bad_recordings_get_one_message_exit_1_and_no_output(j1939_drive, tmp_pa
     p4 = tmp_path / "other.mf4"
     write_can_mf4(p4, other)
     fails(["fit", str(p4), "--j1939"], "none of the J1939 messages drvid reads")
-    # a recording without transmission speed (many trucks do not send ETC1)
-    no_etc1 = [f for f in frames if j1939.split_id(f[1])[0] != 61442]
-    p5 = tmp_path / "no_etc1.mf4"
-    write_can_mf4(p5, no_etc1)
-    fails(["fit", str(p5), "--j1939"], "no transmission speed signal")
+    # a recording without engine speed cannot be fitted (without transmission speed it can)
+    no_eec1 = [f for f in frames if j1939.split_id(f[1])[0] != 61444]
+    p5 = tmp_path / "no_eec1.mf4"
+    write_can_mf4(p5, no_eec1)
+    fails(["fit", str(p5), "--j1939"], "no engine speed, engine torque signal")
 
 
 # --------------------------------------------------------------------------------------
