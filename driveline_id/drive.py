@@ -122,16 +122,37 @@ class Drive:
             1 s in one signal, implausible values, or a gear that changes or is not
             known (without ``gear``).
         """
+        if "friction_torque" in self.missing() and vehicle.friction_map and \
+                "engine_speed" not in self.missing():
+            # the config's friction map at the engine speed's instants, stated
+            e = self.channels["engine_speed"]
+            f = sum(c * e.value ** k for k, c in enumerate(vehicle.friction_map))
+            coef = " + ".join(f"{c:g}" + ("" if k == 0 else " w" if k == 1 else f" w^{k}")
+                              for k, c in enumerate(vehicle.friction_map))
+            fr = Channel("friction_torque", e.time, f, f"the vehicle's friction map {coef} "
+                         f"[Nm] at the engine speed")
+            note = (f"no friction torque in the recording: M_fr:m from the vehicle config's "
+                    f"friction map, {coef} Nm (w: engine speed, rad/s)")
+            with_map = Drive(self.path, self.sha256, {**self.channels, "friction_torque": fr},
+                             self.notes)
+            return with_map._log(vehicle, t0, t1, gear, min_duration, [note])
+        return self._log(vehicle, t0, t1, gear, min_duration, [])
+
+    def _log(self, vehicle: Vehicle, t0: float | None, t1: float | None, gear: int | None,
+             min_duration: float, derived: list[str]) -> Log:
         name = self.path
-        miss = [s for s in self.missing() if s not in OPTIONAL]
         absent = [s for s in self.missing() if s in OPTIONAL]
+        miss = [s for s in self.missing() if s not in OPTIONAL]
         if miss:
             have = ", ".join(sorted(self.channels)) or "none"
             raise InputError(
                 f"{name}: no {', '.join(m.replace('_', ' ') for m in miss)} signal in the "
                 f"recording (signals found: {have}); map the recording's name for it in a "
                 f"column map (--columns FILE), or for a raw CAN recording give a DBC that "
-                f"defines it (--dbc FILE) or decode it as J1939 (--j1939)."
+                f"defines it (--dbc FILE) or decode it as J1939 (--j1939)"
+                + (" (a friction torque can come from the vehicle config's map, "
+                   "'engine: {friction: [F0, F1]}')" if "friction_torque" in miss else "")
+                + "."
                 + "".join(f" The recording: {n}." for n in self.notes if "not used" in n)
             )
         a, b = self.span
@@ -161,8 +182,9 @@ class Drive:
         sources = {s: f"{parts[s].source}, {len(parts[s])} values" for s in parts}
         if "gear" in self.channels and gear is None:
             sources["gear"] = self.channels["gear"].source
-        warnings = [f"no {s.replace('_', ' ')} in the recording: fitted on the other speeds "
-                    f"(cost (3.2) without its {s.split('_')[0]} term)" for s in absent]
+        warnings = derived + [
+            f"no {s.replace('_', ' ')} in the recording: fitted on the other speeds "
+            f"(cost (3.2) without its {s.split('_')[0]} term)" for s in absent]
         return Log(path=name, sha256=self.sha256, time=t, gear=g, warnings=warnings,
                    own_clocks=True, notes=list(self.notes), sources=sources, **arrays)
 

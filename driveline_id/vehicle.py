@@ -81,6 +81,9 @@ class Vehicle:
     #: engine reference torque [Nm] (J1939 SPN 544) for logs that give torque in per cent
     #: and do not send it themselves; None: unknown
     reference_torque: float | None = None
+    #: engine friction map M_fr:m = f0 + f1 omega_m + ... [Nm, Nm s/rad, ...] for logs
+    #: without a friction torque; None: unknown
+    friction_map: tuple[float, ...] | None = None
 
     @property
     def gears(self) -> range:
@@ -307,10 +310,16 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     desc = doc.get("description", "")
     cogs = _sensor_cogs(doc.get("sensors") or {}, source)
     engine = _section(doc, "engine", source) if doc.get("engine") is not None else {}
-    bad = sorted(set(engine) - {"reference_torque"})
+    bad = sorted(set(engine) - {"reference_torque", "friction"})
     if bad:
         raise ConfigError(f"vehicle config {source}: unknown key engine.{bad[0]} "
-                          f"(known: reference_torque)")
+                          f"(known: reference_torque, friction)")
+    fmap = engine.get("friction")
+    if fmap is not None:
+        if not isinstance(fmap, list) or not fmap:
+            raise ConfigError(f"vehicle config {source}: key engine.friction must be a list "
+                              f"of coefficients [f0, f1, ...] of M_fr = f0 + f1 omega_m + ...")
+        fmap = tuple(_number(v, f"engine.friction[{k}]", source) for k, v in enumerate(fmap))
     ref = engine.get("reference_torque")
     if ref is not None:
         ref = _number(ref, "engine.reference_torque", source)
@@ -319,7 +328,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
                               f"> 0 (Nm)")
     return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
                    limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs,
-                   reference_torque=ref)
+                   reference_torque=ref, friction_map=fmap)
 
 
 def _sensor_cogs(sec: Any, source: str) -> dict[str, int]:

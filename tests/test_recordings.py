@@ -361,3 +361,26 @@ def test_a_drive_without_a_usable_segment_is_one_clear_error(whole_drive, tmp_pa
     r = CliRunner().invoke(main, ["fit", str(p), "--j1939", "--out", str(out)])
     assert r.exit_code == 1 and "no stretch of the drive is usable" in r.output, r.output
     assert "drvid segments" in r.output and not out.exists()
+
+
+def test_a_recording_without_friction_torque_takes_the_configs_friction_map(tmp_path):
+    frames, truth = record_j1939(DriveSpec(model="model1", gear=1, duration=60.0, seed=62))
+    path = tmp_path / "no_eec3.mf4"
+    write_can_mf4(path, [f for f in frames if j1939.split_id(f[1])[0] != 65247])
+    out = tmp_path / "p.yaml"
+    r = CliRunner().invoke(main, ["fit", str(path), "--j1939", "--model", "model1",
+                                  "--out", str(out)])
+    assert r.exit_code == 1 and "no friction torque signal" in r.output
+    assert "engine: {friction: [F0, F1]}" in r.output and not out.exists()
+    veh = yaml.safe_load(open(CONFIG))
+    veh["engine"] = {"friction": [60.0, 0.25]}          # the simulator's friction
+    vfile = tmp_path / "truck.yaml"
+    vfile.write_text(yaml.safe_dump(veh))
+    r = CliRunner().invoke(main, ["fit", str(path), "--j1939", "--model", "model1",
+                                  "--vehicle", str(vfile), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "M_fr:m from the vehicle config's friction map, 60 + 0.25 w Nm" in r.output
+    doc = yaml.safe_load(out.read_text())
+    for name in ("k", "J2"):
+        assert doc["parameters"][name]["value"] == \
+            pytest.approx(truth["parameters"][name]["value"], rel=0.05)
