@@ -109,6 +109,9 @@ class _RunSource:
     def gear(self, t):
         return np.full(t.shape, float(self.gear_value))
 
+    def brake(self, t):
+        return np.zeros(np.shape(t))
+
 
 class _OpenClutch:
     """Idle or a gear shift: the clutch is open, the engine runs on its own, the
@@ -147,6 +150,10 @@ class _OpenClutch:
     def gear(self, t):
         return np.full(np.shape(t), self.gear_value)
 
+    def brake(self, t):
+        # the driver holds the truck on the brake while it idles
+        return np.full(np.shape(t), 1.0 if self.gear_value == 0 and self.w[1] == 0 else 0.0)
+
 
 def _frames(sig: _Signals, duration: float, rng: np.random.Generator, ref: float,
             r_w: float, send_reference: bool) -> list[tuple[float, int, bytes]]:
@@ -172,7 +179,9 @@ def _frames(sig: _Signals, duration: float, rng: np.random.Generator, ref: float
             rows = [j1939.encode(61445, {"transmission_current_gear": g}) for g in sig.gear(t)]
         else:
             kmh = sig.wheel_speed(t) * r_w / j1939.KMH
-            rows = [j1939.encode(65265, {"wheel_based_vehicle_speed": v}) for v in kmh]
+            brake = sig.brake(t)
+            rows = [j1939.encode(65265, {"wheel_based_vehicle_speed": v, "brake_switch": b})
+                    for v, b in zip(kmh, brake, strict=True)]
         frames.extend((float(a), can_id, d) for a, d in zip(t, rows, strict=True))
     if send_reference:
         ec1 = j1939.encode(65251, {"engine_reference_torque": ref}, length=39)

@@ -276,7 +276,7 @@ def read_long_table(path: str, columns: dict, *, sha256: str, frame) -> Drive:
                          f"stamp is empty; every row needs one.")
     chans = {}
     known = set()
-    for sig in (*LOG_SIGNALS, "gear"):
+    for sig in (*LOG_SIGNALS, "gear", "brake"):
         spec = columns.get(sig)
         if spec is None:
             continue
@@ -319,7 +319,7 @@ def read_drive(path: str, vehicle: Vehicle, columns: dict, recording=None) -> Dr
         long_cols = [h for h in header if h.strip().lower() in LONG_COLUMNS]
         frame = _read_frame(p, name, is_csv, header, sep, long_cols)
         return read_long_table(name, columns, sha256=sha, frame=frame)
-    wanted = {s: columns[s] for s in ("time", *LOG_SIGNALS, "gear")
+    wanted = {s: columns[s] for s in ("time", *LOG_SIGNALS, "gear", "brake")
               if s in columns and columns[s].column in header}
     if "time" not in wanted:
         raise InputError(f"{name}: no time column {columns['time'].column!r}")

@@ -17,6 +17,7 @@ EC1         65251  544 engine reference torque                  bytes 20-21, 1 N
 ETC1        61442  191 transmission output shaft speed          bytes 2-3, 0.125 rpm/bit
 ETC2        61445  523 transmission current gear                byte 4, 1/bit, -125
 CCVS1       65265  84 wheel-based vehicle speed                 bytes 2-3, 1/256 km/h/bit
+CCVS1       65265  597 brake switch                             byte 4 bits 5-6, 1 = pressed
 EBC2        65215  904 front axle speed                         bytes 1-2, 1/256 km/h/bit
 ==========  =====  ==========================================  =========================
 
@@ -72,7 +73,8 @@ class Spn:
     @property
     def max_raw(self) -> int:
         # J1939-71: the top of a field's range signals error / not available
-        return {4: 0xA, 8: 0xFA, 16: 0xFAFF}.get(self.bits, (1 << self.bits) - 2)
+        # a two-bit state: 00 off, 01 on, 10 error, 11 not available
+        return {2: 1, 4: 0xA, 8: 0xFA, 16: 0xFAFF}.get(self.bits, (1 << self.bits) - 2)
 
     @property
     def end_byte(self) -> int:
@@ -97,6 +99,7 @@ SPNS: dict[str, Spn] = {s.name: s for s in (
     Spn(191, "transmission_output_shaft_speed", 61442, 2, 16, 0.125, 0.0, "rpm"),
     Spn(523, "transmission_current_gear", 61445, 4, 8, 1.0, -125.0, ""),
     Spn(84, "wheel_based_vehicle_speed", 65265, 2, 16, 1.0 / 256.0, 0.0, "km/h"),
+    Spn(597, "brake_switch", 65265, 4, 2, 1.0, 0.0, "", start_bit=4),
     Spn(904, "front_axle_speed", 65215, 1, 16, 1.0 / 256.0, 0.0, "km/h"),
 )}
 # SPN 4154 is a 4-bit field whose valid values are 0-7 (0-0.875 %)

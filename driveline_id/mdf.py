@@ -44,6 +44,7 @@ J1939_SOURCES = {
     "engine_torque": "EEC1 SPN 513 (+4154) x SPN 544",
     "friction_torque": "EEC3 SPN 514 x SPN 544",
     "gear": "ETC2 SPN 523",
+    "brake": "CCVS1 SPN 597",
 }
 
 
@@ -138,7 +139,7 @@ def _decoded_channels(mdf: Any, name: str, sha: str,
         if spec is None:
             continue
         if spec.column not in mdf.channels_db:
-            if sig == "gear":
+            if sig in ("gear", "brake"):     # optional signals
                 continue
             close = difflib.get_close_matches(spec.column, have, n=3, cutoff=0.5)
             hint = f" (similar: {', '.join(close)})" if close else ""
@@ -245,6 +246,7 @@ def _j1939_drive(frames: tuple, name: str, sha: str, vehicle: Vehicle) -> Drive:
     add("transmission_speed", "transmission_output_shaft_speed", j1939.RPM)
     add("wheel_speed", "wheel_based_vehicle_speed", j1939.KMH / vehicle.truck["r_w"])
     add("gear", "transmission_current_gear", 1.0)
+    add("brake", "brake_switch", 1.0)
     add("friction_torque", "nominal_friction_percent_torque", ref / 100.0)
     if "actual_engine_percent_torque" in s:
         tq = s["actual_engine_percent_torque"]
@@ -284,7 +286,7 @@ def _dbc_drive(frames: tuple, name: str, sha: str, dbc: str,
         if spec is None:
             continue
         if spec.column not in by_signal:
-            if sig == "gear":
+            if sig in ("gear", "brake"):     # optional signals
                 continue
             close = difflib.get_close_matches(spec.column, list(by_signal), n=3, cutoff=0.5)
             hint = f" (similar: {', '.join(close)})" if close else ""

@@ -13,7 +13,10 @@ instant of a 10 Hz scan of the recording,
   clutch), or, without a transmission speed, engine over wheel speed over i_f
   within :func:`~driveline_id.plausibility.gear_tolerance` (the drive shafts'
   twist swings that ratio; half the distance to the neighbouring gears, 3-25 %);
-* the vehicle moves: the wheel turns faster than :data:`MOVING_WHEEL_SPEED`.
+* the vehicle moves: the wheel turns faster than :data:`MOVING_WHEEL_SPEED`;
+* no brake is applied, where the recording has a brake signal (J1939 CCVS1 SPN
+  597, or a ``brake`` column or signal: above 0.5 is braking): the brakes' torque
+  is an input the model does not have.
 
 A run of usable instants loses :data:`EDGE_SECONDS` at each end (the shift's
 transient) and is kept when it lasts at least ``min_duration`` seconds and its
@@ -109,6 +112,15 @@ def _states(t: np.ndarray, x: dict[str, np.ndarray], vehicle: Vehicle
     return g, closed, moving
 
 
+def _braking(t: np.ndarray, drive: Drive) -> np.ndarray:
+    """Where a brake signal says the brakes are applied (False without one)."""
+    b = drive.channels.get("brake")
+    if b is None or not len(b):
+        return np.zeros(t.size, bool)
+    k = np.searchsorted(b.time, t, side="right") - 1
+    return (k >= 0) & (b.value[np.clip(k, 0, None)] > 0.5)
+
+
 def _mean(x: np.ndarray, n: int) -> np.ndarray:
     """Centred moving mean over ``n`` samples (NaN where the window has none)."""
     ok = np.isfinite(x)
@@ -126,17 +138,19 @@ def find_segments(drive: Drive, vehicle: Vehicle,
     if t.size < 2 or "engine_speed" not in x or "wheel_speed" not in x:
         return []
     g, closed, moving = _states(t, x, vehicle)
-    ok = (g > 0) & closed & moving
+    braking = _braking(t, drive)
+    ok = (g > 0) & closed & moving & ~braking
     u = x.get("engine_torque", np.zeros(t.size)) - x.get("friction_torque", np.zeros(t.size))
     need = MIN_EXCITATION_FRACTION * vehicle.limits["u_max"]
     out: list[Segment] = []
     # runs of constant (gear, usable)
-    key = np.where(ok, g, -1 - (~moving) * 1 - (g == 0) * 2)
+    key = np.where(ok, g, -1 - (~moving) * 1 - (g == 0) * 2 - braking * 4)
     edges = np.flatnonzero(np.diff(key)) + 1
     for a, b in zip(np.r_[0, edges], np.r_[edges, t.size], strict=True):
         t0, t1 = float(t[a]), float(t[b - 1])
         if not ok[a]:
-            why = ("not moving" if not moving[a:b].any() else
+            why = ("braking" if braking[a:b].all() else
+                   "not moving" if not moving[a:b].any() else
                    "no gear engaged (neutral or shifting)" if (g[a:b] == 0).all() else
                    "clutch open or slipping (engine speed not in the gear's ratio)")
             out.append(Segment(t0, t1, int(g[a]) or None, 0.0, False, why))

@@ -31,7 +31,7 @@ _PHYSICAL_KEYS = (
 _LIMIT_KEYS = ("u_min", "u_max")
 SIGNALS = (
     "time", "engine_speed", "transmission_speed", "wheel_speed",
-    "engine_torque", "friction_torque", "gear",
+    "engine_torque", "friction_torque", "gear", "brake",
 )
 #: units accepted per signal kind, with the factor to SI (rad/s, Nm, s)
 SPEED_UNITS = {"rad/s": 1.0, "rpm": 2.0 * math.pi / 60.0}
@@ -45,6 +45,7 @@ UNITS = {
     "engine_torque": TORQUE_UNITS,
     "friction_torque": TORQUE_UNITS,
     "gear": {"-": 1.0},
+    "brake": {"-": 1.0},       # brake switch or pedal: > 0.5 means braking
 }
 
 

@@ -299,7 +299,7 @@ def test_segments_match_the_shift_times_and_say_why_the_rest_is_dropped(whole_dr
     for s, t in zip(usable, truth["segments"], strict=True):
         assert abs(s["start"] - t["start"]) <= 0.5 and abs(s["end"] - t["end"]) <= 0.5
     reasons = {s["reason"] for s in segs if not s["usable"]}
-    assert {"not moving", "no gear engaged (neutral or shifting)"} <= reasons
+    assert {"braking", "no gear engaged (neutral or shifting)"} <= reasons   # idle: braked
     assert any("clutch open or slipping" in x for x in reasons)      # the launch
     assert (tmp_path / "seg.png").stat().st_size > 10000
 
