@@ -376,6 +376,9 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "columns": settings.columns,
         "cog_correction": bool(res.datasets[0].cog_shift),
         "cog_shift": _cog_shift_entry(res.datasets[0].cog_shift),
+        # the speeds each log has (a recording may lack one; (3.2) drops its term)
+        "speeds_used": [[n for n, ok in zip(OUTPUT_NAMES, np.isfinite(lg.full.y).any(axis=0),
+                                           strict=True) if ok] for lg in logs],
         **({"dbc": settings.dbc} if settings.dbc else {}),
         **({"j1939": True} if settings.j1939 else {}),
     }

@@ -72,6 +72,7 @@ def test_a_recording_without_transmission_speed_recovers_k_and_j2(tmp_path, seed
         assert doc["parameters"][name]["value"] == \
             pytest.approx(truth["parameters"][name]["value"], rel=0.05)
     assert doc["parameters"]["alpha"]["fixed"] is True
+    assert doc["data"]["speeds_used"] == [["engine_speed", "wheel_speed"]]
     r = CliRunner().invoke(main, ["validate", str(out), "--out", str(tmp_path / "v.yaml"),
                                   "--no-plots"])
     assert r.exit_code == 0, r.output
