@@ -79,6 +79,15 @@ def test_a_recording_without_transmission_speed_recovers_k_and_j2(tmp_path, seed
     v = yaml.safe_load((tmp_path / "v.yaml").read_text())
     text = yaml.safe_dump(v)
     assert "n/a" in text
+    if seed == 62:
+        # diagnose works on the speeds the log has
+        r = CliRunner().invoke(main, ["diagnose", str(out), "--effects", "drive_shaft_backlash",
+                                      "--max-steps", "1", "--no-report", "--quiet",
+                                      "--out", str(tmp_path / "d.yaml"),
+                                      "--out-params", str(tmp_path / "dp.yaml")])
+        assert r.exit_code == 0, r.output
+        d = yaml.safe_load((tmp_path / "d.yaml").read_text())
+        assert d["findings"] == []
 
 
 def test_each_j1939_signal_keeps_its_own_clock(j1939_drive):

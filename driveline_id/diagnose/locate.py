@@ -173,7 +173,7 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
     and the flagged windows they hold in (see the module docstring).
     """
     t, y, yh = ev.t, ev.y, ev.y_hat
-    r = y - yh
+    r = np.nan_to_num(y - yh)              # a speed the log lacks: no share
     dt = ev_dt(ev)
     w = cost_weights(ev.i_t, ev.i_f)
     share_raw = np.sum(r * r, axis=0) * w
