@@ -31,21 +31,34 @@ from .common import (
 DEFAULT_MAX_TIME = 300.0
 
 
+def _relative(value: float, std: float) -> str:
+    """Relative std as a percentage, capped for print (a value at zero has none)."""
+    if not value:
+        return "-"
+    r = 100.0 * std / abs(value)
+    return ">1000%" if r > 1000 else f"{r:.1f}%"
+
+
 def format_table(doc: dict) -> str:
     """A readable parameter table: name, value +- std, unit, relative std, flag."""
     w = max(10, *(len(n) for n in doc["parameters"]))
-    lines = [f"{'parameter':<{w}} {'value':>14} {'std':>12} {'rel':>7}  {'unit':<10} note",
-             "-" * (58 + w)]
+    lines = []
+    if doc.get("physical"):
+        lines.append(f"lumped parameters of gear {doc['gear']} (the first log's); the "
+                     f"gear-independent physical set below holds for every gear")
+    lines += [f"{'parameter':<{w}} {'value':>14} {'std':>12} {'rel':>8}  {'unit':<10} note",
+              "-" * (59 + w)]
     for name, e in doc["parameters"].items():
         v, s = e["value"], e.get("std", 0.0)
-        rel = f"{100 * s / abs(v):6.1f}%" if v and not e.get("fixed") else "      "
+        rel = _relative(v, s) if not e.get("fixed") else ""
         note = "fixed" if e.get("fixed") else e.get("flag", "")
-        sd = f"{s:12.4g}" if not e.get("fixed") else " " * 12
-        lines.append(f"{name:<{w}} {v:14.6g} {sd} {rel}  {e['unit']:<10} {note}")
+        sd = f"{s:12.4g}" if not e.get("fixed") else ""
+        lines.append(f"{name:<{w}} {v:14.6g} {sd:>12} {rel:>8}  {e['unit']:<10} {note}")
     for name, e in (doc.get("physical") or {}).items():
         v, s = e["value"], e["std"]
-        lines.append(f"{name:<{w}} {v:14.6g} {s:12.4g} {100 * s / abs(v):6.1f}%  "
-                     f"{e['unit']:<10} gear-independent")
+        note = "gear-independent" + (f"; {e['flag']}" if e.get("flag") else "")
+        lines.append(f"{name:<{w}} {v:14.6g} {s:12.4g} {_relative(v, s):>8}  "
+                     f"{e['unit']:<10} {note}")
     trials = doc.get("trials") or [{"file": doc["data"]["files"][0], "load": doc["load"],
                                     "road_slope_percent": doc["road_slope_percent"],
                                     "fit": doc["fit"], "gear": doc["gear"]}]

@@ -185,6 +185,21 @@ class FitResult:
     split_names: dict[str, tuple[str, str]] = field(default_factory=dict)
     autocorrelation_factor: float = 1.0
     cog_passes: int = 1                  # fits of the sensor-timing alternation
+    #: free parameter -> (lower, upper, scale) of the search, in the parameter's units
+    bounds: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+
+    def at_bound(self) -> list[str]:
+        """Free parameters that ended on a bound of the search (within 0.1 % of their
+        scale, the size of the start value)."""
+        out = []
+        for n, (lo, hi, scale) in self.bounds.items():
+            v = self.theta.get(n)
+            if v is None:
+                continue
+            tol = 1e-3 * abs(scale)
+            if abs(v - lo) <= tol or (np.isfinite(hi) and abs(hi - v) <= tol):
+                out.append(n)
+        return out
 
     @property
     def wall_s(self) -> float:
@@ -637,6 +652,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
         k_a = free_names.index("alpha")
         a_min = h_sub * (ALPHA_MIN_STEPS_RK4 if opts.discretisation == "rk4" else 1.0)
         lbw[0][k_a] = max(lbw[0][k_a], a_min / scales["alpha"])
+        lower["alpha"] = max(lower["alpha"], a_min)
         theta0["alpha"] = max(theta0["alpha"], 2 * a_min)
         w0_parts[0][k_a] = theta0["alpha"] / scales["alpha"]
     w = ca.vertcat(*w_parts)
@@ -773,6 +789,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
         iterations=iters, build_s=build_s, solve_s=solve_s,
         discretisation=opts.discretisation, substeps=n_sub_used, split_names=splits,
         autocorrelation_factor=kappa,
+        bounds={n: (float(lower[n]), float(upper[n]), float(scales[n])) for n in free_names},
     )
 
 

@@ -285,6 +285,22 @@ def _unseen_parameters(model: str, logs: Sequence[PreparedLog], vehicle: Vehicle
     return held
 
 
+#: relative standard deviation above which a parameter is poorly determined (thesis 3.4.5)
+POORLY_DETERMINED_TEXT = "poorly determined (relative std > 20 %)"
+
+
+def _flags(value: float, std: float, fixed: bool, at_bound: bool) -> str:
+    """The notes of one parameter row: at a bound of the search, poorly determined."""
+    if fixed:
+        return ""
+    out = []
+    if at_bound:
+        out.append("at bound")
+    if not (abs(value) > 0 and np.isfinite(std) and std <= 0.2 * abs(value)):
+        out.append(POORLY_DETERMINED_TEXT)
+    return "; ".join(out)
+
+
 def _figures(y, y_hat, i_t, i_f) -> dict:
     c = cost_32(y, y_hat, i_t, i_f)
     fp = fit_percent(y, y_hat)
@@ -298,7 +314,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
     import casadi
 
     m0 = res.models[0]
-    flagged = set(res.flagged())
+    at_bound = set(res.at_bound())
 
     def pentry(d: int, name: str) -> dict:
         spec = m0.spec(name)
@@ -306,13 +322,11 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         s = res.std[d].get(name, 0.0)
         e = {"value": float(v), "std": float(s), "unit": spec.unit,
              "fixed": name in res.fixed_names}
-        src = name if name in res.theta else next(
-            (k for k, parts in res.split_names.items() if k == name), None)
-        if (src in flagged) or (name in res.split_names and
-                                any(p in flagged for p in res.split_names[name])):
-            e["flag"] = "poorly determined (relative std > 20 %)"
-        elif not e["fixed"] and abs(v) > 0 and s > 0.2 * abs(v):
-            e["flag"] = "poorly determined (relative std > 20 %)"
+        # each row's flags from its own figures (a lumped value of well-determined parts
+        # is not flagged for a poorly determined split of it)
+        flags = _flags(v, s, e["fixed"], name in at_bound)
+        if flags:
+            e["flag"] = flags
         return e
 
     def trial(d: int) -> dict:
@@ -359,6 +373,9 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
                 unit, desc = split_parameter_info(n)
                 phys[n] = {"value": res.theta[n], "std": res.theta_std[n], "unit": unit,
                            "description": desc}
+                flags = _flags(res.theta[n], res.theta_std[n], False, n in at_bound)
+                if flags:
+                    phys[n]["flag"] = flags
         doc["physical"] = phys
     if len(logs) > 1:
         doc["trials"] = trials

@@ -261,3 +261,30 @@ def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settle
     check = _FlatCost(lambda it, c, v: seen.append(it) or it == 3)
     assert [check(i, 1.0, 1.0) for i in range(5)] == [False, False, False, True, False]
     assert seen == [0, 1, 2, 3, 4] and not check.reached
+
+
+def test_the_parameter_table_flags_each_row_by_its_own_figures(tmp_path):
+    """The flags match their row (a lumped b1 of 2 % is not flagged for its split's
+    363 %), a value on a bound says so, huge relative stds print as >1000 %, and a
+    multi-gear table says which gear its lumped values are for."""
+    import os
+
+    data = os.path.join(os.path.dirname(__file__), "..", "data")
+    runner = CliRunner()
+    r = runner.invoke(main, ["fit", *(os.path.join(data, f"trial{k}.csv") for k in (1, 2, 4)),
+                             "--out", str(tmp_path / "m.yaml")])
+    assert r.exit_code == 0, r.output
+    rows = {ln.split()[0]: ln for ln in r.output.splitlines() if ln[:1].isalpha()}
+    assert "poorly determined" not in rows["b1"] and "poorly determined" in rows["b_out"]
+    assert "lumped parameters of gear 1" in r.output
+    doc = yaml.safe_load((tmp_path / "m.yaml").read_text())
+    assert "flag" not in doc["parameters"]["b1"]
+    r = runner.invoke(main, ["fit", os.path.join(data, "trial1.csv"), "--model", "model1",
+                             "--discretisation", "euler", "--out", str(tmp_path / "e.yaml")])
+    assert r.exit_code == 0, r.output
+    table = [ln for ln in r.output.splitlines() if ln[:2] in ("J1", "J2", "k ", "c ", "b1",
+                                                              "b2")]
+    b2 = next(ln for ln in table if ln.startswith("b2"))
+    assert "at bound" in b2 and ">1000%" in b2
+    # the unit column starts at the same place in every row
+    assert len({ln.index("kg m^2") if "kg m^2" in ln else ln.index("N") for ln in table}) == 1
