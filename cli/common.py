@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -54,9 +55,17 @@ def protect_outputs(outputs: Iterable[tuple[str, str | None]],
     """Refuse, before any work, outputs that are inputs, not regular files or unwritable.
 
     ``outputs`` are ``(option, path)`` pairs; see
-    :func:`driveline_id.atomic.check_outputs`.
+    :func:`driveline_id.atomic.check_outputs`. An output file that exists gets a
+    one-line note on stderr: it will be replaced.
     """
-    check_outputs(list(outputs), [p for p in inputs if p])
+    outputs = list(outputs)
+    check_outputs(outputs, [p for p in inputs if p])
+    ctx = click.get_current_context(silent=True)
+    if ctx is not None and ctx.params.get("quiet"):
+        return
+    for option, path in outputs:
+        if path and os.path.isfile(path):
+            click.echo(f"note: {path} exists and will be replaced ({option})", err=True)
 
 
 def vehicle_file(vehicle: str | None) -> str | None:

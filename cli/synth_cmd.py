@@ -185,7 +185,12 @@ def _shift_summary(doc: dict, out: str) -> str:
     return "\n".join(lines)
 
 
-def _common_options(func):
+def _common_options(kind: str):
+    """The options both designs share; ``kind`` names the default output files."""
+    return lambda func: _with_options(func, kind)
+
+
+def _with_options(func, kind: str):
     opts = [
         click.argument("params", required=False, default="params.yaml",
                        type=click.Path(dir_okay=False)),
@@ -208,8 +213,10 @@ def _common_options(func):
                      help="Load random-walk intensity of the load estimator relative to "
                           "rho (W_ll = load_noise rho), 1/s^2."),
         vehicle_option,
-        click.option("--out", default="controller.yaml", show_default=True,
-                     type=click.Path(dir_okay=False), help="Controller YAML to write."),
+        click.option("--out", default=f"controller_{kind}.yaml", show_default=True,
+                     type=click.Path(dir_okay=False),
+                     help="Controller YAML to write (one default name per design, so that "
+                          "the speed and the gear-shift designs do not replace each other)."),
         click.option("--plot-dir", default=None, type=click.Path(file_okay=False),
                      help="Folder for the PNG plots [default: <out>_plots next to --out]."),
         click.option("--no-plots", is_flag=True, help="Write no plots."),
@@ -230,7 +237,7 @@ def synth() -> None:
 
 
 @synth.command("speed")
-@_common_options
+@_common_options("speed")
 @click.option("--eta", type=_POS, default=5e-8, show_default=True,
               help="Control weight eta of the criterion (5.6).")
 @click.option("--beta", "beta_l", type=click.FloatRange(0.0, 1.0), default=0.0,
@@ -272,7 +279,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
 
 
 @synth.command("gearshift")
-@_common_options
+@_common_options("gearshift")
 @click.option("--eta", type=_POS, default=0.03, show_default=True,
               help="Control weight eta of the gear-shift criterion (6.40).")
 @click.option("--wheel-speed", type=_POS, default=3.0, show_default=True,

@@ -221,3 +221,16 @@ def test_fit_keeps_the_old_params_file_when_the_fit_fails(tmp_path, monkeypatch)
     assert r.exit_code == 1 and "is constant" in r.output
     assert Path("params.yaml").read_text() == "previous fit\n"
     assert _tmp_files(tmp_path) == []
+
+
+def test_a_replaced_output_gets_a_one_line_note(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    log = tmp_path / "t.csv"
+    r = CliRunner().invoke(main, ["simulate", "--duration", "20", "--out", str(log)])
+    assert r.exit_code == 0 and "exists and will be replaced" not in r.output
+    r = CliRunner().invoke(main, ["simulate", "--duration", "20", "--out", str(log)])
+    assert r.exit_code == 0
+    assert f"note: {log} exists and will be replaced (--out)" in r.output

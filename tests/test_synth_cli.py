@@ -31,7 +31,7 @@ def run(args, cwd: Path):
 def test_speed_writes_controller(tmp_path):
     res, files, docs = run(["synth", "speed", EXAMPLE, "--gear", "1"], tmp_path)
     assert res.exit_code == 0, res.output
-    doc = docs["controller.yaml"]
+    doc = docs["controller_speed.yaml"]
     assert doc["schema"] == "drvid.controller/1" and doc["kind"] == "speed"
     assert doc["params_file"] == EXAMPLE and doc["gear"] == 1
     assert doc["design"] == {"eta": 5e-8, "alpha": 1e-4, "beta_l": 0.0}
@@ -56,7 +56,7 @@ def test_speed_writes_controller(tmp_path):
     out = res.output
     assert "Kx = (7624.6, 34.705, 2357.3)" in out
     assert "phase 60.5 deg, gain inf" in out and "rqv_kp25" in out
-    assert "wrote controller.yaml" in out
+    assert "wrote controller_speed.yaml" in out
 
 
 def test_speed_wheel_sensor_design_only(tmp_path):
@@ -95,7 +95,7 @@ def test_wrong_gear_is_usage_error(tmp_path):
     res, files, _ = run(["synth", "speed", EXAMPLE, "--gear", "4"], tmp_path)
     assert res.exit_code == 2
     assert "describes gear 1, not gear 4" in res.output
-    assert "Traceback" not in res.output and "controller.yaml" not in files
+    assert "Traceback" not in res.output and "controller_speed.yaml" not in files
 
 
 def test_missing_params_file(tmp_path):
@@ -110,7 +110,7 @@ def test_params_missing_parameter(tmp_path):
     bad.write_text(text)
     res, files, _ = run(["synth", "speed", str(bad), "--no-sim", "--no-plots"], tmp_path)
     assert res.exit_code == 1
-    assert "parameters.k" in res.output and "controller.yaml" not in files
+    assert "parameters.k" in res.output and "controller_speed.yaml" not in files
 
 
 def test_help_has_examples():
@@ -121,3 +121,11 @@ def test_help_has_examples():
         assert "Examples:" in res.output and f"drvid synth {cmd}" in res.output
     res = runner.invoke(main, ["synth", "speed", EXAMPLE, "--sensor", "transmission"])
     assert res.exit_code == 2
+
+
+def test_speed_and_gearshift_designs_do_not_replace_each_other(tmp_path):
+    for kind in ("speed", "gearshift"):
+        res, files, docs = run(["synth", kind, EXAMPLE, "--no-sim", "--no-plots"], tmp_path)
+        assert res.exit_code == 0, res.output
+    assert docs["controller_speed.yaml"]["kind"] == "speed"
+    assert docs["controller_gearshift.yaml"]["kind"] == "gearshift"
