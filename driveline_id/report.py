@@ -270,12 +270,24 @@ def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
 
 
 def write_plots(plot_dir: str | os.PathLike[str], figures: dict[str, bytes]) -> list[str]:
-    """Write the PNGs into ``plot_dir``; returns the paths written."""
+    """Write the PNGs into ``plot_dir``; returns the paths written.
+
+    PNGs that an earlier validation wrote there (named ``*_KIND.png`` for the kinds of
+    :data:`KINDS`, or the comparison plot) and this one does not are removed, so that
+    the folder shows one run; other files are left alone.
+    """
     out = []
     for name, data in figures.items():
         p = Path(plot_dir) / name
         atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data), make_dirs=True)
         out.append(str(p))
+    folder = Path(plot_dir)
+    if folder.is_dir():
+        for p in folder.glob("*.png"):
+            ours = p.name == f"{COMPARISON}.png" or any(p.name.endswith(f"_{k}.png")
+                                                        for k in KINDS)
+            if ours and p.name not in figures and p.is_file() and not p.is_symlink():
+                p.unlink()
     return out
 
 

@@ -360,3 +360,18 @@ def test_classify_paths(tmp_path):
                                                                  [str(b), str(d)])
     with pytest.raises(Exception, match="not found"):
         classify_paths([str(tmp_path / "missing.csv")])
+
+
+def test_the_plot_folder_keeps_only_this_runs_plots(tmp_path):
+    from driveline_id.report import write_plots
+
+    folder = tmp_path / "plots"
+    folder.mkdir()
+    (folder / "model1_trial2_speeds.png").write_bytes(b"old")      # an earlier run's
+    (folder / "comparison_transmission_zoom.png").write_bytes(b"old")
+    (folder / "notes.png").write_bytes(b"mine")                    # not a validation plot
+    (folder / "readme.txt").write_text("mine")
+    written = write_plots(folder, {"params_speeds.png": b"new", "params_torsion.png": b"new"})
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "notes.png", "params_speeds.png", "params_torsion.png", "readme.txt"]
+    assert len(written) == 2
