@@ -100,7 +100,7 @@ def _common_tail(doc: dict, out: str) -> list[str]:
 
 
 def _footer(doc: dict, out: str) -> list[str]:
-    lines = []
+    lines = [f"  warning: {w}" for w in doc.get("warnings") or []]
     m3 = doc["figures"].get("model3_plant")
     if doc["figures"]["simulations"] and m3 is None:
         lines.append("  (no Model 3 simulation: the params are not Model 3 and the vehicle's "

@@ -68,6 +68,10 @@ sensors:
   transmission_speed: {cogs: 40}
   wheel_speed: {cogs: 100}
 
+engine:
+  # DSC14: idle at 600 rpm, the governor ends near 2200 rpm (typical for the class)
+  speed_range: [63.0, 230.0]   # rad/s
+
 limits:
   u_min: -300.0      # Nm (section 5.2.1)
   u_max: 2300.0      # Nm

@@ -85,6 +85,22 @@ class Vehicle:
     #: engine friction map M_fr:m = f0 + f1 omega_m + ... [Nm, Nm s/rad, ...] for logs
     #: without a friction torque; None: unknown
     friction_map: tuple[float, ...] | None = None
+    #: engine speeds the engine runs at [rad/s] (idle to the governor's end), for the
+    #: operating points of the controller designs; None: unknown
+    engine_speed_range: tuple[float, float] | None = None
+
+    def engine_speed_warning(self, engine_speed: float, what: str) -> str | None:
+        """A sentence when ``engine_speed`` [rad/s] is outside the engine's range."""
+        if self.engine_speed_range is None:
+            return None
+        lo, hi = self.engine_speed_range
+        if lo <= engine_speed <= hi:
+            return None
+        rpm = engine_speed * 60.0 / (2.0 * math.pi)
+        side = "below idle" if engine_speed < lo else "above the engine's range"
+        return (f"{what}: engine speed {engine_speed:.1f} rad/s ({rpm:.0f} rpm) is {side} "
+                f"({lo:g}-{hi:g} rad/s, vehicle config engine.speed_range); the design holds "
+                f"for an operating point the truck cannot run at")
 
     @property
     def gears(self) -> range:
@@ -311,10 +327,19 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     desc = doc.get("description", "")
     cogs = _sensor_cogs(doc.get("sensors") or {}, source)
     engine = _section(doc, "engine", source) if doc.get("engine") is not None else {}
-    bad = sorted(set(engine) - {"reference_torque", "friction"})
+    bad = sorted(set(engine) - {"reference_torque", "friction", "speed_range"})
     if bad:
         raise ConfigError(f"vehicle config {source}: unknown key engine.{bad[0]} "
-                          f"(known: reference_torque, friction)")
+                          f"(known: reference_torque, friction, speed_range)")
+    rng = engine.get("speed_range")
+    if rng is not None:
+        if not (isinstance(rng, list) and len(rng) == 2):
+            raise ConfigError(f"vehicle config {source}: key engine.speed_range must be "
+                              f"[LOW, HIGH] in rad/s")
+        rng = tuple(_number(v, f"engine.speed_range[{k}]", source) for k, v in enumerate(rng))
+        if not 0 <= rng[0] < rng[1]:
+            raise ConfigError(f"vehicle config {source}: engine.speed_range must rise from "
+                              f">= 0, got {list(rng)}")
     fmap = engine.get("friction")
     if fmap is not None:
         if not isinstance(fmap, list) or not fmap:
@@ -329,7 +354,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
                               f"> 0 (Nm)")
     return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
                    limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs,
-                   reference_torque=ref, friction_map=fmap)
+                   reference_torque=ref, friction_map=fmap, engine_speed_range=rng)
 
 
 def _sensor_cogs(sec: Any, source: str) -> dict[str, int]:

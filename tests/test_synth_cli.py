@@ -129,3 +129,21 @@ def test_speed_and_gearshift_designs_do_not_replace_each_other(tmp_path):
         assert res.exit_code == 0, res.output
     assert docs["controller_speed.yaml"]["kind"] == "speed"
     assert docs["controller_gearshift.yaml"]["kind"] == "gearshift"
+
+
+def test_an_operating_point_below_idle_is_warned_about(tmp_path):
+    """Gear 14 at the thesis's 2 rad/s wheel speed: the engine would turn at 14 rad/s."""
+    import yaml
+
+    from driveline_id.vehicle import load_vehicle
+
+    v = load_vehicle()
+    assert v.engine_speed_range == (63.0, 230.0)
+    assert v.engine_speed_warning(120.0, "x") is None
+    assert "below idle" in v.engine_speed_warning(26.4, "gear 8")
+    assert "above the engine's range" in v.engine_speed_warning(300.0, "gear 1")
+    res, _, docs = run(["synth", "gearshift", EXAMPLE, "--no-sim", "--no-plots"], tmp_path)
+    assert res.exit_code == 0 and "warning" not in res.output
+    assert docs["controller_gearshift.yaml"]["warnings"] == []
+    pf = yaml.safe_load(open(EXAMPLE))
+    assert pf["gear"] == 1

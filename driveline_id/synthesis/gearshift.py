@@ -558,6 +558,8 @@ def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = D
         "ratios": {"i_t": i_t, "i_f": i_f, "i": dm.i},
         "design_parameters": round_sig(dict(dm.values)),
         "design": {"eta": eta, "alpha": alpha, "transmission_split": split.method},
+        "warnings": [w for w in [vehicle.engine_speed_warning(
+            wheel_speed * dm.i, f"gear {gear} at wheel speed {wheel_speed:g} rad/s")] if w],
         "operating_point": {"wheel_speed": wheel_speed, "load": load,
                             "state_names": list(dm.model.state_names),
                             "x0": round_sig(x0.tolist()), "u0": round_sig(u0)},

@@ -582,6 +582,8 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
         "ratios": {"i_t": i_t, "i_f": i_f, "i": dm.i},
         "design_parameters": round_sig(dict(dm.values)),
         "design": {"eta": eta, "alpha": alpha, "beta_l": beta_l},
+        "warnings": [w for w in [vehicle.engine_speed_warning(
+            wheel_speed * dm.i, f"gear {gear} at wheel speed {wheel_speed:g} rad/s")] if w],
         "operating_point": {"wheel_speed": wheel_speed, "load": load,
                             "state_names": list(dm.model.state_names),
                             "x0": round_sig(x0.tolist()), "u0": round_sig(u0)},
