@@ -25,6 +25,7 @@ _COMMANDS = {
     "synth": ("cli.synth_cmd:synth", "Design speed and gear-shift controllers."),
     "fit-batch": ("cli.batch_cmd:fit_batch", "Fit every log of a fleet, in parallel on dask."),
     "summarize": ("cli.batch_cmd:summarize", "Parameter spread of a fleet from fit-batch."),
+    "show": ("cli.show_cmd:show", "Show a params, validation, diagnosis or controller file."),
 }
 
 
