@@ -23,7 +23,7 @@ from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, RecordingOptions, read_column_map, read_log
 from driveline_id.plausibility import check_grid
 from driveline_id.preprocess import Prepared, preprocess, resample
-from driveline_id.sensors import check_sensor_timing, sensor_lines
+from driveline_id.sensors import check_sensor_timing, is_determined, sensor_lines
 from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
 
 #: sampling intervals of the thesis logs [s] (section 3.2)
@@ -204,6 +204,8 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"  resample    linear interpolation onto a {pp['rate_hz']:g} Hz grid "
                  f"(dt {pp['dt_s']:g} s): {pp['samples']} uniform samples, "
                  f"{pp['grid_start']:.3f} to {pp['grid_end']:.3f} s")
+    if pp.get("cog_timing"):
+        lines.append(f"  cog timing  {pp['cog_timing']}")
     if pp["filter_hz"] is None:
         lines.append("  filter      none")
     else:
@@ -349,13 +351,16 @@ Example:
                    "wheel_speed, u; s, rad/s, Nm) as Parquet.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.yaml", help="Write the summary as YAML (machine-readable).")
+@click.option("--no-cog-correction", "no_cog", is_flag=True,
+              help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
 @click.option("--no-sensor-check", "no_sensor_check", is_flag=True,
               help="Skip the estimate of the speed sensors' cogs (a fit of a few seconds).")
 @recording_options
 @handle_errors
 def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
             rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
-            out_file: str | None, no_sensor_check: bool, j1939: bool, dbc: str | None) -> None:
+            out_file: str | None, no_cog: bool, no_sensor_check: bool, j1939: bool,
+            dbc: str | None) -> None:
     """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
 
     Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
@@ -372,7 +377,10 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     log = read_log(log_file, vehicle=veh, columns=columns, gear=gear,
                    recording=RecordingOptions(dbc, j1939))
     check_grid(log.path, log.duration, rate)
-    prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None)
+    # the data as fit prepares them: each speed sample moved back by its sensor's cog
+    # interval (the config's counts; below, the counts the data imply where they tell)
+    cogs = None if no_cog else ({k: float(v) for k, v in veh.sensor_cogs.items()} or None)
+    prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None, cogs=cogs)
     gear_source = ("--gear" if gear is not None else log.sources.get("gear")
                    or f"column {columns['gear'].column!r}")
     summary = summarize(log, prep, veh, columns, gear_source)
@@ -386,6 +394,15 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
             f"fit with cog_wheel_averaging (the default model) or state the sensor in the "
             f"config" for sig, e in summary["sensor_timing"].items()
             if isinstance(e, dict) and e.get("disagrees_with_config")]
+        implied = {sig: float(e["estimated_cogs"]) for sig, e in summary["sensor_timing"].items()
+                   if isinstance(e, dict) and is_determined(e)}
+        if cogs is not None and implied:
+            cogs = {**cogs, **implied}
+            prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None, cogs=cogs)
+    summary["preprocessing"]["cog_timing"] = (
+        "none (--no-cog-correction)" if cogs is None else
+        "each speed sample moved back by its sensor's cog interval: " + ", ".join(
+            f"{k.replace('_speed', '')} {v:.4g} cogs" for k, v in cogs.items()))
     click.echo(format_summary(summary))
     # every check has passed: only now write files
     if write_file:

@@ -114,7 +114,14 @@ def test_write_parquet_and_plot(good, tmp_path):
     table = pq.read_table(out_pq)
     df = table.to_pandas()
     assert list(df.columns) == ["time", "engine_speed", "transmission_speed", "wheel_speed", "u"]
-    prep = preprocess(read_log(good), rate_hz=50.0, filter_hz=5.0)
+    # the data fit uses: speed samples moved back by the config's cog intervals
+    from driveline_id.pipeline import Settings, data_cog_shift
+    from driveline_id.vehicle import load_vehicle
+
+    veh = load_vehicle()
+    cogs = data_cog_shift(Settings(model="model1"), veh)
+    prep = preprocess(read_log(good), rate_hz=50.0, filter_hz=5.0, cogs=cogs)
+    assert cogs and "cog timing  each speed sample moved back" in r.output
     np.testing.assert_array_equal(df["time"], prep.t)
     np.testing.assert_array_equal(df[["engine_speed", "transmission_speed", "wheel_speed"]],
                                   prep.y)
@@ -123,6 +130,12 @@ def test_write_parquet_and_plot(good, tmp_path):
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     leftovers = [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     assert leftovers == []
+    # --no-cog-correction: the stamps as logged, as fit --no-cog-correction
+    r = run(good, "--rate", "50", "--filter-hz", "5", "--write", out_pq, "--no-cog-correction")
+    assert r.exit_code == 0 and "none (--no-cog-correction)" in r.output
+    plain = preprocess(read_log(good), rate_hz=50.0, filter_hz=5.0)
+    np.testing.assert_array_equal(pq.read_table(out_pq).to_pandas()["wheel_speed"],
+                                  plain.y[:, 2])
 
 
 def test_write_into_missing_directory_fails_cleanly(good, tmp_path):
