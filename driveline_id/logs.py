@@ -803,8 +803,10 @@ def read_log(
     from .drive import is_long_header, read_drive
 
     own_clocks = mdf.is_mdf(p) or (recording is not None and (recording.dbc or recording.j1939))
+    table = None
     if not own_clocks and segment is None:
-        own_clocks = is_long_header(_open_table(p, name)[1])
+        table = _open_table(p, name)
+        own_clocks = is_long_header(table[1])
     if own_clocks or segment is not None:
         drive = read_drive(name, vehicle, cmap, recording)
         a, b = segment if segment is not None else (None, None)
@@ -823,7 +825,7 @@ def read_log(
     _one_column_per_signal(cmap, gear is None, name,
                            "the column map" if columns is not None
                            else f"the column map of vehicle {vehicle.name!r}")
-    is_csv, header, sep = _open_table(p, name)
+    is_csv, header, sep = table          # read once, above
     note_input(p)
     miss = [(s, cmap[s]) for s in REQUIRED if cmap[s].column not in header]
     if miss:

@@ -32,6 +32,14 @@ def j1939_drive(tmp_path_factory):
     return str(path), frames, truth
 
 
+def _fit_j1939(path, out):
+    """``drvid fit PATH --j1939 --model model1``; the params file written."""
+    r = CliRunner().invoke(main, ["fit", str(path), "--j1939", "--model", "model1", "--quiet",
+                                  "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return yaml.safe_load(out.read_text())
+
+
 def _fit(paths, **kw):
     res, _, _, _ = run_fit(list(paths), Settings(model="model1", **kw), None)
     return res
@@ -40,10 +48,7 @@ def _fit(paths, **kw):
 def test_simulated_j1939_recording_fits_k_and_j2_within_5_percent(j1939_drive, tmp_path):
     path, _, truth = j1939_drive
     out = tmp_path / "p.yaml"
-    r = CliRunner().invoke(main, ["fit", path, "--j1939", "--model", "model1", "--quiet",
-                                  "--out", str(out)])
-    assert r.exit_code == 0, r.output
-    doc = yaml.safe_load(out.read_text())
+    doc = _fit_j1939(path, out)
     true = truth["parameters"]
     for name in ("k", "J2"):
         assert doc["parameters"][name]["value"] == pytest.approx(true[name]["value"], rel=0.05)
@@ -319,10 +324,7 @@ def test_a_whole_drive_is_fitted_with_one_command(whole_drive, tmp_path):
     10 % of the truth; the same drive as a long table gives the same parameters."""
     path, frames, truth = whole_drive
     out = tmp_path / "p.yaml"
-    r = CliRunner().invoke(main, ["fit", path, "--j1939", "--model", "model1", "--quiet",
-                                  "--out", str(out)])
-    assert r.exit_code == 0, r.output
-    doc = yaml.safe_load(out.read_text())
+    doc = _fit_j1939(path, out)
     phys = truth["segments"][0]["parameters"]
     for name in ("k", "J2"):
         assert doc["parameters"][name]["value"] == pytest.approx(phys[name], rel=0.05)
