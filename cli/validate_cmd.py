@@ -46,6 +46,10 @@ from .common import (
               help="Largest lag L of the residual tests, in readings.")
 @click.option("--level", type=click.FloatRange(1e-6, 0.5), default=DEFAULT_LEVEL,
               show_default=True, help="Significance level of each residual test.")
+@click.option("--horizon", type=click.IntRange(1, 100000), default=None, metavar="K",
+              help="Also predict K samples of the data grid ahead (like compare(data, sys, "
+                   "K)): from the model's Kalman filter of the measured speeds, K steps "
+                   "with the logged input only; fit % and plots next to the simulation's.")
 @click.option("--zoom", type=click.FloatRange(0.5, 1000.0), default=ZOOM_SECONDS,
               show_default=True, help="Length [s] of the transmission-speed enlargement.")
 @gear_option
@@ -55,8 +59,8 @@ from .common import (
               help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @handle_errors
-def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, zoom,
-             gear, vehicle, columns_file, no_cog, quiet):
+def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, horizon,
+             zoom, gear, vehicle, columns_file, no_cog, quiet):
     """Validate fitted models: simulate each on held-out data (output error: the
     parameters fixed, the initial state estimated there), print fit %, RMS error,
     cost (3.2) per sample and residual tests per speed, write plots.
@@ -99,7 +103,13 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
       TAG_residuals.png          residuals over time: simulation on the grid and
                                  at the logging instants, one-step predictions
       TAG_correlation.png        auto- and cross-correlations with the bounds
-      comparison_transmission_zoom.png   several params files: all models
+      TAG_prediction.png         --horizon K: simulation and K-step prediction
+    With several params files, all models in one plot:
+      comparison_speeds.png      every speed over the whole data, fit % in
+                                 the legend (comparison_LOGSTEM_speeds.png
+                                 with several logs)
+      comparison_prediction.png  the same for the K-step predictions
+      comparison_transmission_zoom.png   the transmission-speed window
 
     \b
     Examples:
@@ -107,6 +117,7 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
       drvid validate params.yaml trial2.csv       # another trial, all of it
       drvid validate m1.yaml m1_lag.yaml m2.yaml  # compare models side by side
       drvid validate m1.yaml m2.yaml --log trial2.csv --html report.html
+      drvid validate m1.yaml m1_lag.yaml --horizon 10   # 0.1 s ahead at 100 Hz
     """
     params_paths, logs = classify_paths(list(paths))
     logs = logs + list(extra_logs)
@@ -117,7 +128,7 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
     params = [read_params(p) for p in params_paths]
     result = run_validation(params, logs, vehicle=vehicle, gear=gear, columns=columns_file,
                             cog_correction=False if no_cog else None, lags=lags,
-                            level=level)
+                            level=level, horizon=horizon)
     figures = render_figures(result, zoom) if (html_file or not no_plots) else {}
     per_model, comparison = plot_files(result, plot_dir) if not no_plots else ({}, {})
     doc = validation_document(result, per_model, comparison)

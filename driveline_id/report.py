@@ -15,8 +15,14 @@ Plots per params file (``TAG`` is the params file's name without suffix, e.g.
 ``TAG_residuals.png``          residuals y - y_hat of each speed over time
 ``TAG_correlation.png``        autocorrelation of each residual (lags 0..L) and its
                                cross-correlation with u (lags -L..L), with the 99 % bounds
+``TAG_prediction.png``         with ``--horizon K``: measured speeds, the simulation and the
+                               K-step-ahead prediction, each with its fit %
 ``comparison_transmission_zoom.png``  with several params files: the transmission-speed
                                window with every model's output (fig. 3.12)
+``comparison_speeds.png``      with several params files: every model's simulated engine,
+                               transmission and wheel speed over the whole data, its fit % in
+                               the legend (``comparison_LOGSTEM_speeds.png`` with several logs)
+``comparison_prediction.png``  the same for the K-step-ahead predictions (``--horizon K``)
 =============================  ===============================================================
 
 Everything is rendered into memory first (:func:`render_figures`), so that a
@@ -52,6 +58,9 @@ ZOOM_SECONDS = 5.0
 #: plot kinds per (params file, log), in the order they appear in the HTML page
 KINDS = ("speeds", "transmission_zoom", "torsion", "residuals", "correlation")
 COMPARISON = "comparison_transmission_zoom"
+#: with several params files, per log: every model's simulation (and, with a horizon,
+#: its K-step prediction) over the whole data, every speed
+OVERLAYS = ("comparison_speeds", "comparison_prediction")
 _TORSION_LABELS = {"clutch_torsion": "clutch torsion theta_m - theta_t i_t",
                    "drive_shaft_torsion": "drive-shaft torsion",
                    "propeller_torsion": "propeller-shaft torsion"}
@@ -150,6 +159,59 @@ def _zoom(series: list[tuple[str, np.ndarray, str]], t: np.ndarray, y: np.ndarra
 
 
 _STYLES = ("--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1)))
+
+
+def _overlay(t: np.ndarray, y: np.ndarray, series: list[tuple[str, np.ndarray, np.ndarray]],
+             title: str) -> bytes:
+    """Every speed over the whole data: measured, and each ``(label, y_hat, fit %)``."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for j, ch in enumerate(OUTPUT_NAMES):
+        ax = axes[j]
+        ax.plot(t, y[:, j], "-", color="0.15", lw=1.2, label="measured")
+        for i, (label, yh, fp) in enumerate(series):
+            n = min(len(t), len(yh))
+            ax.plot(t[:n], yh[:n, j], linestyle=_STYLES[i % len(_STYLES)], lw=1.0,
+                    label=f"{label}: fit {fp[ch]:.1f} %")
+        ax.set_ylabel(f"{CHANNEL_LABELS[ch]}\nspeed [rad/s]")
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _prediction_plot(mv: ModelValidation, lv: LogValidation, horizon_s: float) -> bytes:
+    ev = lv.evaluation
+    k = lv.prediction.horizon
+    return _overlay(ev.t, ev.y, [("simulation", ev.y_hat, lv.fit_percent),
+                                 (f"{k}-step prediction", lv.prediction.y_hat,
+                                  lv.prediction_fit_percent)],
+                    f"{mv.model_name} ({mv.label}) on {Path(lv.data.label).name}: simulation "
+                    f"and {k}-step-ahead prediction ({horizon_s:g} s ahead)")
+
+
+def _comparisons(result: ValidationResult) -> dict[str, bytes]:
+    """The overlays of every model on every log (:data:`OVERLAYS`)."""
+    figs: dict[str, bytes] = {}
+    many = len(result.data) > 1
+    for j, d in enumerate(result.data):
+        ev0 = result.models[0].logs[j].evaluation
+        tag = f"_{d.tag}" if many else ""
+        part = "validation part" if d.part == "validation" else "whole log"
+        where = f"{Path(d.label).name} [{part}]"
+        sims = [(f"{mv.model_name} ({mv.label})", mv.logs[j].evaluation.y_hat,
+                 mv.logs[j].fit_percent) for mv in result.models]
+        figs[f"comparison{tag}_speeds.png"] = _overlay(
+            ev0.t, ev0.y, sims, f"simulations of every model on {where}")
+        if result.horizon:
+            preds = [(f"{mv.model_name} ({mv.label})", mv.logs[j].prediction.y_hat,
+                      mv.logs[j].prediction_fit_percent) for mv in result.models]
+            step = result.models[0].logs[j].prediction.horizon_s
+            figs[f"comparison{tag}_prediction.png"] = _overlay(
+                ev0.t, ev0.y, preds, f"{result.horizon}-step-ahead predictions "
+                                     f"({step:g} s ahead) of every model on {where}")
+    return figs
 
 
 def _torsion(mv: ModelValidation, lv: LogValidation) -> bytes:
@@ -252,7 +314,10 @@ def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
         figs[f"{tag}_torsion.png"] = _torsion(mv, lv)
         figs[f"{tag}_residuals.png"] = _residuals(mv, lv)
         figs[f"{tag}_correlation.png"] = _correlation(mv, lv)
+        if lv.prediction is not None:
+            figs[f"{tag}_prediction.png"] = _prediction_plot(mv, lv, lv.prediction.horizon_s)
     if len(result.models) > 1:
+        figs.update(_comparisons(result))
         lv0 = result.models[0].logs[0]
         ev0 = lv0.evaluation
         win = zoom_window(ev0.t, ev0.y[:, 1], zoom_seconds)
@@ -284,8 +349,8 @@ def write_plots(plot_dir: str | os.PathLike[str], figures: dict[str, bytes]) -> 
     folder = Path(plot_dir)
     if folder.is_dir():
         for p in folder.glob("*.png"):
-            ours = p.name == f"{COMPARISON}.png" or any(p.name.endswith(f"_{k}.png")
-                                                        for k in KINDS)
+            ours = p.name.startswith("comparison") or any(p.name.endswith(f"_{k}.png")
+                                                          for k in (*KINDS, "prediction"))
             if ours and p.name not in figures and p.is_file() and not p.is_symlink():
                 p.unlink()
     return out
@@ -344,12 +409,14 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
         return (f"<figure><img alt='{esc(name)}' src='data:image/png;base64,{b64}'>"
                 f"<figcaption>{esc(name)}</figcaption></figure>")
 
-    if f"{COMPARISON}.png" in figures:
-        parts.append("<h2>Transmission speed, all models</h2>" + img(f"{COMPARISON}.png"))
+    comps = sorted(n for n in figures if n.startswith("comparison") and n != f"{COMPARISON}.png")
+    if comps or f"{COMPARISON}.png" in figures:
+        parts.append("<h2>All models</h2>" + "".join(img(n) for n in comps)
+                     + img(f"{COMPARISON}.png"))
     for mv, lv, tag in plot_tags(result):
         parts.append(f"<h2>{esc(mv.model_name)} ({esc(mv.label)}) on "
                      f"{esc(Path(lv.data.path).name)}</h2>")
-        for kind in KINDS:
+        for kind in (*KINDS, "prediction"):
             parts.append(img(f"{tag}_{kind}.png"))
     parts.append("</body></html>")
     return "\n".join(parts)
@@ -370,12 +437,19 @@ def plot_files(result: ValidationResult, plot_dir: str | os.PathLike[str]
     many = len(result.data) > 1
     for mv, _lv, tag in plot_tags(result):
         d = per.setdefault(mv.label, {})
-        for kind in KINDS:
+        kinds = (*KINDS, "prediction") if result.horizon else KINDS
+        for kind in kinds:
             p = str(Path(plot_dir) / f"{tag}_{kind}.png")
             if many:
                 d.setdefault(kind, []).append(p)  # type: ignore[union-attr]
             else:
                 d[kind] = p
-    comp = ({"transmission_zoom": str(Path(plot_dir) / f"{COMPARISON}.png")}
-            if len(result.models) > 1 else {})
+    comp: dict[str, str | list[str]] = {}
+    if len(result.models) > 1:
+        comp["transmission_zoom"] = str(Path(plot_dir) / f"{COMPARISON}.png")
+        for kind in ("speeds", "prediction") if result.horizon else ("speeds",):
+            names = [str(Path(plot_dir) / (f"comparison_{d.tag}_{kind}.png" if many
+                                           else f"comparison_{kind}.png"))
+                     for d in result.data]
+            comp[kind] = names if many else names[0]
     return per, comp

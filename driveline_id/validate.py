@@ -73,6 +73,7 @@ from .models import OUTPUT_NAMES, build_model
 from .models.library import COG_PARAMETERS
 from .params import ParamsFile
 from .pipeline import Evaluation, dataset, evaluate
+from .prediction import Prediction, pooled_fit_percent, validation_prediction
 from .preprocess import Prepared, preprocess, split
 from .vehicle import Vehicle, load_vehicle
 
@@ -558,10 +559,18 @@ class LogValidation:
     lags: int
     settling: Settling
     readings: Readings | None = None
+    prediction: Prediction | None = None
 
     @property
     def fit_percent(self) -> dict[str, float]:
         return self.evaluation.fit_percent
+
+    @property
+    def prediction_fit_percent(self) -> dict[str, float] | None:
+        """Fit % of the K-step-ahead predictions (None without ``--horizon``)."""
+        if self.prediction is None:
+            return None
+        return self.prediction.fit_percent(self.evaluation.y)
 
     @property
     def rms(self) -> dict[str, float]:
@@ -600,11 +609,14 @@ class ModelValidation:
     @property
     def fit_percent(self) -> dict[str, float]:
         """Fit % over all logs: residual norms over all samples, each log about its own mean."""
-        num = sum(np.sum(lv.residual ** 2, axis=0) for lv in self.logs)
-        den = sum(np.sum((lv.evaluation.y - lv.evaluation.y.mean(axis=0)) ** 2, axis=0)
-                  for lv in self.logs)
-        fp = 100.0 * (1.0 - np.sqrt(num) / np.sqrt(np.where(den > 0, den, np.nan)))
-        return dict(zip(OUTPUT_NAMES, map(float, fp), strict=True))
+        return pooled_fit_percent([(lv.evaluation.y, lv.evaluation.y_hat) for lv in self.logs])
+
+    @property
+    def prediction_fit_percent(self) -> dict[str, float] | None:
+        """Fit % of the K-step-ahead predictions over all logs (as :attr:`fit_percent`)."""
+        if any(lv.prediction is None for lv in self.logs):
+            return None
+        return pooled_fit_percent([(lv.evaluation.y, lv.prediction.y_hat) for lv in self.logs])
 
     @property
     def rms(self) -> dict[str, float]:
@@ -640,6 +652,7 @@ class ValidationResult:
     lags: int
     level: float = DEFAULT_LEVEL
     warnings: list[str] = field(default_factory=list)
+    horizon: int | None = None
 
     @property
     def part(self) -> str:
@@ -670,7 +683,8 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                    vehicle: str | None = None, gear: int | None = None,
                    columns: str | None = None, cog_correction: bool | None = None,
                    lags: int = DEFAULT_LAGS,
-                   level: float = DEFAULT_LEVEL) -> ValidationResult:
+                   level: float = DEFAULT_LEVEL,
+                   horizon: int | None = None) -> ValidationResult:
     """Validate each params file on the same data.
 
     Parameters
@@ -687,6 +701,9 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         ``data:``, else on, like ``drvid fit``).
     lags, level
         Largest lag and significance level of the residual tests.
+    horizon
+        K of the K-step-ahead predictions, in grid steps (:mod:`driveline_id.prediction`);
+        None: simulation only.
 
     Raises
     ------
@@ -701,6 +718,8 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         raise InputError(f"--lags must be at least 1, got {lags}")
     if not 0.0 < level < 1.0:
         raise InputError(f"--level must be between 0 and 1, got {level}")
+    if horizon is not None and horizon < 1:
+        raise InputError(f"--horizon must be at least 1 sample, got {horizon}")
     first = params[0]
     veh0 = _vehicle_for(first, vehicle)
     if logs:
@@ -759,12 +778,14 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                    f"lags up to {lags_used} instead of {lags}")
             if msg not in warns:
                 warns.append(msg)
-        lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, st, rd)
+        pred = (validation_prediction(pf.model_name, {**vals, "l": ev.load}, ev, veh, ratios,
+                                      rd.noise, horizon) if horizon else None)
+        lv = LogValidation(d, ev, vals, ratios, load is None, tests, lags_used, st, rd, pred)
         k = params.index(pf)
         models.setdefault(k, ModelValidation(pf, labels[k], [])).logs.append(lv)
     result_models = [models[k] for k in range(len(params))]
     lv0 = result_models[0].logs[0]
-    return ValidationResult(result_models, data, lv0.lags, level, warns)
+    return ValidationResult(result_models, data, lv0.lags, level, warns, horizon)
 
 
 def logged_readings(model_name: str, values: dict[str, float], prepared: Prepared,
@@ -814,6 +835,14 @@ def _round(d: dict[str, float], nd: int = 4) -> dict[str, float]:
     return {k: float(f"{v:.{nd + 2}g}") if math.isfinite(v) else v for k, v in d.items()}
 
 
+def _prediction_entry(pred: Prediction | None, fp: dict[str, float] | None) -> dict:
+    if pred is None or fp is None:
+        return {}
+    return {"prediction": {"horizon_samples": pred.horizon,
+                           "horizon_s": round(pred.horizon_s, 6),
+                           "nrmse_fit_percent": _round(fp)}}
+
+
 def _log_entry(lv: LogValidation) -> dict:
     ev = lv.evaluation
     return {
@@ -823,6 +852,7 @@ def _log_entry(lv: LogValidation) -> dict:
         "time_s": [round(float(ev.t[0]), 4), round(float(ev.t[-1]), 4)],
         "samples": ev.n,
         "nrmse_fit_percent": _round(lv.fit_percent),
+        **_prediction_entry(lv.prediction, lv.prediction_fit_percent),
         "rms": _round(lv.rms),
         "cost": float(ev.cost),
         "cost_per_sample": float(ev.cost_per_sample),
@@ -841,6 +871,7 @@ def _model_entry(mv: ModelValidation, plots: dict[str, str] | None) -> dict:
         "params_file": mv.params.path,
         "model": mv.model_name,
         "nrmse_fit_percent": _round(fp),
+        **_prediction_entry(mv.logs[0].prediction, mv.prediction_fit_percent),
         "rms": _round(mv.rms),
         "cost_per_sample": float(mv.cost_per_sample),
         "residual_tests": ver if len(mv.logs) > 1 else _tests_dict(mv.logs[0].tests),
@@ -903,7 +934,7 @@ def format_table(result: ValidationResult) -> str:
     ms = result.models
     labels = [mv.label for mv in ms]
     w = max(12, *(len(s) for s in labels), *(len(mv.model_name) for mv in ms)) + 2
-    head = 24
+    head = 24 + (len(f"{result.horizon}-step ") if result.horizon else 0)
     lines = []
     for d in result.data:
         p = d.prepared
@@ -925,6 +956,10 @@ def format_table(result: ValidationResult) -> str:
     for ch in OUTPUT_NAMES:
         lines.append(row(f"fit % {CHANNEL_LABELS[ch]}", [f"{mv.fit_percent[ch]:.1f}"
                                                           for mv in ms]))
+    if result.horizon:
+        for ch in OUTPUT_NAMES:
+            lines.append(row(f"{result.horizon}-step fit % {CHANNEL_LABELS[ch]}",
+                             [f"{mv.prediction_fit_percent[ch]:.1f}" for mv in ms]))
     for ch in OUTPUT_NAMES:
         lines.append(row(f"RMS {CHANNEL_LABELS[ch]} [rad/s]", [f"{mv.rms[ch]:.4g}"
                                                                 for mv in ms]))
@@ -945,6 +980,11 @@ def format_table(result: ValidationResult) -> str:
                      + (" (est.)" if mv.logs[0].load_estimated else " (fitted)"))
     lines.append(row("load [Nm]", loads))
     lines.append("")
+    if result.horizon:
+        lv0 = ms[0].logs[0]
+        lines.append(f"{result.horizon}-step fit %: predictions {lv0.prediction.horizon_s:g} s "
+                     f"ahead from the model's Kalman filter of the measured speeds (fit %: "
+                     f"simulation from the initial state alone)")
     lines.append(f"verdicts: {verdict_rule(result.level)}")
     return "\n".join(lines)
 

@@ -89,7 +89,7 @@ def work(tmp_path_factory):
     # the comparison run of both models on the fitted log's validation part
     r = run(["validate", str(d / "lag.yaml"), str(d / "m1.yaml"), "--no-cog-correction",
              "--out", str(d / "validation.yaml"), "--plot-dir", str(d / "plots"),
-             "--html", str(d / "report.html")])
+             "--html", str(d / "report.html"), "--horizon", "5"])
     return {"dir": d, "compare": r}
 
 
@@ -145,6 +145,51 @@ def test_comparison_table_on_stdout(work):
     assert "Ljung-Box" in out
 
 
+def test_k_step_prediction_of_the_model_missing_the_lag(work, compare_doc):
+    lag, m1 = compare_doc["models"]
+    ch = "transmission_speed"
+    for m in (lag, m1):
+        assert m["prediction"]["horizon_samples"] == 5
+        assert m["prediction"]["horizon_s"] == pytest.approx(0.05)
+    # told the measurements, the model without the lag predicts 50 ms ahead better than
+    # it simulates (a lag is an output error no state correction removes: a little
+    # better); the matched model's simulation is already at the noise floor
+    assert m1["prediction"]["nrmse_fit_percent"][ch] > m1["nrmse_fit_percent"][ch] + 0.3
+    assert abs(lag["prediction"]["nrmse_fit_percent"][ch] - lag["nrmse_fit_percent"][ch]) < 1.0
+    out = work["compare"].output
+    assert "5-step fit % transmission" in out and "0.05 s ahead" in out
+
+
+def test_k_step_prediction_paths_agree_and_approach_the_simulation(work):
+    from driveline_id.logs import read_log
+    from driveline_id.pipeline import dataset, evaluate
+    from driveline_id.prediction import _Dynamics, k_step_prediction
+    from driveline_id.preprocess import preprocess
+
+    veh = load_vehicle()
+    pf = read_params(work["dir"] / "m1.yaml")
+    prep = preprocess(read_log(str(work["dir"] / "trial2.csv")))
+    vals = {k: v for k, v in pf.values.items()}
+    ev = evaluate("model1", vals, dataset(prep), vehicle=veh, estimate_load=True)
+    m = build_model("model1", gear=1, vehicle=veh)
+    vals = {k: v for k, v in {**vals, "l": ev.load}.items() if k in m.param_names}
+    sim_fp = ev.fit_percent
+    far = k_step_prediction(m, vals, ev.t, ev.y, ev.u, ev.y_hat, ev.x0, 1500)
+    near = k_step_prediction(m, vals, ev.t, ev.y, ev.u, ev.y_hat, ev.x0, 3)
+    for ch in sim_fp:
+        # 15 s ahead the filter's start is forgotten: the simulation (over the later part)
+        assert far.fit_percent(ev.y)[ch] == pytest.approx(sim_fp[ch], abs=1.0)
+        assert near.fit_percent(ev.y)[ch] > far.fit_percent(ev.y)[ch]
+    assert np.all(np.isnan(near.y_hat[:3])) and np.all(np.isfinite(near.y_hat[3:]))
+    # the linear shortcut (simulation + transition matrix) is the model's own step
+    p = m.parameter_vector(vals)
+    dyn = _Dynamics(m, p, 0.01, 1, ev.x0, ev.u)
+    xf = dyn.x_sim + 1e-3
+    exact = dyn.ahead(xf, 7)
+    dyn.linear = False
+    np.testing.assert_allclose(dyn.ahead(xf, 7), exact, rtol=1e-9, atol=1e-9)
+
+
 # --------------------------------------------------------------------------------------
 # plots and HTML
 # --------------------------------------------------------------------------------------
@@ -154,8 +199,9 @@ KINDS = ("speeds", "transmission_zoom", "torsion", "residuals", "correlation")
 def test_plots_named_as_documented(work, compare_doc):
     plots = work["dir"] / "plots"
     names = {p.name for p in plots.iterdir()}
-    expected = {f"{tag}_{k}.png" for tag in ("lag", "m1") for k in KINDS}
-    expected.add("comparison_transmission_zoom.png")
+    expected = {f"{tag}_{k}.png" for tag in ("lag", "m1") for k in (*KINDS, "prediction")}
+    expected |= {"comparison_transmission_zoom.png", "comparison_speeds.png",
+                 "comparison_prediction.png"}
     assert names == expected
     for n in names:
         data = (plots / n).read_bytes()
@@ -163,14 +209,15 @@ def test_plots_named_as_documented(work, compare_doc):
     assert compare_doc["models"][0]["plots"]["speeds"].endswith("lag_speeds.png")
     from cli.validate_cmd import validate
     for n in ("TAG_speeds.png", "TAG_transmission_zoom.png", "TAG_torsion.png",
-              "TAG_residuals.png", "TAG_correlation.png", "comparison_transmission_zoom.png"):
+              "TAG_residuals.png", "TAG_correlation.png", "comparison_transmission_zoom.png",
+              "TAG_prediction.png", "comparison_speeds.png", "comparison_prediction.png"):
         assert n in validate.help
 
 
 def test_html_is_self_contained(work):
     text = (work["dir"] / "report.html").read_text()
     assert text.startswith("<!DOCTYPE html>")
-    assert text.count("src='data:image/png;base64,") == 11
+    assert text.count("src='data:image/png;base64,") == 15
     assert "<table>" in text and "fit % transmission" in text
     assert "http://" not in text and "https://" not in text
 
