@@ -22,7 +22,16 @@ from driveline_id.batch import (
 from driveline_id.errors import DrvidError
 from driveline_id.pipeline import DEFAULT_MODEL, Settings, parse_assignments
 
-from .common import columns_option, gear_option, handle_errors, protect_outputs, vehicle_option
+from .common import (
+    columns_option,
+    estimation_options,
+    gear_option,
+    handle_errors,
+    init_values,
+    protect_outputs,
+    vehicle_option,
+    verbosity_options,
+)
 
 BAR_WIDTH = 28
 
@@ -84,17 +93,7 @@ class ProgressLine:
 @gear_option
 @vehicle_option
 @columns_option
-@click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
-              show_default=True, help="Integration scheme of the shooting intervals.")
-@click.option("--split", type=click.FloatRange(0.05, 1.0), default=0.5, show_default=True,
-              help="Fraction of each log used for estimation; the rest validates (1 = all).")
-@click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
-              show_default=True, help="Uniform grid rate [Hz].")
-@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
-              show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter.")
-@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
-              help="Fix a parameter in every fit (repeatable).")
-@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
+@estimation_options
 @click.option("--group-by", "group_by", default=None, metavar="COLUMN|REGEX",
               callback=_group_by,
               help="Fit the logs of one group jointly: a column constant per log (e.g. "
@@ -107,10 +106,11 @@ class ProgressLine:
               help="Use a running dask scheduler, e.g. tcp://10.0.0.5:8786 (the workers "
                    "must see the logs and --out-dir under the same paths); --jobs is ignored.")
 @click.option("--force", is_flag=True, help="Refit logs whose params file is up to date.")
-@click.option("--quiet", is_flag=True, help="No progress display.")
+@verbosity_options
 @handle_errors
-def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split, rate_hz,
-              filter_hz, fix, max_iter, group_by, out_dir, jobs, scheduler, force, quiet):
+def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, substeps, split,
+              split_time, rate_hz, filter_hz, fix, free, init, max_iter, no_cog, group_by,
+              out_dir, jobs, scheduler, force, quiet):
     """Fit every log (or every group of logs) of a fleet, in parallel on dask.
 
     One params file per log or group in --out-dir (named after it), and a table
@@ -131,10 +131,19 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
       drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
       drvid summarize batch_out
     """
+    start: dict[str, float] = {}
+    if init:
+        from driveline_id.models import build_model
+
+        start, notes, _ = init_values(init, build_model(model, gear=gear or 1, vehicle=vehicle),
+                                      gear)
+        for note in notes if not quiet else []:
+            click.echo(f"warning: {note}", err=True)
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
-                        split=split, rate_hz=rate_hz, filter_hz=filter_hz or None,
-                        fix=parse_assignments(fix, "--fix"), columns=columns_file,
-                        max_iter=max_iter)
+                        substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
+                        filter_hz=filter_hz or None, fix=parse_assignments(fix, "--fix"),
+                        free=tuple(free), init=start, columns=columns_file,
+                        max_iter=max_iter, cog_correction=not no_cog)
     bar = None if quiet else ProgressLine()
     try:
         res = run_batch(list(inputs), settings, out_dir, group_by=group_by, force=force,
@@ -142,7 +151,7 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
     finally:
         if bar is not None:
             bar.close()
-    for note in res.notes:
+    for note in res.notes if not quiet else []:
         click.echo(f"warning: {note}", err=True)
     df = res.summary
     failed = df[df["status"] == "failed"]
@@ -153,10 +162,11 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
             click.echo(f"  {msg}" if msg.startswith(str(r["file"])) else
                        f"  {r['file']}: {msg}", err=True)
     out = Path(out_dir)
-    click.echo(f"{len(df)} log(s): {res.n_ok} ok, {res.n_failed} failed; {res.fits_run} "
-               f"fit(s) run" + (f" on {res.workers} worker(s)" if res.fits_run else "")
-               + f", {res.n_cached} log(s) unchanged; {res.wall_s:.1f} s; summary in "
-               f"{out / SUMMARY_CSV} and {out / SUMMARY_PARQUET}")
+    if not quiet:
+        click.echo(f"{len(df)} log(s): {res.n_ok} ok, {res.n_failed} failed; {res.fits_run} "
+                   f"fit(s) run" + (f" on {res.workers} worker(s)" if res.fits_run else "")
+                   + f", {res.n_cached} log(s) unchanged; {res.wall_s:.1f} s; summary in "
+                   f"{out / SUMMARY_CSV} and {out / SUMMARY_PARQUET}")
     if res.n_failed:
         sys.exit(1)
 
@@ -169,11 +179,13 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, split,
                    "gear]; e.g. --by group --by gear for the spread within each truck.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="PNG of the parameter distributions [default: DIR/summary.png].")
-@click.option("--no-plot", is_flag=True, help="Write no plot.")
+@click.option("--no-plots", "no_plots", is_flag=True, help="Write no plot.")
+@click.option("--no-plot", "no_plot", is_flag=True, hidden=True)
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
               help="Write the fleet table as CSV (.csv) or YAML (.yaml).")
+@verbosity_options
 @handle_errors
-def summarize(source, by, plot, no_plot, out):
+def summarize(source, by, plot, no_plots, no_plot, out, quiet):
     """Parameter spread of a fleet from a fit-batch summary (DIR, default batch_out).
 
     Per vehicle and gear: median, IQR, min and max of each parameter over the
@@ -189,16 +201,19 @@ def summarize(source, by, plot, no_plot, out):
       drvid summarize fleet_fit --by group --by gear --plot trucks.png
     """
     folder = Path(source) if Path(source).is_dir() else Path(source).parent
-    plot_path = None if no_plot else str(plot or folder / "summary.png")
+    plot_path = None if (no_plots or no_plot) else str(plot or folder / "summary.png")
     sources = ([folder / SUMMARY_PARQUET, folder / SUMMARY_CSV] if Path(source).is_dir()
                else [source])
     protect_outputs([("--out", out), ("--plot", plot_path)], [str(p) for p in sources])
     df = read_summary(source)
     st = fleet_statistics(df, by=list(by) or ("vehicle", "gear"))
-    click.echo(format_fleet(st))
+    if not quiet:
+        click.echo(format_fleet(st))
     if plot_path:
         path = plot_fleet(st, plot_path)
-        click.echo(f"wrote {path}")
+        if not quiet:
+            click.echo(f"wrote {path}")
     if out:
         write_fleet(st, out, str(source))
-        click.echo(f"wrote {out}")
+        if not quiet:
+            click.echo(f"wrote {out}")

@@ -46,8 +46,19 @@ def handle_errors(func: Callable[..., Any]) -> Callable[..., Any]:
                 raise
             click.echo(f"Error: {_MEMORY_HINT}", err=True)
             sys.exit(1)
+        finally:
+            _reset_verbosity()
 
     return wrapper
+
+
+def _reset_verbosity() -> None:
+    import logging
+
+    logger = logging.getLogger("driveline_id")
+    for h in [h for h in logger.handlers if getattr(h, "_drvid", False)]:
+        logger.removeHandler(h)
+    logger.setLevel(logging.WARNING)
 
 
 def protect_outputs(outputs: Iterable[tuple[str, str | None]],
@@ -83,6 +94,45 @@ gear_option = click.option(
     "--gear", type=click.IntRange(1, 99), default=None,
     help="Engaged gear; overrides the log's gear column.",
 )
+def _set_verbosity(ctx: click.Context, _param: click.Parameter, value: bool) -> bool:
+    if value:
+        import logging
+
+        logger = logging.getLogger("driveline_id")
+        if not any(getattr(h, "_drvid", False) for h in logger.handlers):
+            handler = logging.StreamHandler(sys.stderr)
+            handler.setFormatter(logging.Formatter("[%(relativeCreated)6.0f ms] %(message)s"))
+            handler._drvid = True  # type: ignore[attr-defined]
+            logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    return value
+
+
+def verbosity_options(f):
+    """``--quiet`` (nothing but errors) and ``--verbose`` (each stage on stderr, timed):
+    the same two switches on every command."""
+    f = click.option("--verbose", "-v", "verbose", is_flag=True, expose_value=False,
+                     is_eager=True, callback=_set_verbosity,
+                     help="Report each stage on stderr (data read, solver, timings).")(f)
+    return click.option("--quiet", "-q", "quiet", is_flag=True,
+                        help="Print nothing but errors.")(f)
+
+
+def speaker(quiet: bool) -> Callable[..., None]:
+    """``click.echo`` unless ``--quiet`` (errors go through :func:`handle_errors`)."""
+    return (lambda *a, **k: None) if quiet else click.echo
+
+
+def plot_options(default_dir: str | None, what: str = "the PNG plots"):
+    """``--plot-dir DIR`` and ``--no-plots``: where a command's plots go, or none."""
+    def deco(f):
+        f = click.option("--no-plots", "no_plots", is_flag=True, help="Write no plots.")(f)
+        return click.option("--plot-dir", "plot_dir", type=click.Path(file_okay=False),
+                            default=default_dir, show_default=default_dir is not None,
+                            help=f"Folder for {what}.")(f)
+    return deco
+
+
 def recording_options(f):
     """``--j1939`` and ``--dbc FILE``: how to decode a raw CAN recording (MDF4)."""
     f = click.option("--dbc", "dbc", type=click.Path(dir_okay=False), default=None,
@@ -98,3 +148,75 @@ columns_option = click.option(
     "--columns", "columns_file", type=click.Path(dir_okay=False), default=None,
     help="YAML column map {signal: {column: NAME, unit: UNIT}} for logs with other names/units.",
 )
+
+
+def estimation_options(f):
+    """The options of a fit, the same for ``drvid fit`` and ``drvid fit-batch``."""
+    opts = [
+        click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
+                     show_default=True, help="Integration scheme of the shooting intervals."),
+        click.option("--substeps", type=click.IntRange(1, 1000), default=None,
+                     help="Integration sub-steps per grid interval [default: enough for "
+                          "stability]."),
+        click.option("--split", type=click.FloatRange(0.05, 1.0), default=0.5,
+                     show_default=True,
+                     help="Fraction of each log used for estimation; the rest validates "
+                          "(1 = all)."),
+        click.option("--split-time", type=float, default=None,
+                     help="Split at this time [s] instead of a fraction."),
+        click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
+                     show_default=True,
+                     help="Uniform grid rate [Hz] (the thesis used 1000 with Euler)."),
+        click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
+                     show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter."),
+        click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
+                     help="Fix a parameter (repeatable), e.g. --fix b1=0.43."),
+        click.option("--free", "free", multiple=True, metavar="NAME",
+                     help="Estimate a parameter that is fixed by default (e.g. k_c for "
+                          "model2)."),
+        click.option("--init", "init", type=click.Path(dir_okay=False), default=None,
+                     help="Start from the values in a params file (e.g. a simpler model's "
+                          "fit)."),
+        click.option("--max-iter", type=click.IntRange(1, 10000), default=200,
+                     show_default=True, help="Most solver iterations."),
+        click.option("--no-cog-correction", "no_cog", is_flag=True,
+                     help="Take speed time stamps as logged instead of moving each sample "
+                          "back by the cog-wheel sensor's mean delay (vehicle config "
+                          "'sensors')."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+#: parameters that mean the same in Model 1 and in the clutch models (effects)
+_SHARED_ACROSS_FAMILIES = ("alpha", "alpha_b", "c_w")
+
+
+def init_values(path: str, target, gear: int | None) -> tuple[dict[str, float], list[str], int]:
+    """Starting values from an ``--init`` params file, only those of the ``target`` model.
+
+    Returns the values, warnings (another model, another gear) that name the
+    file, and the file's gear.
+    """
+    from driveline_id.models import build_model
+    from driveline_id.params import read_params
+
+    pf = read_params(path)
+    # J1, J2, b1, b2 mean other inertias in Model 1 than in the clutch models 2 and 3: across
+    # the families only the effects' parameters carry over
+    source = build_model(pf.model_name, i_t=pf.ratios["i_t"], i_f=pf.ratios["i_f"])
+    same_family = source.structure["clutch"] == target.structure["clutch"]
+    usable = set(target.param_names) if same_family else set(_SHARED_ACROSS_FAMILIES)
+    values = {k: v for k, v in pf.values.items() if k != "l" and k in usable}
+    dropped = sorted(k for k in pf.values if k != "l" and k not in values)
+    notes = []
+    if pf.model_name != target.name or dropped:
+        used = ", ".join(sorted(values)) or "none"
+        notes.append(f"--init {path} is a fit of {pf.model_name}, not of {target.name}: "
+                     f"starting values taken for {used}"
+                     + (f"; ignored {', '.join(dropped)}" if dropped else ""))
+    if gear is not None and pf.gear != gear:
+        notes.append(f"--init {path} is a fit in gear {pf.gear}, not gear {gear}: the "
+                     f"gear-dependent values (J1, b1) start from gear {pf.gear}'s")
+    return values, notes, pf.gear

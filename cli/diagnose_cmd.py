@@ -23,10 +23,12 @@ from .common import (
     columns_option,
     gear_option,
     handle_errors,
+    plot_options,
     protect_outputs,
     recording_options,
     vehicle_file,
     vehicle_option,
+    verbosity_options,
 )
 
 DEFAULT_PARAMS = "params.yaml"
@@ -94,17 +96,21 @@ def _resolve_log(path: str, params_path: str) -> str:
 @click.option("--out-params", "out_params", type=click.Path(dir_okay=False),
               default="diagnosis_params.yaml", show_default=True,
               help="Params file of the final model.")
-@click.option("--report-dir", "report_dir", type=click.Path(file_okay=False),
-              default="diagnosis_report", show_default=True,
-              help="Folder for the HTML report and plots.")
-@click.option("--no-report", is_flag=True, help="Write no plots.")
-@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@plot_options("diagnosis_report", "the plots and the self-contained HTML report "
+                                  "(index.html)")
+@click.option("--report-dir", "report_dir", type=click.Path(file_okay=False), default=None,
+              hidden=True)
+@click.option("--no-report", is_flag=True, hidden=True)
+@click.option("--no-cog-correction", "no_cog", is_flag=True,
+              help="Take speed time stamps as logged (as drvid fit --no-cog-correction) "
+                   "[default: the params file's setting, else on].")
+@verbosity_options
 @recording_options
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
-             time_limit, alpha_level, sensors, one_way, out, out_params, report_dir,
-             no_report, quiet, j1939, dbc):
+             time_limit, alpha_level, sensors, one_way, out, out_params, plot_dir, no_plots,
+             report_dir, no_report, no_cog, quiet, j1939, dbc):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log
@@ -134,6 +140,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
       drvid diagnose --model model1 t1.csv --gear 12 --max-steps 2 --out diag.yaml
     """
     inputs = list(inputs)
+    # the earlier names of --plot-dir and --no-plots still work
+    report_dir = report_dir or plot_dir
+    no_report = no_report or no_plots
     protect_outputs([("--out", out), ("--out-params", out_params)],
                     [*inputs, DEFAULT_PARAMS if not inputs and model is None else None,
                      columns_file, vehicle_file(vehicle), dbc])
@@ -144,6 +153,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                 "columns": None}
     vehicle_name = vehicle
     recording: dict = {}
+    cog_correction = not no_cog
     if model is not None:
         if not inputs:
             raise click.UsageError("--model needs at least one LOG to fit")
@@ -176,6 +186,8 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                     f"works on logs in one gear: give one (e.g. a stretch exported with "
                     f"`drvid inspect --write`, or a log in one gear) on the command line")
             recording = {"dbc": data.get("dbc"), "j1939": bool(data.get("j1939", False))}
+            if data.get("cog_correction") is False:
+                cog_correction = False
             if not logs:
                 logs = [_resolve_log(f, params_path) for f in (data.get("files") or [])]
                 if not logs:
@@ -201,7 +213,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                         filter_hz=(filter_hz if filter_hz is not None else defaults["filter"])
                         or None,
                         columns=columns_file or defaults["columns"],
-                        dbc=dbc or recording.get("dbc"),
+                        dbc=dbc or recording.get("dbc"), cog_correction=cog_correction,
                         j1939=j1939 or bool(recording.get("j1939", False)))
     try:
         veh = load_vehicle(settings.vehicle)

@@ -7,7 +7,7 @@ import click
 from driveline_id.errors import UsageError
 from driveline_id.estimate import stderr_progress
 from driveline_id.models import build_model, describe_models
-from driveline_id.params import check_parameter_values, read_params, write_yaml_atomic
+from driveline_id.params import check_parameter_values, write_yaml_atomic
 from driveline_id.pipeline import (
     DEFAULT_MODEL,
     Settings,
@@ -19,12 +19,15 @@ from driveline_id.sensors import sensor_lines
 
 from .common import (
     columns_option,
+    estimation_options,
     gear_option,
     handle_errors,
+    init_values,
     protect_outputs,
     recording_options,
     vehicle_file,
     vehicle_option,
+    verbosity_options,
 )
 
 #: default of --max-time [s]: a 600 s log fits in 10 s, a joint fit of model3 in a minute
@@ -106,25 +109,7 @@ def _selection(text: str | None) -> tuple[int, ...] | None:
 @gear_option
 @vehicle_option
 @columns_option
-@click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
-              show_default=True, help="Integration scheme of the shooting intervals.")
-@click.option("--substeps", type=click.IntRange(1, 1000), default=None,
-              help="Integration sub-steps per grid interval [default: enough for stability].")
-@click.option("--split", type=click.FloatRange(0.05, 1.0), default=0.5, show_default=True,
-              help="Fraction of each log used for estimation; the rest validates (1 = all).")
-@click.option("--split-time", type=float, default=None,
-              help="Split at this time [s] instead of a fraction.")
-@click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
-              show_default=True, help="Uniform grid rate [Hz] (the thesis used 1000 with Euler).")
-@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
-              show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter.")
-@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
-              help="Fix a parameter (repeatable), e.g. --fix b1=0.43.")
-@click.option("--free", "free", multiple=True, metavar="NAME",
-              help="Estimate a parameter that is fixed by default (e.g. k_c for model2).")
-@click.option("--init", "init", type=click.Path(dir_okay=False), default=None,
-              help="Start from the values in a params file (e.g. a simpler model's fit).")
-@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True)
+@estimation_options
 @click.option("--max-time", "max_time", type=click.FloatRange(0.0, None),
               default=DEFAULT_MAX_TIME, show_default=True,
               help="Stop the solver after this many seconds [s] (0: no limit).")
@@ -133,17 +118,14 @@ def _selection(text: str | None) -> tuple[int, ...] | None:
                                 "would not fit into memory).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="params.yaml",
               show_default=True, help="Params file to write.")
-@click.option("--no-cog-correction", "no_cog", is_flag=True,
-              help="Take speed time stamps as logged instead of moving each sample back by "
-                   "the cog-wheel sensor's mean delay (vehicle config 'sensors').")
 @recording_options
 @click.option("--segments", "segments", default=None, metavar="1,3-4",
               help="Of a whole drive, fit only these usable stretches (numbered as `drvid "
                    "segments` lists them) [default: all].")
-@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@verbosity_options
 @handle_errors
 def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, split, split_time,
-        rate_hz, filter_hz, fix, free, init, max_iter, max_time, max_duration, out, no_cog,
+        rate_hz, filter_hz, fix, free, init, max_iter, no_cog, max_time, max_duration, out,
         j1939, dbc, segments, quiet):
     """Estimate the parameters of a driveline model from one or more LOGS.
 
@@ -174,12 +156,12 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
         raise UsageError(f"--fix {unknown[0]}: {target.name} has no parameter {unknown[0]!r} "
                          f"(it has {', '.join(target.param_names)})")
     check_parameter_values(fixed, target, "--fix", error=UsageError)
-    init_values, init_notes, init_gear = (_init_values(init, target, gear) if init
-                                          else ({}, [], None))
+    start, init_notes, init_gear = (init_values(init, target, gear) if init
+                                    else ({}, [], None))
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
                         filter_hz=filter_hz or None, fix=fixed,
-                        free=tuple(free), init=init_values, columns=columns_file,
+                        free=tuple(free), init=start, columns=columns_file,
                         max_iter=max_iter, cog_correction=not no_cog,
                         max_duration=max_duration, max_time=max_time or None,
                         dbc=dbc, j1939=j1939, segments=_selection(segments))
@@ -212,35 +194,5 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
         click.echo(f"wrote {out}")
 
 
-#: parameters that mean the same in Model 1 and in the clutch models (effects)
-_SHARED_ACROSS_FAMILIES = ("alpha", "alpha_b", "c_w")
 #: gear-independent parameters of a joint fit over gears (--fix J_in=...)
 _SPLIT_NAMES = ("J_in", "J_out", "J_t1", "b_in", "b_out", "b_t1")
-
-
-def _init_values(path: str, target, gear: int | None
-                 ) -> tuple[dict[str, float], list[str], int]:
-    """Starting values from an ``--init`` params file, only those of the ``target`` model.
-
-    Returns the values, warnings (another model, another gear) that name the
-    file, and the file's gear.
-    """
-    pf = read_params(path)
-    # J1, J2, b1, b2 mean other inertias in Model 1 than in the clutch models 2 and 3: across
-    # the families only the effects' parameters carry over
-    source = build_model(pf.model_name, i_t=pf.ratios["i_t"], i_f=pf.ratios["i_f"])
-    same_family = source.structure["clutch"] == target.structure["clutch"]
-    usable = set(target.param_names) if same_family else set(_SHARED_ACROSS_FAMILIES)
-    values = {k: v for k, v in pf.values.items() if k != "l" and k in usable}
-    dropped = sorted(k for k in pf.values if k != "l" and k not in values)
-    notes = []
-    if pf.model_name != target.name or dropped:
-        used = ", ".join(sorted(values)) or "none"
-        notes.append(f"--init {path} is a fit of {pf.model_name}, not of {target.name}: "
-                     f"starting values taken for {used}"
-                     + (f"; ignored {', '.join(dropped)}" if dropped else ""))
-    if gear is not None and pf.gear != gear:
-        notes.append(f"--init {path} is a fit in gear {pf.gear}, not gear {gear}: the "
-                     f"gear-dependent values (J1, b1) start from gear {pf.gear}'s")
-    return values, notes, pf.gear
-

@@ -16,8 +16,10 @@ from cli.common import (
     handle_errors,
     protect_outputs,
     recording_options,
+    speaker,
     vehicle_file,
     vehicle_option,
+    verbosity_options,
 )
 from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, RecordingOptions, read_column_map, read_log
@@ -356,11 +358,12 @@ Example:
 @click.option("--no-sensor-check", "no_sensor_check", is_flag=True,
               help="Skip the estimate of the speed sensors' cogs (a fit of a few seconds).")
 @recording_options
+@verbosity_options
 @handle_errors
 def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
             rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
             out_file: str | None, no_cog: bool, no_sensor_check: bool, j1939: bool,
-            dbc: str | None) -> None:
+            dbc: str | None, quiet: bool) -> None:
     """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
 
     Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
@@ -370,6 +373,7 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     the log (Model 1 with the sensor filter, read through cog-wheel sensors) and
     warns where they disagree with the vehicle config's sensors: section.
     """
+    say = speaker(quiet)
     protect_outputs([("--write", write_file), ("--plot", plot_file), ("--out", out_file)],
                     [log_file, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
@@ -385,7 +389,7 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
                    or f"column {columns['gear'].column!r}")
     summary = summarize(log, prep, veh, columns, gear_source)
     if not no_sensor_check:
-        click.echo("estimating the speed sensors' cogs from the log (a few seconds; "
+        say("estimating the speed sensors' cogs from the log (a few seconds; "
                    "--no-sensor-check skips it) ...", err=True)
         summary["sensor_timing"] = check_sensor_timing(log, veh, rate, filter_hz or None)
         summary["warnings"] += [
@@ -403,17 +407,17 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
         "none (--no-cog-correction)" if cogs is None else
         "each speed sample moved back by its sensor's cog interval: " + ", ".join(
             f"{k.replace('_speed', '')} {v:.4g} cogs" for k, v in cogs.items()))
-    click.echo(format_summary(summary))
+    say(format_summary(summary))
     # every check has passed: only now write files
     if write_file:
         write_parquet(write_file, prep)
-        click.echo(f"Wrote {write_file} ({len(prep)} samples at {prep.rate_hz:g} Hz)")
+        say(f"wrote {write_file} ({len(prep)} samples at {prep.rate_hz:g} Hz)")
     if plot_file:
         write_plot(plot_file, log, prep)
-        click.echo(f"Wrote {plot_file}")
+        say(f"wrote {plot_file}")
     if out_file:
         write_yaml(out_file, _plain(summary))
-        click.echo(f"Wrote {out_file}")
+        say(f"wrote {out_file}")
 
 
 def _plain(obj: Any) -> Any:

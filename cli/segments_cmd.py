@@ -9,8 +9,10 @@ from cli.common import (
     handle_errors,
     protect_outputs,
     recording_options,
+    speaker,
     vehicle_file,
     vehicle_option,
+    verbosity_options,
 )
 
 
@@ -25,10 +27,11 @@ from cli.common import (
               metavar="FILE.png", help="Write a PNG: speeds, gear and the usable stretches.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.yaml", help="Write the table as YAML.")
+@verbosity_options
 @handle_errors
 def segments(log_file: str, vehicle: str | None, columns_file: str | None, j1939: bool,
              dbc: str | None, min_duration: float, plot_file: str | None,
-             out_file: str | None) -> None:
+             out_file: str | None, quiet: bool) -> None:
     """List the stretches of a whole drive usable for identification.
 
     A stretch is usable in one gear, with the clutch closed, the vehicle
@@ -49,6 +52,7 @@ def segments(log_file: str, vehicle: str | None, columns_file: str | None, j1939
     from driveline_id.segments import find_segments, segment_table
     from driveline_id.vehicle import load_vehicle
 
+    say = speaker(quiet)
     protect_outputs([("--plot", plot_file), ("--out", out_file)],
                     [log_file, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
@@ -56,8 +60,8 @@ def segments(log_file: str, vehicle: str | None, columns_file: str | None, j1939
                              "column map")
     drive = read_drive(log_file, veh, cmap, RecordingOptions(dbc, j1939))
     segs = find_segments(drive, veh, min_duration=min_duration)
-    click.echo(f"{log_file}: {drive.span[1] - drive.span[0]:.1f} s")
-    click.echo("\n".join(segment_table(segs)))
+    say(f"{log_file}: {drive.span[1] - drive.span[0]:.1f} s")
+    say("\n".join(segment_table(segs)))
     if out_file:
         import yaml
 
@@ -68,10 +72,10 @@ def segments(log_file: str, vehicle: str | None, columns_file: str | None, j1939
                              "fitted": [round(s.fit_start, 3), round(s.fit_end, 3)]}
                             for s in segs]}
         atomic_write_text(out_file, yaml.safe_dump(doc, sort_keys=False))
-        click.echo(f"wrote {out_file}")
+        say(f"wrote {out_file}")
     if plot_file:
         _plot(plot_file, drive, segs)
-        click.echo(f"wrote {plot_file}")
+        say(f"wrote {plot_file}")
 
 
 def _plot(path: str, drive, segs) -> None:

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import click
 
-from cli.common import handle_errors, protect_outputs, vehicle_file, vehicle_option
+from cli.common import (
+    handle_errors,
+    protect_outputs,
+    speaker,
+    vehicle_file,
+    vehicle_option,
+    verbosity_options,
+)
 from driveline_id.errors import InputError, UsageError
 
 #: longest simulated drive [s]: the 1 kHz simulation takes about 0.3 MB per second of
@@ -108,10 +115,11 @@ def default_truth_path(out: str) -> Path:
 @click.option("--truth", "truth_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.yaml",
               help="Truth file to write [default: the log's name with .truth.yaml].")
+@verbosity_options
 @handle_errors
 def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
              set_items: tuple[str, ...], initial_speed: float | None, gears: str | None,
-             vehicle: str | None, out_file: str, truth_file: str | None) -> None:
+             vehicle: str | None, out_file: str, truth_file: str | None, quiet: bool) -> None:
     """Write a synthetic drive log like the thesis trials, and its true parameters.
 
     The truck is driven with repeated accelerator steps while the driver keeps
@@ -121,6 +129,7 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
     truth file is a drvid.params/1 file (the model's true parameters, load,
     initial state) with a synthetic: section holding the seed and settings.
     """
+    say = speaker(quiet)
     from driveline_id.synthetic import DriveSpec, synthesize, write_log, write_truth
 
     suffix = Path(out_file).suffix.lower()
@@ -165,23 +174,23 @@ def simulate(model: str, gear: int, slope: float, duration: float, seed: int,
         rec = truth["synthetic"]["recording"]
         what = (f"gears {gears} ({len(truth['segments'])} stretches of {duration:g} s)"
                 if gears is not None else f"gear {truth['gear']}")
-        click.echo(f"Wrote {out_file}: {len(frames)} raw J1939 frames over "
+        say(f"wrote {out_file}: {len(frames)} raw J1939 frames over "
                    f"{frames[-1][0]:.2f} s, {what}, seed {seed}; messages "
                    + ", ".join(f"{k} {v}" for k, v in rec["messages"].items())
                    + f"; reference torque {rec['reference_torque_Nm']:g} Nm (EC1, BAM)")
-        click.echo(f"Wrote {truth_path} (true parameters, load "
+        say(f"wrote {truth_path} (true parameters, load "
                    f"{truth['load']['value']:.1f} Nm)")
         return
     log, truth = synthesize(spec, vehicle=vehicle)
     write_log(out_file, log)
     write_truth(truth_path, truth)
-    click.echo(_summary(out_file, truth_path, log, truth))
+    say(_summary(out_file, truth_path, log, truth))
 
 
 def _summary(out_file: str, truth_path: Path, log, truth: dict) -> str:
     name = "+".join([truth["model"], *truth["effects"]])
     lines = [
-        f"Wrote {out_file}: {len(log)} rows, {log['time'].iloc[-1]:.2f} s, {name}, "
+        f"wrote {out_file}: {len(log)} rows, {log['time'].iloc[-1]:.2f} s, {name}, "
         f"gear {truth['gear']}, slope {truth['road_slope_percent']:g} %, "
         f"seed {truth['synthetic']['seed']}",
     ]
@@ -189,5 +198,5 @@ def _summary(out_file: str, truth_path: Path, log, truth: dict) -> str:
                       ("wheel_speed", "rad/s"), ("engine_torque", "Nm"),
                       ("friction_torque", "Nm")):
         lines.append(f"  {col:<19} {log[col].min():10.3f} .. {log[col].max():10.3f} {unit}")
-    lines.append(f"Wrote {truth_path} (true parameters, load {truth['load']['value']:.1f} Nm)")
+    lines.append(f"wrote {truth_path} (true parameters, load {truth['load']['value']:.1f} Nm)")
     return "\n".join(lines)

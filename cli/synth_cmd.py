@@ -7,7 +7,14 @@ from pathlib import Path
 
 import click
 
-from cli.common import handle_errors, protect_outputs, vehicle_file, vehicle_option
+from cli.common import (
+    handle_errors,
+    protect_outputs,
+    speaker,
+    vehicle_file,
+    vehicle_option,
+    verbosity_options,
+)
 from driveline_id.errors import ConfigError
 
 _SENSOR = click.Choice(["engine", "wheel"])
@@ -223,6 +230,7 @@ def _with_options(func, kind: str):
         click.option("--no-sim", is_flag=True, help="Skip the simulations (design only)."),
         click.option("--dt", type=_POS, default=1e-3, show_default=True,
                      help="RK4 step of the closed-loop simulations, s."),
+        verbosity_options,
     ]
     for o in reversed(opts):
         func = o(func)
@@ -250,7 +258,7 @@ def synth() -> None:
               help="Reference after the step, rad/s [default: wheel speed + 0.3].")
 @handle_errors
 def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
-          plot_dir, no_plots, no_sim, dt, eta, beta_l, wheel_speed, reference) -> None:
+          plot_dir, no_plots, no_sim, dt, quiet, eta, beta_l, wheel_speed, reference) -> None:
     """LQG/LTR speed controller with active damping and RQV feel (chapter 5).
 
     Reads PARAMS (default params.yaml), designs the LQ gains of (5.6) with the
@@ -275,7 +283,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
     except ValueError as exc:
         raise ConfigError(f"params file {params}: {exc}") from None
     _write(out, doc)
-    click.echo(_speed_summary(doc, out))
+    speaker(quiet)(_speed_summary(doc, out))
 
 
 @synth.command("gearshift")
@@ -292,7 +300,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
                    "the vehicle's physical set.")
 @handle_errors
 def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
-              plot_dir, no_plots, no_sim, dt, eta, wheel_speed, threshold,
+              plot_dir, no_plots, no_sim, dt, quiet, eta, wheel_speed, threshold,
               split_method) -> None:
     """Gear-shift controller: transmission torque to zero with active damping (chapter 6).
 
@@ -320,4 +328,4 @@ def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise
     except ValueError as exc:
         raise ConfigError(f"params file {params}: {exc}") from None
     _write(out, doc)
-    click.echo(_shift_summary(doc, out))
+    speaker(quiet)(_shift_summary(doc, out))

@@ -25,9 +25,11 @@ from .common import (
     columns_option,
     gear_option,
     handle_errors,
+    plot_options,
     protect_outputs,
     vehicle_file,
     vehicle_option,
+    verbosity_options,
 )
 
 
@@ -37,9 +39,7 @@ from .common import (
               metavar="LOG", help="A log to validate on (repeatable); same as a positional LOG.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default="validation.yaml",
               show_default=True, help="Validation document to write (drvid.validation/1).")
-@click.option("--plot-dir", type=click.Path(file_okay=False), default="validation_plots",
-              show_default=True, help="Folder for the PNG plots.")
-@click.option("--no-plots", is_flag=True, help="Write no PNG files.")
+@plot_options("validation_plots")
 @click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
               help="Also write one self-contained HTML page (figures table and plots).")
 @click.option("--lags", type=click.IntRange(1, 1000), default=DEFAULT_LAGS, show_default=True,
@@ -57,7 +57,7 @@ from .common import (
 @columns_option
 @click.option("--no-cog-correction", "no_cog", is_flag=True,
               help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
-@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@verbosity_options
 @handle_errors
 def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, horizon,
              zoom, gear, vehicle, columns_file, no_cog, quiet):

@@ -1,6 +1,7 @@
 """Errors that the command line turns into one message and an exit code.
 
-Exit codes (README, "Robustness"): 0 success, 1 data or solver failure,
+Exit codes (docs/commands.md, "Exit codes"): 0 success, 1 the files given cannot
+serve the request (bad data, a params file of another gear, a solver failure),
 2 usage (a malformed option, an output that would overwrite an input),
 130 interrupted (Ctrl-C).
 

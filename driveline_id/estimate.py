@@ -41,6 +41,7 @@ resampled residuals are far from independent.
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -80,6 +81,8 @@ _SPLIT_INFO = {
     "b_out": ("Nm s/rad", "viscous friction, output side b_t2 + b_f/i_f^2"),
     "b_t1": ("Nm s/rad", "viscous friction, transmission input side b_t1 (6.12)"),
 }
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -705,6 +708,8 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     stats = solver.stats()
     status = str(stats.get("return_status", "unknown"))
     iters = int(stats.get("iter_count", -1))
+    _log.info("%s: %s after %d iterations (NLP built in %.2f s, solved in %.2f s)",
+              m0.name, status, iters, build_s, solve_s)
     wopt = np.asarray(sol["x"]).ravel()
     if flat.reached and status == "User_Requested_Stop":
         status = "Solved_To_Flat_Cost"

@@ -7,6 +7,7 @@ the same way.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,8 @@ from .vehicle import Vehicle, load_vehicle
 #: sensor filter (3.6), read through cog-wheel sensors whose cogs are estimated, so that
 #: a vehicle config that does not state the logs' sensors does not bias the fit
 DEFAULT_MODEL = "model1+transmission_sensor_lag+cog_wheel_averaging"
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -108,6 +111,11 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                 est, val = prep, None
             out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
                                    list(log.warnings), segment))
+            _log.info("%s: gear %s, %d samples at %g Hz, %.2f-%.2f s%s; estimation %d, "
+                      "validation %d samples", path, log.gear, len(prep), prep.rate_hz,
+                      prep.t[0], prep.t[-1],
+                      f", cog shift {prep.cog_shift}" if prep.cog_shift else "", len(est),
+                      len(val) if val is not None else 0)
     names = {s: getattr(c, "column", s) for s, c in (columns or vehicle.columns).items()}
     plausibility.check_logs(out, vehicle, settings.rate_hz, n_states,
                             gear_option=settings.gear is not None, columns=names,

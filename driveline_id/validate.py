@@ -58,6 +58,7 @@ parameter is shared between the gears.
 
 from __future__ import annotations
 
+import logging
 import math
 import warnings as _warnings
 from collections.abc import Sequence
@@ -99,6 +100,8 @@ GEAR_SPLITS = {
     "model1": {"J1": ("J_in", "J_out"), "b1": ("b_in", "b_out")},
     "clutch": {"J2": ("J_out", "J_t1"), "b2": ("b_out", "b_t1")},
 }
+
+_log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------------------
@@ -772,6 +775,9 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         rd = logged_readings(pf.model_name, {**vals, "l": ev.load}, d.prepared, ev.x0, veh,
                              ratios)
         tests, lags_used = residual_tests(rd, lags=lags, level=level)
+        _log.info("%s on %s: fit %% %s; Kalman predictor noise %s", pf.path, d.label,
+                  ", ".join(f"{v:.1f}" for v in ev.fit_percent.values()),
+                  rd.noise.as_dict() if rd.noise is not None else None)
         if lags_used < lags:
             n_test = min(t.whiteness.n for t in tests.values())
             msg = (f"{d.path}: only {n_test} readings of a speed; the residual tests use "

@@ -287,6 +287,10 @@ def test_cli_from_params_file_writes_all_outputs(tmp_path, short_lag, monkeypatc
     assert doc["final_model"] == "model1+transmission_sensor_lag"
     assert os.path.exists("diagnosis_report/index.html")
     assert os.path.exists("diagnosis_report/gap.png")
+    # the page is self-contained: every plot embedded, none linked
+    page = open("diagnosis_report/index.html").read()
+    assert page.count("src='data:image/png;base64,") == 1 + len(doc["findings"])
+    assert "src='gap.png'" not in page and "src=\"gap.png\"" not in page
     assert "explains it" in r.output and "gap" in r.output
 
 

@@ -87,7 +87,7 @@ def test_a_recording_without_transmission_speed_recovers_k_and_j2(tmp_path, seed
     if seed == 62:
         # diagnose works on the speeds the log has
         r = CliRunner().invoke(main, ["diagnose", str(out), "--effects", "drive_shaft_backlash",
-                                      "--max-steps", "1", "--no-report", "--quiet",
+                                      "--max-steps", "1", "--no-plots", "--quiet",
                                       "--out", str(tmp_path / "d.yaml"),
                                       "--out-params", str(tmp_path / "dp.yaml")])
         assert r.exit_code == 0, r.output

@@ -91,9 +91,9 @@ def test_gearshift_writes_controller(tmp_path):
     assert "undamped condition (6.39)" in res.output and "lqg_plain" in res.output
 
 
-def test_wrong_gear_is_usage_error(tmp_path):
+def test_wrong_gear_is_an_input_error(tmp_path):
     res, files, _ = run(["synth", "speed", EXAMPLE, "--gear", "4"], tmp_path)
-    assert res.exit_code == 2
+    assert res.exit_code == 1
     assert "describes gear 1, not gear 4" in res.output
     assert "Traceback" not in res.output and "controller_speed.yaml" not in files
 

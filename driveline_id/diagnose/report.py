@@ -81,8 +81,8 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
             cands += (f"<tr><td>{s['step']}</td><td>{html.escape(c['effect'])}</td><td>{red}</td>"
                       f"<td>{pv}</td><td>{'yes' if c['significant'] else ''}</td>"
                       f"<td>{html.escape(c['reason'])}</td></tr>")
-    imgs = "".join(f"<h3>{html.escape(t)}</h3><img src='{n}' alt='{html.escape(t)}'>"
-                   for n, t in figs)
+    # the page is self-contained: every plot embedded (the PNGs stay next to it)
+    imgs = "".join(f"<h3>{html.escape(t)}</h3>{_embedded(out / n, t)}" for n, t in figs)
     page = f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
@@ -94,7 +94,7 @@ pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}<
 {diag.final.gap:.4g} per sample (cost (3.2)).</p>
 <h2>Steps</h2><table><tr><th>step</th><th>model</th><th>gap</th><th>fit % engine</th>
 <th>fit % transmission</th><th>fit % wheel</th><th>effect added next</th></tr>{rows}</table>
-<img src="gap.png" alt="gap per step">
+{_embedded(out / "gap.png", "gap per step")}
 <h2>Candidates</h2><table><tr><th>step</th><th>effect</th><th>gap reduction %</th>
 <th>p</th><th>significant</th><th>reason</th></tr>{cands}</table>
 <h2>Plots</h2>{imgs}
@@ -106,7 +106,25 @@ pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}<
     tmp.write_text(page, encoding="utf-8")
     tmp.replace(f)
     files.append(str(f))
+    _remove_stale(out, files)
     return files
+
+
+def _embedded(path, alt: str) -> str:
+    import base64
+    import html
+
+    b64 = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f"<img src='data:image/png;base64,{b64}' alt='{html.escape(alt)}'>"
+
+
+def _remove_stale(out, written: list[str]) -> None:
+    """PNGs an earlier diagnosis wrote into ``out`` that this one did not."""
+    keep = {str(p) for p in written}
+    for pattern in ("step*_*.png", "residual_*.png"):
+        for p in out.glob(pattern):
+            if str(p) not in keep and p.is_file() and not p.is_symlink():
+                p.unlink()
 
 
 def _short(name: str) -> str:

@@ -34,9 +34,8 @@ SPLITS = ("assumption", "physical")
 
 
 class GearError(ConfigError):
-    """The requested gear is not one the params file describes (a usage error)."""
-
-    exit_code = 2
+    """The requested gear is not one the params file describes: the file cannot serve the
+    request (exit 1, as for validate and fit)."""
 
 
 # --- design model ---------------------------------------------------------------------
