@@ -7,7 +7,7 @@ import click
 from driveline_id.errors import UsageError
 from driveline_id.estimate import stderr_progress
 from driveline_id.models import build_model, describe_models
-from driveline_id.params import check_parameter_values, write_yaml_atomic
+from driveline_id.params import check_parameter_values, entry_value, write_yaml_atomic
 from driveline_id.pipeline import (
     DEFAULT_MODEL,
     Settings,
@@ -52,13 +52,13 @@ def format_table(doc: dict) -> str:
     lines += [f"{'parameter':<{w}} {'value':>14} {'std':>12} {'rel':>8}  {'unit':<10} note",
               "-" * (59 + w)]
     for name, e in doc["parameters"].items():
-        v, s = e["value"], e.get("std", 0.0)
+        v, s = entry_value(e), e.get("std", 0.0)
         rel = _relative(v, s) if not e.get("fixed") else ""
         note = "fixed" if e.get("fixed") else e.get("flag", "")
         sd = f"{s:12.4g}" if not e.get("fixed") else ""
         lines.append(f"{name:<{w}} {v:14.6g} {sd:>12} {rel:>8}  {e['unit']:<10} {note}")
     for name, e in (doc.get("physical") or {}).items():
-        v, s = e["value"], e["std"]
+        v, s = entry_value(e), e["std"]
         note = "gear-independent" + (f"; {e['flag']}" if e.get("flag") else "")
         lines.append(f"{name:<{w}} {v:14.6g} {s:12.4g} {_relative(v, s):>8}  "
                      f"{e['unit']:<10} {note}")
@@ -68,7 +68,7 @@ def format_table(doc: dict) -> str:
     lines.append("")
     for tr in trials:
         ld = tr["load"]
-        lines.append(f"{tr['file']} (gear {tr['gear']}): load {ld['value']:.1f} +- "
+        lines.append(f"{tr['file']} (gear {tr['gear']}): load {entry_value(ld):.1f} +- "
                      f"{ld['std']:.1f} Nm, road slope {tr['road_slope_percent']:.2f} %")
         for part in ("estimation", "validation"):
             f = tr["fit"].get(part)

@@ -50,7 +50,7 @@ def _write(out: str, doc: dict) -> None:
 def _num(v, fmt: str = ".4g") -> str:
     if isinstance(v, (list, tuple)) and len(v) == 2:
         re, im = v
-        return f"{re:{fmt}} {'+-'} {abs(im):{fmt}}i"
+        return f"{re:{fmt}}" if im == 0 else f"{re:{fmt}} {'+-'} {abs(im):{fmt}}i"
     if isinstance(v, float) and math.isinf(v):
         return "inf"
     return f"{v:{fmt}}"

@@ -64,7 +64,7 @@ import yaml
 from .atomic import atomic_write
 from .errors import DrvidError, InputError
 from .models import OUTPUT_NAMES
-from .params import write_yaml_atomic
+from .params import entry_value, value_entry, write_yaml_atomic
 from .pipeline import Settings, params_document, run_fit
 
 #: file names of the summary table in the output folder
@@ -457,8 +457,8 @@ def fit_task(task: Task, settings: Settings, settings_hash_: str) -> dict:
             # logs of several gears: each trial has its own lumped parameters
             names = list(doc["parameters"])
             for d, tr in enumerate(doc["trials"]):
-                tr["parameters"] = {n: {"value": float(res.values[d][n]),
-                                        "std": float(res.std[d].get(n, 0.0))} for n in names}
+                tr["parameters"] = {n: value_entry(res.values[d][n], res.std[d].get(n, 0.0))
+                                    for n in names}
         wall = round(time.perf_counter() - t0, 3)
         cpu = round(time.process_time() - c0, 3)
         doc["batch"] = {"settings_hash": settings_hash_, "group": task.group, "wall_s": wall,
@@ -537,10 +537,10 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
             "error_type": "", "cached": bool(cached),
         }
         for n, e in params.items():
-            r[n] = float(e["value"])
+            r[n] = float(entry_value(e))
             r[f"{n}_std"] = float(e.get("std") or 0.0)
         ld = tr["load"]
-        r["load"] = float(ld["value"])
+        r["load"] = float(entry_value(ld))
         r["load_std"] = float(ld.get("std") or 0.0)
         r["road_slope_percent"] = float(tr["road_slope_percent"])
         for part, tag in (("estimation", "est"), ("validation", "val")):
@@ -1145,6 +1145,47 @@ def write_fleet(st: FleetStats, path: str | os.PathLike[str], source: str) -> No
         raise InputError(f"--out {p}: use a .csv or .yaml file name")
 
 
+def _unit(name: str) -> str:
+    from .estimate import split_parameter_info
+    from .models import PARAMETER_INFO
+
+    if name in PARAMETER_INFO:
+        return PARAMETER_INFO[name][0]
+    try:
+        return split_parameter_info(name)[0]
+    except KeyError:
+        return "-"
+
+
+def _fleet_panel(ax, good: pd.DataFrame, keys: pd.Series, cats: list[str], n: str,
+                 flagged: set) -> None:
+    """One parameter: per group the fits with their std as error bars, a box where the
+    group is large enough for quartiles to mean something, else its median as a bar."""
+    std_col = f"{n}_std"
+    for i, c in enumerate(cats):
+        g = good[keys == c]
+        y = g[n].to_numpy(dtype=float)
+        e = (g[std_col].to_numpy(dtype=float) if std_col in g else np.zeros(len(g)))
+        ok = np.isfinite(y)
+        if ok.sum() >= MIN_FOR_OUTLIERS:
+            ax.boxplot([y[ok]], positions=[i + 1.0], showfliers=False, widths=0.5)
+        elif ok.any():
+            ax.plot([i + 0.75, i + 1.25], [np.median(y[ok])] * 2, "-", color="tab:orange", lw=2)
+        x = i + 1.0 + np.linspace(-0.12, 0.12, len(g)) if len(g) > 1 else np.full(len(g), i + 1.0)
+        red = np.array([(str(lb), n) in flagged for lb in g["label"]], dtype=bool)
+        err = np.where(np.isfinite(e), e, 0.0)
+        ax.errorbar(x[~red], y[~red], yerr=err[~red], fmt="o", color="tab:blue", ms=4,
+                    alpha=0.7, elinewidth=0.8, capsize=2)
+        ax.errorbar(x[red], y[red], yerr=err[red], fmt="o", color="tab:red", ms=6,
+                    elinewidth=0.8, capsize=2)
+        for xi, yi, lb in zip(x[red], y[red], g["label"][red], strict=True):
+            lb = str(lb) if len(str(lb)) <= 30 else str(lb)[:27] + "..."
+            ax.annotate(lb, (xi, yi), fontsize=7, color="tab:red", xytext=(4, 2),
+                        textcoords="offset points")
+    ax.set_xticks(range(1, len(cats) + 1))
+    ax.set_xticklabels(cats)
+
+
 def plot_fleet(st: FleetStats, path: str | os.PathLike[str]) -> Path:
     """Parameter distributions: one panel per parameter, a box and the fits per group.
 
@@ -1171,27 +1212,16 @@ def plot_fleet(st: FleetStats, path: str | os.PathLike[str]) -> Path:
         cats = sorted(keys.unique())
         flagged = {(str(o["file"]), o["parameter"]) for _, o in st.outliers.iterrows()}
         for ax, n in zip(axes.flat, params, strict=False):
-            data = [good.loc[keys == c, n].dropna().to_numpy() for c in cats]
-            ax.boxplot(data, tick_labels=cats, showfliers=False, widths=0.5)
-            for i, c in enumerate(cats):
-                g = good[keys == c]
-                y = g[n].to_numpy(dtype=float)
-                x = i + 1.0 + np.linspace(-0.12, 0.12, len(g)) if len(g) > 1 else np.full(
-                    len(g), i + 1.0)
-                red = np.array([(str(lb), n) in flagged for lb in g["label"]], dtype=bool)
-                ax.plot(x[~red], y[~red], "o", color="tab:blue", ms=4, alpha=0.7)
-                ax.plot(x[red], y[red], "o", color="tab:red", ms=6)
-                for xi, yi, lb in zip(x[red], y[red], g["label"][red], strict=True):
-                    lb = str(lb) if len(str(lb)) <= 30 else str(lb)[:27] + "..."
-                    ax.annotate(lb, (xi, yi), fontsize=7, color="tab:red", xytext=(4, 2),
-                                textcoords="offset points")
+            _fleet_panel(ax, good, keys, cats, n, flagged)
             ax.set_title(n)
+            ax.set_ylabel(f"{n} [{_unit(n)}]")
             ax.tick_params(axis="x", labelsize=7)
             ax.grid(alpha=0.3)
         for ax in list(axes.flat)[len(params):]:
             ax.axis("off")
-        fig.suptitle(f"parameter distributions per {' / '.join(st.by)} (red: {RULE})",
-                     fontsize=10)
+        fig.suptitle(f"parameter distributions per {' / '.join(st.by)}: each fit +- its std; "
+                     f"boxes (quartiles) for groups of {MIN_FOR_OUTLIERS} fits or more, else "
+                     f"the median as a bar\n(red: {RULE})", fontsize=9)
         fig.tight_layout()
     try:
         atomic_write(p, lambda tmp: fig.savefig(tmp, format="png", dpi=110), make_dirs=True)

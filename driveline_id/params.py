@@ -143,7 +143,7 @@ def read_params(path: str | Path) -> ParamsFile:
         if isinstance(entry, dict):
             if "value" not in entry:
                 raise ConfigError(f"params file {p}: parameters.{name} has no 'value'")
-            values[name] = _num(entry["value"], f"parameters.{name}.value", str(p))
+            values[name] = _num(entry_value(entry), f"parameters.{name}.value", str(p))
             if entry.get("std") is not None:
                 std[name] = _num(entry["std"], f"parameters.{name}.std", str(p))
             if "fixed" in entry:
@@ -153,14 +153,14 @@ def read_params(path: str | Path) -> ParamsFile:
     load = doc.get("load")
     if load is not None and "l" not in values:
         if isinstance(load, dict):
-            values["l"] = _num(load.get("value"), "load.value", str(p))
+            values["l"] = _num(entry_value(load), "load.value", str(p))
             if load.get("std") is not None:
                 std["l"] = _num(load["std"], "load.std", str(p))
         else:
             values["l"] = _num(load, "load", str(p))
     physical = {}
     for name, entry in (doc.get("physical") or {}).items():
-        v = entry.get("value") if isinstance(entry, dict) else entry
+        v = entry_value(entry) if isinstance(entry, dict) else entry
         physical[name] = _num(v, f"physical.{name}", str(p))
     pf = ParamsFile(path=str(p), model=model, effects=list(effects), gear=gear, ratios=ratios,
                     values=values, std=std, fixed=fixed, vehicle=doc.get("vehicle"),
@@ -186,6 +186,53 @@ def read_params(path: str | Path) -> ParamsFile:
             raise ConfigError(f"params file {p}: physical.{name} = {plain(v)} must be a finite "
                               f"value >= 0")
     return pf
+
+
+#: significant digits of a standard deviation written to a file
+STD_DIGITS = 2
+
+
+def round_std(std: float) -> float:
+    """A standard deviation to :data:`STD_DIGITS` significant digits."""
+    if not (math.isfinite(std) and std > 0):
+        return float(std)
+    return float(f"{std:.{STD_DIGITS}g}")
+
+
+def round_to_std(value: float, std: float) -> float:
+    """``value`` to the digit of its (rounded) std's last significant digit: what the
+    data support (a std of 409 keeps tens, 0.0047 keeps ten-thousandths)."""
+    s = round_std(std)
+    if not (math.isfinite(value) and math.isfinite(s) and s > 0):
+        return float(value)
+    decimals = STD_DIGITS - 1 - math.floor(math.log10(s))
+    return float(round(value, decimals))
+
+
+def value_entry(value: float, std: float | None, **fields) -> dict:
+    """A parameter's file entry: ``value`` rounded to what its std supports, ``std`` to
+    two digits, other fields, and ``value_full`` (the full precision) when they differ."""
+    v = float(value)
+    if std is None or not (math.isfinite(std) and std > 0):
+        e = {"value": v, **({"std": float(std)} if std is not None else {})}
+        return {**e, **fields}
+    r = round_to_std(v, std)
+    e = {"value": r, "std": round_std(float(std)), **fields}
+    if r != v:
+        e["value_full"] = v
+    return e
+
+
+def entry_value(entry: dict) -> object:
+    """The value of a file entry: ``value_full`` while ``value`` is still its rounding (a
+    hand-edited ``value`` wins)."""
+    v, full = entry.get("value"), entry.get("value_full")
+    if full is None or not isinstance(full, (int, float)) or not isinstance(v, (int, float)):
+        return v
+    std = entry.get("std")
+    if isinstance(std, (int, float)) and round_to_std(float(full), float(std)) == float(v):
+        return full
+    return v
 
 
 def check_parameter_values(values: dict[str, float], model, source: str, *,

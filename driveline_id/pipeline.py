@@ -28,7 +28,7 @@ from .estimate import (
 from .logs import Log, RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
 from .models.library import COG_PARAMETERS
-from .params import SCHEMA
+from .params import SCHEMA, value_entry
 from .preprocess import Prepared, preprocess, split
 from .sensors import sensor_timing
 from .vehicle import Vehicle, load_vehicle
@@ -328,14 +328,12 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         spec = m0.spec(name)
         v = res.values[d][name]
         s = res.std[d].get(name, 0.0)
-        e = {"value": float(v), "std": float(s), "unit": spec.unit,
-             "fixed": name in res.fixed_names}
+        fixed = name in res.fixed_names
         # each row's flags from its own figures (a lumped value of well-determined parts
         # is not flagged for a poorly determined split of it)
-        flags = _flags(v, s, e["fixed"], name in at_bound)
-        if flags:
-            e["flag"] = flags
-        return e
+        flags = _flags(v, s, fixed, name in at_bound)
+        return value_entry(v, s, unit=spec.unit, description=spec.description, fixed=fixed,
+                           **({"flag": flags} if flags else {}))
 
     def trial(d: int) -> dict:
         m = res.models[d]
@@ -343,7 +341,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         load = res.loads[d]
         tr = {
             "file": lg.path, "gear": lg.gear, "ratios": m.ratios,
-            "load": {"value": load, "std": res.load_std[d], "unit": "Nm"},
+            "load": value_entry(load, res.load_std[d], unit="Nm"),
             "road_slope_percent": vehicle.slope_from_load(load),
             "road_slope_std_percent": vehicle.slope_std_from_load_std(load, res.load_std[d]),
             "initial_state": {"names": m.state_names, "values": res.states[d][0]},
@@ -379,11 +377,9 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         for n in res.free_names:
             if any(n in parts for parts in res.split_names.values()):
                 unit, desc = split_parameter_info(n)
-                phys[n] = {"value": res.theta[n], "std": res.theta_std[n], "unit": unit,
-                           "description": desc}
                 flags = _flags(res.theta[n], res.theta_std[n], False, n in at_bound)
-                if flags:
-                    phys[n]["flag"] = flags
+                phys[n] = value_entry(res.theta[n], res.theta_std[n], unit=unit,
+                                      description=desc, **({"flag": flags} if flags else {}))
         doc["physical"] = phys
     if len(logs) > 1:
         doc["trials"] = trials

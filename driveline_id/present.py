@@ -70,6 +70,14 @@ def _diagnosis(doc: dict) -> tuple[list[str], list[list[Any]]]:
     return ["effect", "status", "gap_reduction_percent", "p_value", "note"], rows
 
 
+def _complex_text(p: Any) -> str:
+    """A pole written as ``[re, im]`` as ``re + im i``."""
+    if isinstance(p, (list, tuple)) and len(p) == 2:
+        re, im = float(p[0]), float(p[1])
+        return f"{re:.6g}" if im == 0 else f"{re:.6g} {'+' if im > 0 else '-'} {abs(im):.6g}i"
+    return str(p)
+
+
 def _controller(doc: dict) -> tuple[list[str], list[list[Any]]]:
     rows = []
     for name, v in (doc.get("gains") or {}).items():
@@ -77,7 +85,7 @@ def _controller(doc: dict) -> tuple[list[str], list[list[Any]]]:
     for name, v in (doc.get("margins") or {}).items():
         rows.append(["margin", name, v])
     for p in doc.get("closed_loop_poles") or []:
-        rows.append(["closed-loop pole", "", p])
+        rows.append(["closed-loop pole", "1/s", _complex_text(p)])
     for w in doc.get("warnings") or []:
         rows.append(["warning", "", w])
     return ["what", "name", "value"], rows

@@ -23,6 +23,7 @@ from driveline_id.batch import (
     settings_hash,
 )
 from driveline_id.errors import InputError
+from driveline_id.params import entry_value
 from driveline_id.pipeline import Settings, params_document, run_fit
 from driveline_id.synthetic import DriveSpec, synthesize, write_log
 
@@ -130,9 +131,9 @@ def test_batch_equals_serial_fits(batch, fleet):
         doc = params_document(res, logs, vals, veh, settings)
         row = df.loc[str(path)]
         for name, e in doc["parameters"].items():
-            assert row[name] == pytest.approx(e["value"], rel=1e-6), (path.name, name)
+            assert row[name] == pytest.approx(entry_value(e), rel=1e-6), (path.name, name)
             assert row[f"{name}_std"] == pytest.approx(e["std"], rel=1e-6, abs=1e-12)
-        assert row["load"] == pytest.approx(doc["load"]["value"], rel=1e-6)
+        assert row["load"] == pytest.approx(entry_value(doc["load"]), rel=1e-6)
         assert row["iterations"] == doc["solver"]["iterations"]
         fp = doc["fit"]["validation"]["nrmse_fit_percent"]["transmission_speed"]
         assert row["fit_val_transmission_speed"] == pytest.approx(fp, rel=1e-6)
@@ -292,3 +293,38 @@ def test_cli_help_and_usage_errors(tmp_path):
                                   "--out-dir", str(tmp_path / "o")])
     assert r.exit_code == 2 and "exactly one group" in r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_fleet_panel_has_units_error_bars_and_boxes_only_for_large_groups():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.container import ErrorbarContainer
+
+    from driveline_id.batch import MIN_FOR_OUTLIERS, _fleet_panel, _unit
+
+    rng = np.random.default_rng(0)
+    n_big = MIN_FOR_OUTLIERS + 1
+    df = pd.DataFrame({
+        "k": np.concatenate([[70000.0, 71000.0], 70500 + 300 * rng.standard_normal(n_big)]),
+        "k_std": np.concatenate([[400.0, 500.0], np.full(n_big, 350.0)]),
+        "label": [f"log{i}" for i in range(2 + n_big)],
+        "gear": ["1", "1"] + ["5"] * n_big,
+    })
+    fig, ax = plt.subplots()
+    _fleet_panel(ax, df, df["gear"], ["1", "5"], "k", set())
+    bars = [c for c in ax.containers if isinstance(c, ErrorbarContainer)]
+    # every fit carries its std as an error bar of that length
+    segs = [s for c in bars for s in c.lines[2][0].get_segments()]
+    halves = sorted(round((s[1][1] - s[0][1]) / 2) for s in segs)
+    assert halves == sorted(df["k_std"].round().tolist())
+    # one box (6 line artists: box, median, whiskers, caps) for the group of n_big fits, a
+    # median bar for the pair
+    medians = [ln for ln in ax.lines if ln.get_color() == "tab:orange"]
+    assert len(medians) == 1 and medians[0].get_ydata()[0] == pytest.approx(70500.0)
+    xs = [float(np.mean(ln.get_xdata())) for ln in ax.lines
+          if ln.get_color() != "tab:orange" and ln.get_linestyle() != "None"]
+    assert xs and all(1.6 < x < 2.4 for x in xs), xs     # box lines only at the second group
+    assert _unit("k") == "Nm/rad" and _unit("J_in") == "kg m^2"
+    plt.close(fig)

@@ -79,3 +79,15 @@ def test_quiet_prints_nothing_and_verbose_reports_the_stages(tmp_path):
     r = CliRunner().invoke(main, ["fit", str(out), "--model", "model1", "--split", "1",
                                   "--out", str(tmp_path / "p2.yaml"), "--quiet"])
     assert r.exit_code == 0 and r.output == ""
+
+
+def test_files_written_are_reported_alike(tmp_path):
+    out = tmp_path / "s.csv"
+    r = CliRunner().invoke(main, ["simulate", "--duration", "12", "--seed", "2", "--out",
+                                  str(out)])
+    assert r.exit_code == 0
+    said = [ln for ln in r.output.splitlines() if ln.lower().startswith("wrote")]
+    assert len(said) == 2 and all(ln.startswith("wrote ") for ln in said), r.output
+    r = CliRunner().invoke(main, ["inspect", str(out), "--no-sensor-check",
+                                  "--out", str(tmp_path / "i.yaml")])
+    assert r.exit_code == 0 and f"wrote {tmp_path / 'i.yaml'}" in r.output

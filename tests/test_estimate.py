@@ -169,7 +169,9 @@ def test_cli_writes_params_and_table(tmp_path, gear1):
     assert doc["fit"]["validation"]["nrmse_fit_percent"]["engine_speed"] > 90
     assert doc["data"]["split"] == 0.6
     pf = read_params(out)
-    assert pf.values["k"] == doc["parameters"]["k"]["value"]
+    k = doc["parameters"]["k"]
+    assert pf.values["k"] == k["value_full"] and k["value"] == pytest.approx(k["value_full"],
+                                                                             abs=k["std"] / 10)
 
 
 def test_solver_failure_exits_1_without_params_file(tmp_path, gear1):

@@ -15,6 +15,7 @@ from driveline_id import j1939
 from driveline_id.can_recording import record_j1939, write_can_mf4, write_channels_mf4
 from driveline_id.errors import InputError
 from driveline_id.logs import RecordingOptions, read_log
+from driveline_id.params import entry_value
 from driveline_id.pipeline import Settings, run_fit
 from driveline_id.synthetic import DriveSpec, synthesize, write_log, write_truth
 
@@ -359,8 +360,8 @@ def test_a_whole_drive_is_fitted_with_one_command(whole_drive, tmp_path):
     assert r.exit_code == 0, r.output
     doc2 = yaml.safe_load(out2.read_text())
     for name in ("J1", "J2", "k", "c"):
-        assert doc2["parameters"][name]["value"] == \
-            pytest.approx(doc["parameters"][name]["value"], rel=1e-6)
+        assert entry_value(doc2["parameters"][name]) == \
+            pytest.approx(entry_value(doc["parameters"][name]), rel=1e-6)
 
 
 def test_a_drive_without_a_usable_segment_is_one_clear_error(whole_drive, tmp_path):

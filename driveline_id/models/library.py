@@ -252,8 +252,17 @@ class DrivelineModel:
             fixed |= set(_CLUTCH_NONLINEAR_FIXED)
         for e in self.parsed.effects:
             fixed |= set(_EFFECT_FIXED.get(e, ()))
+        # an inertia's and its friction's meaning depend on the structure (J1 of Model 1 is
+        # engine, transmission and final drive; of Model 2 the engine alone)
+        meaning = {}
+        for j in self.chain.inertias:
+            meaning[j.J] = f"inertia of the {j.description}"
+            if j.b:
+                meaning[j.b] = f"viscous friction on the {j.description}"
         self.parameters: list[ParameterSpec] = [
-            spec_for(n, float(self._defaults[n]), n in fixed) for n in self.param_names
+            replace(spec_for(n, float(self._defaults[n]), n in fixed),
+                    description=meaning.get(n) or spec_for(n, 0.0).description)
+            for n in self.param_names
         ]
         self._build_functions()
 

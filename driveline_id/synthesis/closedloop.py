@@ -587,11 +587,9 @@ def gear_design_models(vehicle: Vehicle, gears: list[int], physical: dict | None
 
 
 def complex_values(p) -> list:
-    """Complex numbers as YAML values: float if real, else ``[re, im]``."""
-    out = []
-    for z in np.asarray(p, dtype=complex).ravel():
-        out.append(float(z.real) if z.imag == 0 else [float(z.real), float(z.imag)])
-    return out
+    """Complex numbers as YAML values, every one the same way: ``[re, im]`` (im = 0 for a
+    real one), so that a reader never has to tell a scalar from a pair."""
+    return [[float(z.real), float(z.imag)] for z in np.asarray(p, dtype=complex).ravel()]
 
 
 def round_sig(v, digits: int = 6):

@@ -291,18 +291,6 @@ def transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray,
     return sort_poles(control.zeros(control.ss(A, as_col(B), as_row(C), np.atleast_2d(D))))
 
 
-def complex_list(p: np.ndarray, digits: int = 6) -> list:
-    """Poles as plain YAML-friendly values: floats for real ones, ``[re, im]`` pairs."""
-    out: list = []
-    for z in np.asarray(p, dtype=complex):
-        re = float(np.format_float_positional(z.real, precision=digits, unique=False,
-                                              fractional=False, trim="-"))
-        im = float(np.format_float_positional(z.imag, precision=digits, unique=False,
-                                              fractional=False, trim="-"))
-        out.append(re if im == 0.0 else [re, im])
-    return out
-
-
 # --- stationary point of a linear model (5.3)-(5.5) ------------------------------------
 
 @dataclass(frozen=True)
