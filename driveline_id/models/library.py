@@ -333,6 +333,33 @@ class DrivelineModel:
         names.append("l")
         return names
 
+    def with_sensor_filter_on(self, output: str) -> DrivelineModel:
+        """A copy whose sensor filter 1/(1 + alpha s) (3.6) sits on ``output`` instead.
+
+        For closed-loop checks of a controller that reads ``output`` (engine or wheel
+        speed) through a sensor with the lag fitted on the transmission speed; the
+        parameters stay the same (``alpha``), the filter state is ``<output>_filter``.
+
+        Raises
+        ------
+        ModelError
+            If the model has no sensor filter (no ``transmission_sensor_lag``) or
+            ``output`` is not a measured speed.
+        """
+        if not self.chain.sensors:
+            raise ModelError(f"model {self.name} has no sensor filter to move")
+        if output not in OUTPUT_NAMES:
+            raise ModelError(f"unknown measured speed {output!r}; one of "
+                             f"{', '.join(OUTPUT_NAMES)}")
+        import copy
+
+        new = copy.copy(self)
+        f = self.chain.sensors[0]
+        new.chain = replace(self.chain, sensors=(replace(f, output=output,
+                                                         state=f"{output}_filter"),))
+        new._build_functions()
+        return new
+
     # --- parameters ---------------------------------------------------------------
     def lumped_from_physical(self, physical: dict, truck: dict | None = None) -> dict:
         """Lumped model parameters (4.5)/(4.8) from a physical set (floats or symbols)."""

@@ -134,14 +134,25 @@ def shift_gains(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition,
     Weights (6.44): ``Q = (M 1 0)^T (M 1 0) + eta (S 0 1)^T (S 0 1)``,
     ``N = (M 1 0)^T D + eta (S 0 1)^T``, ``R = D^2 + eta``, ``S = -mu_x C_w``.
     """
+    K, _ = lqg.lq_cross(*shift_criterion(dm, zo, cond, eta, alpha))
+    return shift_gains_from_lq(dm, zo, cond, K)
+
+
+def shift_criterion(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition, eta: float,
+                    alpha: float) -> tuple:
+    """``(A_r, B_r, Q, R, N)`` of the gear-shift criterion (6.41)-(6.44)."""
     if not eta > 0:
         raise ValueError(f"eta must be > 0, got {eta}")
-    n = dm.n
     A_r, B_r = lqg.augment_reference(dm.A, dm.B, alpha)
-    S = -cond.mu_x * dm.M_w
-    Q, R, N = lqg.criterion_matrices(zo.M, zo.D, eta, S)
-    K, _ = lqg.lq_cross(A_r, B_r, Q, R, N)
-    K = K.ravel()
+    Q, R, N = lqg.criterion_matrices(zo.M, zo.D, eta, -cond.mu_x * dm.M_w)
+    return A_r, B_r, Q, R, N
+
+
+def shift_gains_from_lq(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition,
+                        K: np.ndarray) -> ShiftGains:
+    """The law (6.46)-(6.49) from an LQ gain ``K`` on ``(dx, r1, r2)``."""
+    K = np.asarray(K, dtype=float).ravel()
+    n = dm.n
     Kx, Kc4, Kc5 = K[:n], float(K[n]), float(K[n + 1])
     st = dm.stationary
     # (6.49): Gamma = (1 - Kc4 D - Kc5, Kx - Kc4 M, Kc5); (6.48)

@@ -93,13 +93,24 @@ def speed_gains(dm: DesignModel, eta: float = DEFAULT_ETA,
     alpha
         Pole of the reference models (5.13)-(5.14) [1/s].
     """
+    K, _ = lqg.lq_cross(*speed_criterion(dm, eta, alpha))
+    return speed_gains_from_lq(dm, K)
+
+
+def speed_criterion(dm: DesignModel, eta: float, alpha: float) -> tuple:
+    """``(A_r, B_r, Q, R, N)`` of the speed criterion (5.13)-(5.18) on ``(dx, r1, r2)``."""
     if not eta > 0:
         raise ValueError(f"eta must be > 0, got {eta}")
     A_r, B_r = lqg.augment_reference(dm.A, dm.B, alpha)
+    Q, R, N = lqg.criterion_matrices(dm.M_w, 0.0, eta, np.zeros((1, dm.n)))
+    return A_r, B_r, Q, R, N
+
+
+def speed_gains_from_lq(dm: DesignModel, K: np.ndarray) -> SpeedGains:
+    """The law (5.22)-(5.24) from an LQ gain ``K`` on ``(dx, r1, r2)`` (continuous or
+    sampled: (5.24) is stationary-point algebra, the same for both)."""
+    K = np.asarray(K, dtype=float).ravel()
     M = dm.M_w
-    Q, R, N = lqg.criterion_matrices(M, 0.0, eta, np.zeros((1, dm.n)))
-    K, _ = lqg.lq_cross(A_r, B_r, Q, R, N)
-    K = K.ravel()
     n = dm.n
     Kx, Kc4, Kc5 = K[:n], float(K[n]), float(K[n + 1])
     st = dm.stationary
