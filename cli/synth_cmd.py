@@ -8,20 +8,55 @@ from pathlib import Path
 import click
 
 from cli.common import handle_errors, protect_outputs, vehicle_file, vehicle_option
+from cli.synth_report import discrete_lines as _discrete_lines
+from cli.synth_report import schedule_lines
 from driveline_id.errors import ConfigError
 
 _SENSOR = click.Choice(["engine", "wheel"])
 _POS = click.FloatRange(min=0.0, min_open=True)
 
 
-def _load(params_path: str, vehicle: str | None, out: str):
+class _LagType(click.ParamType):
+    """``auto`` or a time constant >= 0 s."""
+
+    name = "auto|SECONDS"
+
+    def convert(self, value, param, ctx):
+        if value in (None, "auto"):
+            return "auto"
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is neither 'auto' nor a number of seconds", param, ctx)
+        if not (math.isfinite(v) and v >= 0):
+            self.fail(f"{value!r} must be >= 0 s", param, ctx)
+        return v
+
+
+_LAG = _LagType()
+
+
+def _load(params_path: str, vehicle: str | None, out: str, ecu: dict | None = None):
     from driveline_id.params import read_params
     from driveline_id.vehicle import load_vehicle
 
-    protect_outputs([("--out", out)], [params_path, vehicle_file(vehicle)])
+    ecu = ecu or {}
+    outputs = [("--out", out)]
+    if ecu.get("gears"):
+        outputs.append(("--gears", _schedule_path(out)))
+    if ecu.get("export_c"):
+        outputs += [("--export-c", str(Path(ecu["export_c"]) / f"drvid_{ecu['kind']}{x}"))
+                    for x in (".h", ".c")]
+    protect_outputs(outputs, [params_path, vehicle_file(vehicle), ecu.get("verify_on")])
     pf = read_params(params_path)
     veh = load_vehicle(vehicle if vehicle is not None else pf.vehicle)
-    return pf, veh
+    vpf = read_params(ecu["verify_on"]) if ecu.get("verify_on") else None
+    return pf, veh, vpf
+
+
+def _schedule_path(out: str) -> str:
+    p = Path(out)
+    return str(p.with_name(p.stem + "_schedule.yaml"))
 
 
 def _plot_dir(out: str, plot_dir: str | None, no_plots: bool) -> Path | None:
@@ -38,6 +73,59 @@ def _write(out: str, doc: dict) -> None:
 
     write_yaml_atomic(out, doc, header="drvid controller (README, drvid synth); u in Nm, "
                                        "speeds in rad/s")
+
+
+def _sampled(doc: dict, design, pf, veh, vpf, ecu: dict, out: str, plot_dir, run_sims: bool,
+             dt: float, design_kw: dict) -> dict:
+    """The sampled controller, its checks, the schedule and the C source (nothing written)."""
+    from driveline_id.synthesis import ecu as ecu_mod
+    from driveline_id.synthesis import export_c, schedule
+
+    kind = ecu["kind"]
+    ctrl = ecu_mod.add_sampled(
+        doc, design, kind=kind, vehicle=veh, Ts=ecu["ts"], resolution=ecu["resolution"],
+        sensor_lag=ecu["sensor_lag"], pf=pf, verify_pf=vpf, run_simulations=run_sims,
+        plot_dir=plot_dir, dt=dt, threshold=ecu.get("threshold", 50.0),
+        split_method=ecu.get("split_method", "assumption"))
+    extra: dict = {}
+    if ecu.get("gears"):
+        try:
+            gears = schedule.parse_gears(ecu["gears"], veh.gears)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--gears") from None
+        sdoc, _ = schedule.gain_schedule(
+            kind, pf, veh, gears, design_kw=design_kw, Ts=ecu["ts"],
+            resolution=ecu["resolution"], split_method=ecu.get("split_method", "assumption"))
+        if plot_dir is not None:
+            Path(plot_dir).mkdir(parents=True, exist_ok=True)
+            sdoc["plots"] = [schedule.plot_schedule(Path(plot_dir) / f"{kind}_schedule.png",
+                                                    sdoc)]
+        extra["schedule"] = (_schedule_path(out), sdoc)
+    if ecu.get("export_c"):
+        extra["c"] = export_c.export_c(ctrl, ecu["export_c"],
+                                       note=f" from {pf.path}, gear {doc['gear']}")
+    return extra
+
+
+def _write_all(out: str, doc: dict, extra: dict) -> None:
+    from driveline_id.atomic import atomic_write_text
+    from driveline_id.params import write_yaml_atomic
+
+    _write(out, doc)
+    if "schedule" in extra:
+        path, sdoc = extra["schedule"]
+        write_yaml_atomic(path, sdoc, header="drvid controller schedule (drvid synth --gears); "
+                                             "u in Nm, speeds in rad/s")
+    for path, text in extra.get("c", ()):
+        atomic_write_text(path, text, make_dirs=True)
+
+
+def _echo_extra(extra: dict) -> None:
+    if "c" in extra:
+        click.echo("  C99 controller: " + ", ".join(str(p) for p, _ in extra["c"]))
+    if "schedule" in extra:
+        path, sdoc = extra["schedule"]
+        click.echo("\n".join(schedule_lines(sdoc, path)))
 
 
 def _num(v, fmt: str = ".4g") -> str:
@@ -100,7 +188,8 @@ def _common_tail(doc: dict, out: str) -> list[str]:
 
 
 def _footer(doc: dict, out: str) -> list[str]:
-    lines = [f"  warning: {w}" for w in doc.get("warnings") or []]
+    lines = _discrete_lines(doc)
+    lines += [f"  warning: {w}" for w in doc.get("warnings") or []]
     m3 = doc["figures"].get("model3_plant")
     if doc["figures"]["simulations"] and m3 is None:
         lines.append("  (no Model 3 simulation: the params are not Model 3 and the vehicle's "
@@ -223,6 +312,29 @@ def _with_options(func, kind: str):
         click.option("--no-sim", is_flag=True, help="Skip the simulations (design only)."),
         click.option("--dt", type=_POS, default=1e-3, show_default=True,
                      help="RK4 step of the closed-loop simulations, s."),
+        click.option("--ts", type=_POS, default=0.01, show_default=True,
+                     help="Sampling time of the ECU controller, s: the observer, state "
+                          "feedback and load estimator sampled (ZOH plant, sampled LQ and "
+                          "Kalman filter); written as 'discrete:' in --out."),
+        click.option("--torque-resolution", type=click.FloatRange(min=0.0), default=1.0,
+                     show_default=True,
+                     help="Resolution of the sampled controller's torque request, Nm "
+                          "(0: no rounding)."),
+        click.option("--export-c", "export_c", type=click.Path(file_okay=False), default=None,
+                     metavar="DIR",
+                     help=f"Write the sampled controller as C99 drvid_{kind}.h/.c into DIR."),
+        click.option("--verify-on", "verify_on", type=click.Path(dir_okay=False), default=None,
+                     metavar="PARAMS",
+                     help="Check the sampled controller in closed loop on the plant of this "
+                          "params file (any model and effects, e.g. the one diagnose wrote), "
+                          "beside the nominal design."),
+        click.option("--sensor-lag", type=_LAG, default="auto", show_default=True,
+                     help="Lag 1/(1 + alpha s) on the controller's sensor for the margins and "
+                          "--verify-on, s; auto: the alpha of transmission_sensor_lag in the "
+                          "--verify-on params (else in PARAMS), none if neither has it."),
+        click.option("--gears", default=None, metavar="RANGE",
+                     help="Also design every gear of RANGE (e.g. 1-14 or 1,7,14) from the "
+                          "physical set: table, plot, <out>_schedule.yaml."),
     ]
     for o in reversed(opts):
         func = o(func)
@@ -233,7 +345,8 @@ def _with_options(func, kind: str):
 def synth() -> None:
     """Design controllers from a params file: speed control with active damping and RQV
     feel (chapter 5), gear-shift control driving the transmission torque to zero
-    (chapter 6). Both write a drvid.controller/1 YAML and PNG plots."""
+    (chapter 6). Both write a drvid.controller/2 YAML (with the sampled controller for
+    an ECU) and PNG plots."""
 
 
 @synth.command("speed")
@@ -250,7 +363,8 @@ def synth() -> None:
               help="Reference after the step, rad/s [default: wheel speed + 0.3].")
 @handle_errors
 def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
-          plot_dir, no_plots, no_sim, dt, eta, beta_l, wheel_speed, reference) -> None:
+          plot_dir, no_plots, no_sim, dt, ts, torque_resolution, export_c, verify_on, sensor_lag,
+          gears, eta, beta_l, wheel_speed, reference) -> None:
     """LQG/LTR speed controller with active damping and RQV feel (chapter 5).
 
     Reads PARAMS (default params.yaml), designs the LQ gains of (5.6) with the
@@ -262,20 +376,32 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
       drvid synth speed --gear 1
       drvid synth speed configs/thesis_example.params.yaml --sensor wheel
       drvid synth speed params.yaml --beta 0.5 --out speed.yaml --no-plots
+      drvid synth speed configs/thesis_example.params.yaml --ts 0.05 --export-c ecu/
+      drvid synth speed configs/thesis_example.params.yaml \
+          --verify-on configs/thesis_example_lag_backlash.params.yaml
+      drvid synth speed configs/thesis_example.params.yaml --gears 1-14 --no-sim
     """
     from driveline_id.synthesis.speed import synthesise_speed
 
-    pf, veh = _load(params, vehicle, out)
+    ecu = dict(kind="speed", ts=ts, resolution=torque_resolution, export_c=export_c,
+               verify_on=verify_on, sensor_lag=sensor_lag, gears=gears)
+    pf, veh, vpf = _load(params, vehicle, out, ecu)
     try:
-        doc, _, _ = synthesise_speed(
+        doc, design, _ = synthesise_speed(
             pf, veh, gear=gear, eta=eta, alpha=alpha, beta_l=beta_l, sensor=sensor, rho=rho,
             wheel_speed=wheel_speed, load=load, reference=reference,
             load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
             plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
+        design_kw = dict(eta=eta, alpha=alpha, beta_l=beta_l, sensor=sensor, rho=rho,
+                         wheel_speed=wheel_speed, load=load, load_estimator=load_estimator,
+                         load_noise=load_noise)
+        extra = _sampled(doc, design, pf, veh, vpf, ecu, out, _plot_dir(out, plot_dir, no_plots),
+                         not no_sim, dt, design_kw)
     except ValueError as exc:
         raise ConfigError(f"params file {params}: {exc}") from None
-    _write(out, doc)
+    _write_all(out, doc, extra)
     click.echo(_speed_summary(doc, out))
+    _echo_extra(extra)
 
 
 @synth.command("gearshift")
@@ -292,8 +418,8 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
                    "the vehicle's physical set.")
 @handle_errors
 def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, vehicle, out,
-              plot_dir, no_plots, no_sim, dt, eta, wheel_speed, threshold,
-              split_method) -> None:
+              plot_dir, no_plots, no_sim, dt, ts, torque_resolution, export_c, verify_on,
+              sensor_lag, gears, eta, wheel_speed, threshold, split_method) -> None:
     """Gear-shift controller: transmission torque to zero with active damping (chapter 6).
 
     Reads PARAMS (default params.yaml), models the transmission torque (6.8),
@@ -307,17 +433,28 @@ def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise
       drvid synth gearshift --gear 1
       drvid synth gearshift configs/thesis_example.params.yaml --threshold 10
       drvid synth gearshift params.yaml --sensor wheel --out shift.yaml
+      drvid synth gearshift configs/thesis_example.params.yaml --ts 0.02 --export-c ecu/
+      drvid synth gearshift configs/thesis_example.params.yaml --threshold 10 \
+          --verify-on configs/thesis_example_lag_backlash.params.yaml
     """
     from driveline_id.synthesis.gearshift import synthesise_gearshift
 
-    pf, veh = _load(params, vehicle, out)
+    ecu = dict(kind="gearshift", ts=ts, resolution=torque_resolution, export_c=export_c,
+               verify_on=verify_on, sensor_lag=sensor_lag, gears=gears, threshold=threshold,
+               split_method=split_method)
+    pf, veh, vpf = _load(params, vehicle, out, ecu)
     try:
-        doc, _, _ = synthesise_gearshift(
+        doc, design, _ = synthesise_gearshift(
             pf, veh, gear=gear, eta=eta, alpha=alpha, sensor=sensor, rho=rho,
             wheel_speed=wheel_speed, load=load, threshold=threshold, split_method=split_method,
             load_estimator=load_estimator, load_noise=load_noise, run_simulations=not no_sim,
             plot_dir=_plot_dir(out, plot_dir, no_plots), dt=dt)
+        design_kw = dict(eta=eta, alpha=alpha, sensor=sensor, rho=rho, wheel_speed=wheel_speed,
+                         load=load, load_estimator=load_estimator, load_noise=load_noise)
+        extra = _sampled(doc, design, pf, veh, vpf, ecu, out, _plot_dir(out, plot_dir, no_plots),
+                         not no_sim, dt, design_kw)
     except ValueError as exc:
         raise ConfigError(f"params file {params}: {exc}") from None
-    _write(out, doc)
+    _write_all(out, doc, extra)
     click.echo(_shift_summary(doc, out))
+    _echo_extra(extra)

@@ -5,8 +5,14 @@
 * :mod:`.speed` -- speed controller with active damping and RQV feel (ch. 5);
 * :mod:`.gearshift` -- gear-shift controller driving the transmission torque to
   zero (ch. 6);
-* :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation.
+* :mod:`.closedloop` -- design model, simulated plants, closed-loop simulation;
+* :mod:`.discrete` -- the designs sampled for an ECU (ZOH observer, sampled LQ);
+* :mod:`.sampled_loop` -- margins, sensitivity and Nyquist of the sampled loops;
+* :mod:`.verify` -- sample-and-hold closed loop on any params file's plant;
+* :mod:`.ecu` -- the ``discrete`` section of the controller document;
+* :mod:`.schedule` -- designs for every gear (gain schedule);
+* :mod:`.export_c` -- the sampled controller as C99 source.
 
 :func:`.speed.synthesise_speed` and :func:`.gearshift.synthesise_gearshift` run a whole
-design and return the ``drvid.controller/1`` document (docs/file-formats.md).
+design and return the ``drvid.controller/2`` document (docs/file-formats.md).
 """

@@ -559,7 +559,7 @@ def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = D
     obs = design.observer
     zo = design.torque
     doc = {
-        "schema": "drvid.controller/1",
+        "schema": "drvid.controller/2",
         "kind": "gearshift",
         "params_file": str(pf.path),
         "model": pf.model_name,

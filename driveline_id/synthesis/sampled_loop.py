@@ -160,3 +160,66 @@ def continuous_loop(design, lag: float = 0.0) -> control.StateSpace:
     Ap, Bp, Cp = lagged_plant(dm.A, dm.B, obs.C, lag)
     G = control.ss(Ap, Bp, Cp, np.zeros((1, 1)))
     return control.series(G, lqg.controller_ss(dm.A, dm.B, obs.C, design.gains.Kx, obs.Kf))
+
+
+# --- plots -------------------------------------------------------------------------------
+
+def _grid(loops: dict) -> np.ndarray:
+    w_top = min([math.pi / L.dt for L in loops.values() if L.isdtime(strict=True)] or [1e3])
+    return np.logspace(-2, math.log10(w_top), 1500)
+
+
+def plot_sensitivity(path, title: str, loops: dict, margins: dict) -> str:
+    """|S| = |1/(1 + L)| and |T| = |L/(1 + L)| of the loops (input broken), figure 5.9."""
+    from .closedloop import _pyplot
+
+    plt = _pyplot()
+    w = _grid(loops)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for name, L in loops.items():
+        H = frequency_response(L, w)
+        m = margins[name]
+        S = np.abs(1.0 / (1.0 + H))
+        a1.loglog(w, S, label=f"{name} (max {np.max(S):.2f})")
+        a2.loglog(w, np.abs(H / (1.0 + H)),
+                  label=f"{name}: PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin:.3g}")
+    a1.set_ylabel("|S|")
+    a2.set_ylabel("|T|")
+    a2.set_xlabel("frequency [rad/s]")
+    a1.set_title(title)
+    for a in (a1, a2):
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def plot_nyquist(path, title: str, loops: dict, margins: dict) -> str:
+    """Nyquist curves of the loops near -1, with the unit circle."""
+    from .closedloop import _pyplot
+
+    plt = _pyplot()
+    w = _grid(loops)
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for name, L in loops.items():
+        H = frequency_response(L, w)
+        line, = ax.plot(H.real, H.imag, lw=1.2,
+                        label=f"{name}: PM {margins[name].phase_margin_deg:.1f} deg")
+        ax.plot(H.real, -H.imag, lw=0.6, ls=":", color=line.get_color())
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8)
+    ax.plot([-1], [0], "r+", ms=12, mew=2)
+    ax.set_xlim(-3, 2)
+    ax.set_ylim(-3, 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re L")
+    ax.set_ylabel("Im L")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

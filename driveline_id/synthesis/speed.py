@@ -493,7 +493,7 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
     Returns
     -------
     doc, design, runs
-        The ``drvid.controller/1`` document, the design and the simulated runs.
+        The ``drvid.controller/2`` document, the design and the simulated runs.
     """
     from dataclasses import replace
     from pathlib import Path
@@ -583,7 +583,7 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
     g = design.gains
     obs = design.observer
     doc = {
-        "schema": "drvid.controller/1",
+        "schema": "drvid.controller/2",
         "kind": "speed",
         "params_file": str(pf.path),
         "model": pf.model_name,
