@@ -9,7 +9,8 @@ aligned text, CSV, JSON (a list of objects) or Markdown:
   independence with their p-values;
 * diagnosis (``drvid.diagnosis/1``): every candidate effect, found or not, with its
   gap reduction, p-value and reason;
-* controller (``drvid.controller/1``): gains, margins and closed-loop poles.
+* controller (``drvid.controller/1`` and ``/2``): gains, margins and closed-loop poles;
+  for ``/2`` also the sampled controller's gains and margins.
 """
 
 from __future__ import annotations
@@ -78,13 +79,26 @@ def _controller(doc: dict) -> tuple[list[str], list[list[Any]]]:
         rows.append(["margin", name, v])
     for p in doc.get("closed_loop_poles") or []:
         rows.append(["closed-loop pole", "", p])
+    d = doc.get("discrete") or {}
+    if d:
+        rows.append(["sampled", "Ts_s", d.get("Ts")])
+        for name, v in (d.get("gains") or {}).items():
+            rows.append(["sampled gain", name,
+                         v if not isinstance(v, list) else ", ".join(map(_fmt, v))])
+        loop = d.get("loop") or {}
+        for part in ("sampled", "sampled_with_lag"):
+            for name, v in (loop.get(part) or {}).items():
+                rows.append([f"{part.replace('_', ' ')} margin", name, v])
+        for name, v in (loop.get("lost_by_sampling") or {}).items():
+            rows.append(["lost by sampling", name, v])
     for w in doc.get("warnings") or []:
         rows.append(["warning", "", w])
     return ["what", "name", "value"], rows
 
 
 _KINDS = {"drvid.params/1": _params, "drvid.validation/1": _validation,
-          "drvid.diagnosis/1": _diagnosis, "drvid.controller/1": _controller}
+          "drvid.diagnosis/1": _diagnosis, "drvid.controller/1": _controller,
+          "drvid.controller/2": _controller}
 
 
 def table(path: str) -> tuple[str, list[str], list[list[Any]]]:

@@ -32,7 +32,7 @@ def test_speed_writes_controller(tmp_path):
     res, files, docs = run(["synth", "speed", EXAMPLE, "--gear", "1"], tmp_path)
     assert res.exit_code == 0, res.output
     doc = docs["controller_speed.yaml"]
-    assert doc["schema"] == "drvid.controller/1" and doc["kind"] == "speed"
+    assert doc["schema"] == "drvid.controller/2" and doc["kind"] == "speed"
     assert doc["params_file"] == EXAMPLE and doc["gear"] == 1
     assert doc["design"] == {"eta": 5e-8, "alpha": 1e-4, "beta_l": 0.0}
     g = doc["gains"]
@@ -52,7 +52,7 @@ def test_speed_writes_controller(tmp_path):
     assert lq["oscillation_amplitude_rad_s"] < rqv["oscillation_amplitude_rad_s"]
     pngs = sorted(n for n in files if n.endswith(".png"))
     assert "speed_output_ratio.png" in pngs and "speed_example_5_1.png" in pngs
-    assert len(pngs) == len(doc["figures"]["plots"]) == 6
+    assert len(pngs) == len(doc["figures"]["plots"]) == 8
     out = res.output
     assert "Kx = (7624.6, 34.705, 2357.3)" in out
     assert "phase 60.5 deg, gain inf" in out and "rqv_kp25" in out
