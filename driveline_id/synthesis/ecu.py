@@ -85,14 +85,18 @@ def _continuous_run(kind: str, design, plant, sc, limits, threshold):
                              "continuous controller")
     r = gs.run_shift(plant, design, design.law(), design.feedforward(sc.load), sc, threshold,
                      limits, "continuous")
-    return vf.SampledRun(r.trajectory, gs.shift_figures(r.trajectory, sc.t_shift, threshold),
-                         "continuous controller")
+    return _by_threshold(vf.SampledRun(r.trajectory, gs.shift_figures(
+        r.trajectory, sc.t_shift, threshold), "continuous controller"), sc)
 
 
 def _sampled_run(kind: str, plant, ctrl, sc, threshold, dt, description):
     if kind == "speed":
         return vf.speed_sampled_run(plant, ctrl, sc, dt, description)
-    run = vf.shift_sampled_run(plant, ctrl, sc, threshold, dt, description)
+    return _by_threshold(vf.shift_sampled_run(plant, ctrl, sc, threshold, dt, description), sc)
+
+
+def _by_threshold(run: vf.SampledRun, sc) -> vf.SampledRun:
+    """Add the shift times for :data:`SHIFT_THRESHOLDS` to a gear-shift run's figures."""
     from .gearshift import shift_figures
 
     run.figures["shift_time_s_by_threshold_Nm"] = {
