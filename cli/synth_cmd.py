@@ -377,8 +377,7 @@ def speed(params, gear, sensor, rho, alpha, load, load_estimator, load_noise, ve
       drvid synth speed configs/thesis_example.params.yaml --sensor wheel
       drvid synth speed params.yaml --beta 0.5 --out speed.yaml --no-plots
       drvid synth speed configs/thesis_example.params.yaml --ts 0.05 --export-c ecu/
-      drvid synth speed configs/thesis_example.params.yaml \
-          --verify-on configs/thesis_example_lag_backlash.params.yaml
+      drvid synth speed params.yaml --verify-on diagnosis_params.yaml
       drvid synth speed configs/thesis_example.params.yaml --gears 1-14 --no-sim
     """
     from driveline_id.synthesis.speed import synthesise_speed
@@ -434,8 +433,7 @@ def gearshift(params, gear, sensor, rho, alpha, load, load_estimator, load_noise
       drvid synth gearshift configs/thesis_example.params.yaml --threshold 10
       drvid synth gearshift params.yaml --sensor wheel --out shift.yaml
       drvid synth gearshift configs/thesis_example.params.yaml --ts 0.02 --export-c ecu/
-      drvid synth gearshift configs/thesis_example.params.yaml --threshold 10 \
-          --verify-on configs/thesis_example_lag_backlash.params.yaml
+      drvid synth gearshift params.yaml --verify-on diagnosis_params.yaml --threshold 10
     """
     from driveline_id.synthesis.gearshift import synthesise_gearshift
 
