@@ -162,8 +162,8 @@ def _plots(kind: str, d: Path, loops: dict, runs: dict, title: str) -> list[str]
         pan = ([("wheel_speed", "wheel speed [rad/s]"), ("engine_speed", "engine [rad/s]"),
                 ("u", "u [Nm]")] if kind == "speed" else
                [("z", "z [Nm]"), ("u", "u [Nm]"), ("wheel_speed", "wheel [rad/s]")])
-        out.append(plot_runs(d / f"{kind}_verify.png", f"{title}: nominal design against the "
-                             "sampled controller on the verification plant", tr, pan,
+        out.append(plot_runs(d / f"{kind}_verify.png", f"{title}: nominal design vs sampled "
+                             "controller on the verification plant", tr, pan,
                              {"nominal_continuous": "k-", "sampled_nominal": "--",
                               "sampled_verify": "r-"}))
     return out

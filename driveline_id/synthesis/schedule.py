@@ -126,6 +126,8 @@ def gain_schedule(kind: str, pf, vehicle, gears: list[int], *, design_kw: dict,
            "vehicle": veh.name, "params_gear": pf.gear, "Ts": Ts,
            "torque_resolution_Nm": resolution,
            "design": {k: v for k, v in design_kw.items() if v is not None},
+           "engine_speed_range": (list(veh.engine_speed_range) if veh.engine_speed_range
+                                  else None),
            "parameters_from": note or "the params file (its gear) and its physical section",
            "warnings": [r["warning"] for r in rows if r["warning"]],
            "gears": rows}
@@ -175,6 +177,9 @@ def plot_schedule(path, doc: dict) -> str:
     a.legend(fontsize=7)
     a = axes[1, 1]
     a.plot(g, [r["engine_speed_rad_s"] for r in rows], "o-", label="engine speed at the point")
+    for k, v in enumerate(doc.get("engine_speed_range") or ()):
+        a.axhline(v, color="C3", ls="--", lw=0.8, label="engine.speed_range" if k == 0 else None)
+    a.legend(fontsize=7)
     a.set_xlabel("gear")
     a.set_ylabel("rad/s")
     a.set_title("operating point")
