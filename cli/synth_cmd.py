@@ -312,7 +312,8 @@ def _with_options(func, kind: str):
         click.option("--no-sim", is_flag=True, help="Skip the simulations (design only)."),
         click.option("--dt", type=_POS, default=1e-3, show_default=True,
                      help="RK4 step of the closed-loop simulations, s."),
-        click.option("--ts", type=_POS, default=0.01, show_default=True,
+        click.option("--ts", type=click.FloatRange(0.0, 1.0, min_open=True), default=0.01,
+                     show_default=True,
                      help="Sampling time of the ECU controller, s: the observer, state "
                           "feedback and load estimator sampled (ZOH plant, sampled LQ and "
                           "Kalman filter); written as 'discrete:' in --out."),
