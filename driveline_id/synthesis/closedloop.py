@@ -586,12 +586,6 @@ def gear_design_models(vehicle: Vehicle, gears: list[int], physical: dict | None
     return out
 
 
-def complex_values(p) -> list:
-    """Complex numbers as YAML values, every one the same way: ``[re, im]`` (im = 0 for a
-    real one), so that a reader never has to tell a scalar from a pair."""
-    return [[float(z.real), float(z.imag)] for z in np.asarray(p, dtype=complex).ravel()]
-
-
 def round_sig(v, digits: int = 6):
     """Round floats (also inside lists/dicts) to ``digits`` significant digits."""
     if isinstance(v, dict):

@@ -134,14 +134,25 @@ def shift_gains(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition,
     Weights (6.44): ``Q = (M 1 0)^T (M 1 0) + eta (S 0 1)^T (S 0 1)``,
     ``N = (M 1 0)^T D + eta (S 0 1)^T``, ``R = D^2 + eta``, ``S = -mu_x C_w``.
     """
+    K, _ = lqg.lq_cross(*shift_criterion(dm, zo, cond, eta, alpha))
+    return shift_gains_from_lq(dm, zo, cond, K)
+
+
+def shift_criterion(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition, eta: float,
+                    alpha: float) -> tuple:
+    """``(A_r, B_r, Q, R, N)`` of the gear-shift criterion (6.41)-(6.44)."""
     if not eta > 0:
         raise ValueError(f"eta must be > 0, got {eta}")
-    n = dm.n
     A_r, B_r = lqg.augment_reference(dm.A, dm.B, alpha)
-    S = -cond.mu_x * dm.M_w
-    Q, R, N = lqg.criterion_matrices(zo.M, zo.D, eta, S)
-    K, _ = lqg.lq_cross(A_r, B_r, Q, R, N)
-    K = K.ravel()
+    Q, R, N = lqg.criterion_matrices(zo.M, zo.D, eta, -cond.mu_x * dm.M_w)
+    return A_r, B_r, Q, R, N
+
+
+def shift_gains_from_lq(dm: DesignModel, zo: TorqueOutput, cond: ShiftCondition,
+                        K: np.ndarray) -> ShiftGains:
+    """The law (6.46)-(6.49) from an LQ gain ``K`` on ``(dx, r1, r2)``."""
+    K = np.asarray(K, dtype=float).ravel()
+    n = dm.n
     Kx, Kc4, Kc5 = K[:n], float(K[n]), float(K[n + 1])
     st = dm.stationary
     # (6.49): Gamma = (1 - Kc4 D - Kc5, Kx - Kc4 M, Kc5); (6.48)
@@ -460,7 +471,6 @@ def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = D
     from driveline_id.models import parse_model_name
 
     from .closedloop import (
-        complex_values,
         design_model,
         model1_plant,
         model3_plant,
@@ -548,7 +558,7 @@ def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = D
     obs = design.observer
     zo = design.torque
     doc = {
-        "schema": "drvid.controller/1",
+        "schema": "drvid.controller/2",
         "kind": "gearshift",
         "params_file": str(pf.path),
         "model": pf.model_name,
@@ -575,17 +585,17 @@ def synthesise_gearshift(pf, vehicle, *, gear: int | None = None, eta: float = D
         "gains": round_sig(g.as_dict()),
         "observer": {"sensor": obs.sensor, "rho": obs.rho,
                      "Kf": round_sig(obs.Kf.ravel().tolist()),
-                     "poles": round_sig(complex_values(obs.poles)),
+                     "poles": lqg.complex_list(obs.poles),
                      "load_estimator": obs.with_load,
                      **({"load_noise": obs.load_noise} if obs.with_load else {})},
         "margins": round_sig(design.margins.as_dict()),
         "margins_other_sensor": {"sensor": other.sensor, "rho": other.rho,
                                  **round_sig(other.margins.as_dict())},
         "state_feedback_margins": round_sig(design.state_feedback_margins.as_dict()),
-        "closed_loop_poles": round_sig(complex_values(design.closed_loop_poles)),
-        "open_loop_poles": round_sig(complex_values(design.open_loop_poles)),
-        "open_loop_zeros": {"G_um": round_sig(complex_values(design.zeros_um)),
-                            "G_uz": round_sig(complex_values(design.zeros_uz))},
+        "closed_loop_poles": lqg.complex_list(design.closed_loop_poles),
+        "open_loop_poles": lqg.complex_list(design.open_loop_poles),
+        "open_loop_zeros": {"G_um": lqg.complex_list(design.zeros_um),
+                            "G_uz": lqg.complex_list(design.zeros_uz)},
         "limits": {"u_min": limits[0], "u_max": limits[1]},
         "figures": {
             "threshold_Nm": threshold,

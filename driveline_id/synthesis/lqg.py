@@ -291,6 +291,17 @@ def transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray,
     return sort_poles(control.zeros(control.ss(A, as_col(B), as_row(C), np.atleast_2d(D))))
 
 
+def complex_list(p: np.ndarray, digits: int = 6) -> list:
+    """Poles or zeros as YAML values, every one the same way: ``[re, im]`` (im = 0 for a
+    real one) to ``digits`` significant digits, so that a reader never has to tell a
+    scalar from a pair."""
+    def sig(v: float) -> float:
+        return float(f"{v:.{digits}g}") if v != 0 and np.isfinite(v) else float(v)
+
+    return [[sig(float(z.real)), sig(float(z.imag))]
+            for z in np.asarray(p, dtype=complex).ravel()]
+
+
 # --- stationary point of a linear model (5.3)-(5.5) ------------------------------------
 
 @dataclass(frozen=True)

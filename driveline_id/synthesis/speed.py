@@ -93,13 +93,24 @@ def speed_gains(dm: DesignModel, eta: float = DEFAULT_ETA,
     alpha
         Pole of the reference models (5.13)-(5.14) [1/s].
     """
+    K, _ = lqg.lq_cross(*speed_criterion(dm, eta, alpha))
+    return speed_gains_from_lq(dm, K)
+
+
+def speed_criterion(dm: DesignModel, eta: float, alpha: float) -> tuple:
+    """``(A_r, B_r, Q, R, N)`` of the speed criterion (5.13)-(5.18) on ``(dx, r1, r2)``."""
     if not eta > 0:
         raise ValueError(f"eta must be > 0, got {eta}")
     A_r, B_r = lqg.augment_reference(dm.A, dm.B, alpha)
+    Q, R, N = lqg.criterion_matrices(dm.M_w, 0.0, eta, np.zeros((1, dm.n)))
+    return A_r, B_r, Q, R, N
+
+
+def speed_gains_from_lq(dm: DesignModel, K: np.ndarray) -> SpeedGains:
+    """The law (5.22)-(5.24) from an LQ gain ``K`` on ``(dx, r1, r2)`` (continuous or
+    sampled: (5.24) is stationary-point algebra, the same for both)."""
+    K = np.asarray(K, dtype=float).ravel()
     M = dm.M_w
-    Q, R, N = lqg.criterion_matrices(M, 0.0, eta, np.zeros((1, dm.n)))
-    K, _ = lqg.lq_cross(A_r, B_r, Q, R, N)
-    K = K.ravel()
     n = dm.n
     Kx, Kc4, Kc5 = K[:n], float(K[n]), float(K[n + 1])
     st = dm.stationary
@@ -482,7 +493,7 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
     Returns
     -------
     doc, design, runs
-        The ``drvid.controller/1`` document, the design and the simulated runs.
+        The ``drvid.controller/2`` document, the design and the simulated runs.
     """
     from dataclasses import replace
     from pathlib import Path
@@ -490,7 +501,6 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
     from driveline_id.models import parse_model_name
 
     from .closedloop import (
-        complex_values,
         design_model,
         gear_design_models,
         model1_plant,
@@ -572,7 +582,7 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
     g = design.gains
     obs = design.observer
     doc = {
-        "schema": "drvid.controller/1",
+        "schema": "drvid.controller/2",
         "kind": "speed",
         "params_file": str(pf.path),
         "model": pf.model_name,
@@ -595,17 +605,17 @@ def synthesise_speed(pf, vehicle, *, gear: int | None = None, eta: float = DEFAU
         "gains": round_sig(g.as_dict()),
         "observer": {"sensor": obs.sensor, "rho": obs.rho,
                      "Kf": round_sig(obs.Kf.ravel().tolist()),
-                     "poles": round_sig(complex_values(obs.poles)),
+                     "poles": lqg.complex_list(obs.poles),
                      "load_estimator": obs.with_load,
                      **({"load_noise": obs.load_noise} if obs.with_load else {})},
         "margins": round_sig(design.margins.as_dict()),
         "margins_other_sensor": {"sensor": other.sensor, "rho": other.rho,
                                  **round_sig(other.margins.as_dict())},
         "state_feedback_margins": round_sig(design.state_feedback_margins.as_dict()),
-        "closed_loop_poles": round_sig(complex_values(design.closed_loop_poles)),
-        "open_loop_poles": round_sig(complex_values(design.open_loop_poles)),
-        "open_loop_zeros": {"G_um": round_sig(complex_values(design.zeros_um)),
-                            "G_uw": round_sig(complex_values(design.zeros_uw))},
+        "closed_loop_poles": lqg.complex_list(design.closed_loop_poles),
+        "open_loop_poles": lqg.complex_list(design.open_loop_poles),
+        "open_loop_zeros": {"G_um": lqg.complex_list(design.zeros_um),
+                            "G_uw": lqg.complex_list(design.zeros_uw)},
         "output_ratio": {f"gear_{k}": round_sig(output_ratio_figures(m))
                          for k, m in sorted(gm_models.items())},
         "limits": {"u_min": limits[0], "u_max": limits[1]},
