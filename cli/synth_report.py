@@ -104,7 +104,7 @@ def schedule_lines(doc: dict, path: str) -> list[str]:
     key = "Kr" if kind == "speed" else "Kl"
     ts = f"{doc['Ts'] * 1e3:g} ms"
     lines = [f"Gain schedule ({kind}, {len(doc['gears'])} gears, Ts = {ts}); "
-             f"{doc['parameters_from']}",
+             f"{doc['parameters_from']}; {doc['operating_point']}",
              f"  {'gear':>4} {'i':>6} {'Kx1':>8} {'Kx2':>7} {'Kx3':>7} {key:>8} {'PM cont':>8} "
              f"{'PM Ts':>7} {'GM Ts':>7} {'DM Ts ms':>8} {'slowest':>8} {'zeta min':>8} "
              f"{'engine':>7}"]

@@ -307,8 +307,17 @@ def test_gears_schedule_and_bad_options(tmp_path):
     assert sched["gears"][0]["gains"]["Kx"] == pytest.approx(doc["gains"]["Kx"], rel=1e-5)
     assert sched["gears"][0]["discrete"]["gains"]["Kr"] == pytest.approx(
         doc["discrete"]["gains"]["Kr"], rel=1e-9)
-    assert sched["gears"][-1]["warning"] and not sched["gears"][0]["warning"]
+    # every gear at the engine speed of the params' gear's operating point
+    engine = [g["engine_speed_rad_s"] for g in sched["gears"]]
+    assert engine == pytest.approx([2.0 * sched["gears"][0]["i"]] * 4, rel=1e-9)
+    assert not any(g["warning"] for g in sched["gears"])
     assert "Gain schedule (speed, 4 gears" in r.output and "gears 14" not in r.output
+    r = CliRunner().invoke(main, ["synth", "speed", EXAMPLE, "--no-sim", "--no-plots",
+                                  "--gears", "1,14", "--wheel-speed", "0.5",
+                                  "--out", str(tmp_path / "low.yaml")])
+    low = yaml.safe_load((tmp_path / "low_schedule.yaml").read_text())
+    assert all(g["warning"] for g in low["gears"])           # 30 rad/s: below idle
+    assert "outside the engine's speed range in gears 1, 14" in r.output
     for bad, code in ((["--gears", "0-3"], 2), (["--gears", "3-1"], 2),
                       (["--sensor-lag", "-1"], 2), (["--ts", "0"], 2),
                       (["--verify-on", str(tmp_path / "none.yaml")], 1)):

@@ -5,8 +5,11 @@ Per gear the lumped Model 1 parameters come from :func:`.closedloop.params_for_g
 ``physical`` section over the vehicle config's, or the vehicle config's alone when
 the file has none), the continuous design is made with the same weights, sampled
 at ``Ts`` (:mod:`.discrete`), and its loop margins are taken continuous and
-sampled (:mod:`.sampled_loop`). The operating point's engine speed is checked
-against the engine's range (``engine.speed_range``) as for one gear.
+sampled (:mod:`.sampled_loop`). Every gear is designed at the engine speed of the
+params' gear's operating point (wheel speed times its ratio): a truck shifts to keep
+the engine in its range, so the same wheel speed in every gear would put the top
+gears below idle. That engine speed is checked against the engine's range
+(``engine.speed_range``) as for one gear.
 """
 
 from __future__ import annotations
@@ -111,9 +114,12 @@ def gain_schedule(kind: str, pf, vehicle, gears: list[int], *, design_kw: dict,
     base = parse_model_name(pf.model_name).base
     limits = (veh.limits["u_min"], veh.limits["u_max"])
     rows = []
+    i_ref = float(pf.ratios["i_t"]) * float(pf.ratios["i_f"])
+    engine_speed = float(design_kw["wheel_speed"]) * i_ref
     for g in gears:
         gear, values, i_t, i_f = params_for_gear(pf, g, veh)
         kw = dict(design_kw)
+        kw["wheel_speed"] = engine_speed / (i_t * i_f)
         if kw.get("load") is None:
             kw["load"] = float(values.get("l", 3000.0))
         design = _design(kind, design_model(values, i_t, i_f, veh, base), veh, kw,
@@ -126,6 +132,9 @@ def gain_schedule(kind: str, pf, vehicle, gears: list[int], *, design_kw: dict,
            "vehicle": veh.name, "params_gear": pf.gear, "Ts": Ts,
            "torque_resolution_Nm": resolution,
            "design": {k: v for k, v in design_kw.items() if v is not None},
+           "operating_point": f"engine speed {engine_speed:.4g} rad/s in every gear (the "
+                              f"params' gear {pf.gear} at wheel speed "
+                              f"{float(design_kw['wheel_speed']):g} rad/s)",
            "engine_speed_range": (list(veh.engine_speed_range) if veh.engine_speed_range
                                   else None),
            "parameters_from": note or "the params file (its gear) and its physical section",
