@@ -4,17 +4,12 @@ from __future__ import annotations
 
 import click
 
+from driveline_id.api.fitting import SPLIT_NAMES, fit_settings
 from driveline_id.errors import UsageError
 from driveline_id.estimate import stderr_progress
 from driveline_id.models import build_model, describe_models
-from driveline_id.params import check_parameter_values, entry_value, write_yaml_atomic
-from driveline_id.pipeline import (
-    DEFAULT_MODEL,
-    Settings,
-    params_document,
-    parse_assignments,
-    run_fit,
-)
+from driveline_id.params import check_parameter_values, entry_value
+from driveline_id.pipeline import DEFAULT_MODEL, Settings, parse_assignments
 from driveline_id.sensors import sensor_lines
 
 from .common import (
@@ -151,7 +146,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
     protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle), dbc])
     target = build_model(model, gear=gear or 1, vehicle=vehicle)
     fixed = parse_assignments(fix, "--fix")
-    unknown = [n for n in fixed if n not in target.param_names and n not in _SPLIT_NAMES]
+    unknown = [n for n in fixed if n not in target.param_names and n not in SPLIT_NAMES]
     if unknown:
         raise UsageError(f"--fix {unknown[0]}: {target.name} has no parameter {unknown[0]!r} "
                          f"(it has {', '.join(target.param_names)})")
@@ -170,16 +165,16 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
         for note in init_notes:
             click.echo(f"warning: {note}", err=True)
         click.echo(f"fitting {model} to {len(logs)} log(s) ...", err=True)
-    res, prepared, vals, veh = run_fit(list(logs), settings, progress)
+    result = fit_settings(list(logs), settings, progress)
+    prepared = result.logs
     if init and not quiet:
         gears = sorted({lg.gear for lg in prepared})
         if init_gear is not None and gears != [init_gear] and gear is None:
             click.echo(f"warning: --init {init} is a fit in gear {init_gear}, the log(s) "
                        f"in gear {', '.join(map(str, gears))}: the gear-dependent values "
                        f"(J1, b1) started from the other gear's", err=True)
-    doc = params_document(res, prepared, vals, veh, settings)
-    write_yaml_atomic(out, doc, header=f"drvid fit: {res.model_name} on "
-                                       f"{', '.join(str(p) for p in logs)}")
+    doc = result.document
+    result.to_yaml(out)
     if not quiet:
         for lg in prepared:
             for w in lg.warnings:
@@ -192,7 +187,3 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                            f"sensors: section)", err=True)
         click.echo(format_table(doc))
         click.echo(f"wrote {out}")
-
-
-#: gear-independent parameters of a joint fit over gears (--fix J_in=...)
-_SPLIT_NAMES = ("J_in", "J_out", "J_t1", "b_in", "b_out", "b_t1")

@@ -110,6 +110,22 @@ def read_params(path: str | Path) -> ParamsFile:
         raise ConfigError(f"params file {p}: not valid YAML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"params file {p}: cannot read ({exc})") from None
+    return params_from_document(doc, p)
+
+
+def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
+    """Validate a params document (the parsed YAML of a params file) like :func:`read_params`.
+
+    ``path`` names the document in messages and becomes :attr:`ParamsFile.path` (logs
+    named relative to it are found there). Serves documents that live in memory, e.g.
+    the fit of :func:`driveline_id.api.fit` before it is written.
+
+    Raises
+    ------
+    ConfigError
+        Wrong schema, or a missing or mistyped required key (named).
+    """
+    p = Path(path)
     if not isinstance(doc, dict):
         raise ConfigError(f"params file {p}: expected a mapping at the top level")
     schema = doc.get("schema")

@@ -36,7 +36,9 @@ import base64
 import html
 import io
 import os
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -52,6 +54,9 @@ from .validate import (
     format_table,
     verdict_rule,
 )
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: default length of the transmission-speed enlargement [s]
 ZOOM_SECONDS = 5.0
@@ -119,7 +124,7 @@ def _title(mv: ModelValidation, lv: LogValidation) -> str:
             + ", ".join(f"{CHANNEL_LABELS[c]} {fp[c]:.1f}" for c in OUTPUT_NAMES))
 
 
-def _speeds(mv: ModelValidation, lv: LogValidation) -> bytes:
+def _speeds(mv: ModelValidation, lv: LogValidation) -> Figure:
     plt = _plt()
     ev = lv.evaluation
     fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
@@ -139,11 +144,11 @@ def _speeds(mv: ModelValidation, lv: LogValidation) -> bytes:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(_title(mv, lv), fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
 def _zoom(series: list[tuple[str, np.ndarray, str]], t: np.ndarray, y: np.ndarray,
-          window: tuple[float, float], title: str) -> bytes:
+          window: tuple[float, float], title: str) -> Figure:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(10, 4))
     sel = (t >= window[0]) & (t <= window[1])
@@ -155,14 +160,14 @@ def _zoom(series: list[tuple[str, np.ndarray, str]], t: np.ndarray, y: np.ndarra
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
 _STYLES = ("--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1)))
 
 
 def _overlay(t: np.ndarray, y: np.ndarray, series: list[tuple[str, np.ndarray, np.ndarray]],
-             title: str) -> bytes:
+             title: str) -> Figure:
     """Every speed over the whole data: measured, and each ``(label, y_hat, fit %)``."""
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
@@ -178,10 +183,10 @@ def _overlay(t: np.ndarray, y: np.ndarray, series: list[tuple[str, np.ndarray, n
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _prediction_plot(mv: ModelValidation, lv: LogValidation, horizon_s: float) -> bytes:
+def _prediction_plot(mv: ModelValidation, lv: LogValidation, horizon_s: float) -> Figure:
     ev = lv.evaluation
     k = lv.prediction.horizon
     return _overlay(ev.t, ev.y, [("simulation", ev.y_hat, lv.fit_percent),
@@ -191,9 +196,8 @@ def _prediction_plot(mv: ModelValidation, lv: LogValidation, horizon_s: float) -
                     f"and {k}-step-ahead prediction ({horizon_s:g} s ahead)")
 
 
-def _comparisons(result: ValidationResult) -> dict[str, bytes]:
+def _comparisons(result: ValidationResult) -> Iterator[tuple[str, Figure]]:
     """The overlays of every model on every log (:data:`OVERLAYS`)."""
-    figs: dict[str, bytes] = {}
     many = len(result.data) > 1
     for j, d in enumerate(result.data):
         ev0 = result.models[0].logs[j].evaluation
@@ -202,19 +206,18 @@ def _comparisons(result: ValidationResult) -> dict[str, bytes]:
         where = f"{Path(d.label).name} [{part}]"
         sims = [(f"{mv.model_name} ({mv.label})", mv.logs[j].evaluation.y_hat,
                  mv.logs[j].fit_percent) for mv in result.models]
-        figs[f"comparison{tag}_speeds.png"] = _overlay(
+        yield f"comparison{tag}_speeds.png", _overlay(
             ev0.t, ev0.y, sims, f"simulations of every model on {where}")
         if result.horizon:
             preds = [(f"{mv.model_name} ({mv.label})", mv.logs[j].prediction.y_hat,
                       mv.logs[j].prediction_fit_percent) for mv in result.models]
             step = result.models[0].logs[j].prediction.horizon_s
-            figs[f"comparison{tag}_prediction.png"] = _overlay(
+            yield f"comparison{tag}_prediction.png", _overlay(
                 ev0.t, ev0.y, preds, f"{result.horizon}-step-ahead predictions "
                                      f"({step:g} s ahead) of every model on {where}")
-    return figs
 
 
-def _torsion(mv: ModelValidation, lv: LogValidation) -> bytes:
+def _torsion(mv: ModelValidation, lv: LogValidation) -> Figure:
     plt = _plt()
     ev = lv.evaluation
     names = [n for n in ("clutch_torsion", "propeller_torsion", "drive_shaft_torsion")
@@ -228,10 +231,10 @@ def _torsion(mv: ModelValidation, lv: LogValidation) -> bytes:
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"estimated torsions, {mv.model_name} ({mv.label})", fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _residuals(mv: ModelValidation, lv: LogValidation) -> bytes:
+def _residuals(mv: ModelValidation, lv: LogValidation) -> Figure:
     plt = _plt()
     ev = lv.evaluation
     e = ev.y - ev.y_hat
@@ -257,10 +260,10 @@ def _residuals(mv: ModelValidation, lv: LogValidation) -> bytes:
     fig.suptitle(f"residuals (dotted: +- RMS of the grid residual), {mv.model_name} "
                  f"({mv.label})", fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
+def _correlation(mv: ModelValidation, lv: LogValidation) -> Figure:
     plt = _plt()
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex="col")
     for j, ch in enumerate(OUTPUT_NAMES):
@@ -294,30 +297,36 @@ def _correlation(mv: ModelValidation, lv: LogValidation) -> bytes:
                  f"at the logging instants, N = {n}; shaded: 95 % bound 1.96/sqrt(N)",
                  fontsize=9)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
-                   ) -> dict[str, bytes]:
-    """Every plot as PNG bytes, keyed by file name (see the module docstring)."""
+def validation_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
+                       ) -> Iterator[tuple[str, Figure]]:
+    """Every plot as a matplotlib Figure with its file name (see the module docstring),
+    one at a time, so that a caller can close each before the next is drawn.
+
+    Raises
+    ------
+    InputError
+        ``zoom_seconds`` not positive.
+    """
     if not zoom_seconds > 0:
         raise InputError(f"--zoom must be positive, got {zoom_seconds} s")
-    figs: dict[str, bytes] = {}
     for mv, lv, tag in plot_tags(result):
         ev = lv.evaluation
         win = zoom_window(ev.t, ev.y[:, 1], zoom_seconds)
-        figs[f"{tag}_speeds.png"] = _speeds(mv, lv)
-        figs[f"{tag}_transmission_zoom.png"] = _zoom(
+        yield f"{tag}_speeds.png", _speeds(mv, lv)
+        yield f"{tag}_transmission_zoom.png", _zoom(
             [(f"{mv.model_name} ({mv.label})", ev.y_hat[:, 1], "--")], ev.t, ev.y[:, 1], win,
             f"transmission speed, {win[0]:.1f}-{win[1]:.1f} s; fit "
             f"{lv.fit_percent['transmission_speed']:.1f} % over the whole part")
-        figs[f"{tag}_torsion.png"] = _torsion(mv, lv)
-        figs[f"{tag}_residuals.png"] = _residuals(mv, lv)
-        figs[f"{tag}_correlation.png"] = _correlation(mv, lv)
+        yield f"{tag}_torsion.png", _torsion(mv, lv)
+        yield f"{tag}_residuals.png", _residuals(mv, lv)
+        yield f"{tag}_correlation.png", _correlation(mv, lv)
         if lv.prediction is not None:
-            figs[f"{tag}_prediction.png"] = _prediction_plot(mv, lv, lv.prediction.horizon_s)
+            yield f"{tag}_prediction.png", _prediction_plot(mv, lv, lv.prediction.horizon_s)
     if len(result.models) > 1:
-        figs.update(_comparisons(result))
+        yield from _comparisons(result)
         lv0 = result.models[0].logs[0]
         ev0 = lv0.evaluation
         win = zoom_window(ev0.t, ev0.y[:, 1], zoom_seconds)
@@ -328,10 +337,15 @@ def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
             yh = np.full(len(ev0.t), np.nan)
             yh[:n] = ev.y_hat[:n, 1]
             series.append((f"{mv.model_name} ({mv.label})", yh, _STYLES[i % len(_STYLES)]))
-        figs[f"{COMPARISON}.png"] = _zoom(series, ev0.t, ev0.y[:, 1], win,
-                                          f"transmission speed, {win[0]:.1f}-{win[1]:.1f} s, "
-                                          f"{Path(lv0.data.path).name}")
-    return figs
+        yield f"{COMPARISON}.png", _zoom(series, ev0.t, ev0.y[:, 1], win,
+                                         f"transmission speed, {win[0]:.1f}-{win[1]:.1f} s, "
+                                         f"{Path(lv0.data.path).name}")
+
+
+def render_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECONDS
+                   ) -> dict[str, bytes]:
+    """Every plot as PNG bytes, keyed by file name (see the module docstring)."""
+    return {name: _png(fig) for name, fig in validation_figures(result, zoom_seconds)}
 
 
 def write_plots(plot_dir: str | os.PathLike[str], figures: dict[str, bytes]) -> list[str]:
