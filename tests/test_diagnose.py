@@ -22,16 +22,7 @@ from cli.main import main
 from driveline_id import diagnose as dg
 from driveline_id.models import EFFECTS, build_model
 from driveline_id.pipeline import Evaluation, Settings, dataset, prepare_logs
-from driveline_id.synthetic import DriveSpec, synthesize, write_log
 from driveline_id.vehicle import load_vehicle
-
-
-def _log(tmp_path_factory, name, **spec):
-    spec.setdefault("duration", 60.0)
-    df, truth = synthesize(DriveSpec(**spec))
-    path = tmp_path_factory.mktemp("diag") / f"{name}.csv"
-    write_log(path, df)
-    return str(path), truth
 
 
 def _parts(path):
@@ -169,9 +160,9 @@ def test_locate_relates_a_wheel_residual_to_speed_squared():
 # the workflow on short logs, few candidates
 # --------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def short_lag(tmp_path_factory):
-    return _log(tmp_path_factory, "short_lag", model="model1+transmission_sensor_lag", gear=1,
-                duration=30.0, seed=31, values={"alpha": 0.11})
+def short_lag(simulated_log):
+    return simulated_log("short_lag", model="model1+transmission_sensor_lag", gear=1,
+                         duration=30.0, seed=31, values={"alpha": 0.11})
 
 
 def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
@@ -302,8 +293,8 @@ def _effects(d):
 
 
 @pytest.mark.slow
-def test_clean_model1_log_gives_no_finding(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "clean", model="model1", gear=1, seed=22)
+def test_clean_model1_log_gives_no_finding(simulated_log):
+    path, _ = simulated_log("clean", model="model1", gear=1, seed=22)
     d = _run(path)
     assert d.findings == [], dg.account(d)
     assert "no significant missing effect was found" in dg.account(d)
@@ -314,9 +305,9 @@ def test_clean_model1_log_gives_no_finding(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_hidden_sensor_lag_is_named_and_alpha_recovered(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "lag", model="model1+transmission_sensor_lag", gear=1,
-                   seed=21, values={"alpha": 0.085})
+def test_hidden_sensor_lag_is_named_and_alpha_recovered(simulated_log):
+    path, _ = simulated_log("lag", model="model1+transmission_sensor_lag", gear=1,
+                            seed=21, values={"alpha": 0.085})
     # the look-alikes of a lag: a softer shaft or clutch shifts the phase too (all six
     # candidates: the clean-log test and benchmarks/bench_diagnose.py)
     d = _run(path, max_steps=1, candidates=("transmission_sensor_lag", "clutch_flexibility",
@@ -335,9 +326,9 @@ def test_hidden_sensor_lag_is_named_and_alpha_recovered(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_hidden_backlash_is_named_and_width_recovered(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "bl", model="model1+drive_shaft_backlash", gear=1,
-                   seed=23, values={"alpha_b": 0.025})
+def test_hidden_backlash_is_named_and_width_recovered(simulated_log):
+    path, _ = simulated_log("bl", model="model1+drive_shaft_backlash", gear=1,
+                            seed=23, values={"alpha_b": 0.025})
     d = _run(path, max_steps=1, candidates=("drive_shaft_backlash", "clutch_nonlinearity",
                                             "transmission_sensor_lag"))
     assert _effects(d) == ["drive_shaft_backlash"], dg.account(d)
@@ -348,13 +339,13 @@ def test_hidden_backlash_is_named_and_width_recovered(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_hidden_nonlinear_clutch_is_named(tmp_path_factory):
+def test_hidden_nonlinear_clutch_is_named(simulated_log):
     """Model 3 truth in gear 12 (the soft clutch stage's mode lies inside the 6 Hz
     band there), engine friction small enough that a released pedal leaves the
     clutch in its soft stage. The linear clutch explains a similar share, so it
     may be reported as the alternative."""
-    path, _ = _log(tmp_path_factory, "clutch", model="model3", gear=12, seed=24,
-                   friction=(20.0, 0.1))
+    path, _ = simulated_log("clutch", model="model3", gear=12, seed=24,
+                            friction=(20.0, 0.1))
     d = _run(path, max_steps=1, candidates=("clutch_nonlinearity", "clutch_flexibility",
                                             "drive_shaft_backlash", "transmission_sensor_lag"))
     assert len(d.findings) == 1, dg.account(d)
@@ -367,17 +358,18 @@ def test_hidden_nonlinear_clutch_is_named(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_quadratic_air_drag_on_a_60_s_highway_log_is_found_or_explained(tmp_path_factory):
+def test_quadratic_air_drag_on_a_60_s_highway_log_is_found_or_explained(simulated_log):
     """Top gear, 60 s between about 65 and 100 km/h (34-54 rad/s): the drag is named, or
     the account says why it cannot be, with the numbers (its fitted c_w and how far a
     quadratic drag departs from a linear drag and a constant load over each part's speed
     range); no other effect is named instead. The default b2 of the thesis gear-1 set
     (203 Nm s/rad) would not let the engine hold highway speed in gear 14, so b2 is a
     highway value."""
-    path, truth = _log(tmp_path_factory, "drag", model="model1+quadratic_air_drag", gear=14,
-                       seed=48, duration=60.0, initial_wheel_speed=44.0,
-                       speed_band=(0.78, 1.22), step_interval=(12.0, 20.0), min_step=1500.0,
-                       values={"b2": 65.0})
+    path, truth = simulated_log("drag", model="model1+quadratic_air_drag", gear=14,
+                                seed=48, duration=60.0, initial_wheel_speed=44.0,
+                                speed_band=(0.78, 1.22), step_interval=(12.0, 20.0),
+                                min_step=1500.0,
+                                values={"b2": 65.0})
     # (a backlash refit in gear 14 wanders to its time limit: the drag and the lag, which
     # also shifts the high-speed residual, are the candidates that matter here)
     d = _run(path, max_steps=1, candidates=("quadratic_air_drag", "transmission_sensor_lag"))
@@ -389,11 +381,11 @@ def test_quadratic_air_drag_on_a_60_s_highway_log_is_found_or_explained(tmp_path
 
 
 @pytest.mark.slow
-def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
+def test_hidden_propeller_shaft_is_never_another_effect(simulated_log):
     """At plausible sizes the propeller shaft hides in the drive shaft's k, c (3.4)-(3.5):
     no finding, or the propeller shaft itself, never another effect."""
-    path, _ = _log(tmp_path_factory, "prop", model="model1+propeller_shaft_flexibility",
-                   gear=1, seed=26, values={"k_p": 30000.0})
+    path, _ = simulated_log("prop", model="model1+propeller_shaft_flexibility",
+                            gear=1, seed=26, values={"k_p": 30000.0})
     d = _run(path, max_steps=1, candidates=("propeller_shaft_flexibility", "clutch_flexibility",
                                             "drive_shaft_backlash", "transmission_sensor_lag"))
     assert set(_effects(d)) <= {"propeller_shaft_flexibility"}, dg.account(d)
@@ -407,10 +399,10 @@ def test_hidden_propeller_shaft_is_never_another_effect(tmp_path_factory):
 @pytest.mark.xfail(strict=True, reason="known failure: after the backlash is added (93 % "
                    "smaller gap), the sensor lag's refit from the backlash model does not "
                    "converge in 300 iterations, warm or cold, with the cogs free")
-def test_two_hidden_effects_are_found_in_two_steps(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "two",
-                   model="model1+transmission_sensor_lag+drive_shaft_backlash", gear=1,
-                   seed=27, values={"alpha": 0.11, "alpha_b": 0.035})
+def test_two_hidden_effects_are_found_in_two_steps(simulated_log):
+    path, _ = simulated_log("two",
+                            model="model1+transmission_sensor_lag+drive_shaft_backlash", gear=1,
+                            seed=27, values={"alpha": 0.11, "alpha_b": 0.035})
     d = _run(path, max_steps=3, candidates=("transmission_sensor_lag", "drive_shaft_backlash",
                                             "clutch_flexibility", "quadratic_air_drag"))
     assert sorted(_effects(d)) == ["drive_shaft_backlash", "transmission_sensor_lag"], \

@@ -24,24 +24,12 @@ from driveline_id.synthesis import gearshift as gs
 from driveline_id.synthesis import sampled_loop as sl
 from driveline_id.synthesis import speed as sp
 from driveline_id.synthesis import verify as vf
-from driveline_id.synthesis.closedloop import design_model, transmission_split
-from driveline_id.vehicle import load_vehicle
+from driveline_id.synthesis.closedloop import transmission_split
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 EXAMPLE = str(CONFIGS / "thesis_example.params.yaml")
 LAG_BACKLASH = str(CONFIGS / "thesis_example_lag_backlash.params.yaml")
 LIMITS = (-300.0, 2300.0)
-
-
-@pytest.fixture(scope="module")
-def vehicle():
-    return load_vehicle()
-
-
-@pytest.fixture(scope="module")
-def dm(vehicle):
-    pf = read_params(EXAMPLE)
-    return design_model(pf.values, pf.ratios["i_t"], pf.ratios["i_f"], vehicle)
 
 
 @pytest.fixture(scope="module")

@@ -12,17 +12,9 @@ from cli.main import main
 from driveline_id.estimate import FitOptions, fit
 from driveline_id.params import read_params
 from driveline_id.pipeline import Settings, dataset, prepare_logs, run_fit
-from driveline_id.synthetic import DriveSpec, synthesize, write_log
 from driveline_id.vehicle import load_vehicle
 
 LAG = "model1+transmission_sensor_lag"
-
-
-def _log(tmp_path_factory, name, **spec):
-    df, truth = synthesize(DriveSpec(**spec))
-    path = tmp_path_factory.mktemp("logs") / f"{name}.csv"
-    write_log(path, df)
-    return str(path), truth
 
 
 def _truth_values(truth):
@@ -30,9 +22,9 @@ def _truth_values(truth):
 
 
 @pytest.fixture(scope="module")
-def gear1(tmp_path_factory):
-    return _log(tmp_path_factory, "g1", model=LAG, gear=1, duration=60.0, seed=101,
-                values={"alpha": 0.09})
+def gear1(simulated_log):
+    return simulated_log("g1", model=LAG, gear=1, duration=60.0, seed=101,
+                         values={"alpha": 0.09})
 
 
 @pytest.fixture(scope="module")
@@ -72,18 +64,18 @@ def test_validation_fit_is_high(gear1_fit):
     assert fp["engine_speed"] > 90 and fp["wheel_speed"] > 90 and fp["transmission_speed"] > 90
 
 
-def test_load_on_a_16_percent_slope(tmp_path_factory):
-    path, truth = _log(tmp_path_factory, "t3", model=LAG, gear=5, slope_percent=16.0,
-                       duration=60.0, seed=303)
+def test_load_on_a_16_percent_slope(simulated_log):
+    path, truth = simulated_log("t3", model=LAG, gear=5, slope_percent=16.0,
+                                duration=60.0, seed=303)
     res, _, _, veh = run_fit([path], Settings(model=LAG))
     l_true = truth["load"]["value"]
     assert abs(res.loads[0] - l_true) / l_true < 0.03
     assert abs(veh.slope_from_load(res.loads[0]) - 16.0) < 0.5
 
 
-def test_joint_fit_over_gears_shares_k(tmp_path_factory, gear1):
-    p5, _ = _log(tmp_path_factory, "g5", model=LAG, gear=5, duration=60.0, seed=505,
-                 values={"alpha": 0.09})
+def test_joint_fit_over_gears_shares_k(simulated_log, gear1):
+    p5, _ = simulated_log("g5", model=LAG, gear=5, duration=60.0, seed=505,
+                          values={"alpha": 0.09})
     p1, truth = gear1
     res, logs, _, veh = run_fit([p1, p5], Settings(model=LAG))
     k_true = _truth_values(truth)["k"]
@@ -124,8 +116,8 @@ def test_clutch_models_fit_at_least_as_well_as_model1(gear1_fit, gear1, model):
 
 
 @pytest.mark.slow
-def test_random_starts_reach_the_same_optimum(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "ms", model=LAG, gear=1, duration=40.0, seed=707)
+def test_random_starts_reach_the_same_optimum(simulated_log):
+    path, _ = simulated_log("ms", model=LAG, gear=1, duration=40.0, seed=707)
     veh = load_vehicle()
     lg = prepare_logs([path], Settings(model=LAG), veh)[0]
     ds = dataset(lg.estimation)
@@ -140,8 +132,8 @@ def test_random_starts_reach_the_same_optimum(tmp_path_factory):
     assert same >= 9, costs
 
 
-def test_euler_and_rk4_agree_within_std(tmp_path_factory):
-    path, _ = _log(tmp_path_factory, "eu", model=LAG, gear=1, duration=30.0, seed=909)
+def test_euler_and_rk4_agree_within_std(simulated_log):
+    path, _ = simulated_log("eu", model=LAG, gear=1, duration=30.0, seed=909)
     veh = load_vehicle()
     lg = prepare_logs([path], Settings(model=LAG), veh)[0]
     ds = dataset(lg.estimation)
@@ -190,10 +182,10 @@ def test_unknown_fix_name_is_a_usage_error(tmp_path, gear1):
     assert r.exit_code == 2 and "no parameter 'kk'" in r.output
 
 
-def test_block_derivatives_equal_automatic_differentiation(tmp_path_factory):
+def test_block_derivatives_equal_automatic_differentiation(simulated_log):
     """The hand-assembled Jacobian/Hessian/covariance give CasADi AD's optimum and stds."""
-    path, _ = _log(tmp_path_factory, "ad", model=LAG + "+drive_shaft_backlash", gear=1,
-                   duration=20.0, seed=1212)
+    path, _ = simulated_log("ad", model=LAG + "+drive_shaft_backlash", gear=1,
+                            duration=20.0, seed=1212)
     veh = load_vehicle()
     ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
     for model in (LAG, LAG + "+drive_shaft_backlash"):
@@ -206,12 +198,12 @@ def test_block_derivatives_equal_automatic_differentiation(tmp_path_factory):
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
 
 
-def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(tmp_path_factory):
+def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(simulated_log):
     """A lag-free log pulls alpha towards 0, where the filter (3.6) becomes a mode the
     fixed-step RK4 cannot follow; the fit keeps alpha at half a sub-step or more and
     still converges (with alpha free down to 0 it ran out of iterations on this log)."""
-    path, truth = _log(tmp_path_factory, "nolag", model="model1", gear=1, duration=30.0,
-                       seed=913)
+    path, truth = simulated_log("nolag", model="model1", gear=1, duration=30.0,
+                                seed=913)
     veh = load_vehicle()
     lg = prepare_logs([path], Settings(model=LAG), veh)[0]
     ds = dataset(lg.estimation)
@@ -221,12 +213,13 @@ def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(tmp_path_factory
     assert res.values[0]["k"] == pytest.approx(truth["parameters"]["k"]["value"], rel=0.05)
 
 
-def test_top_gear_fit_converges_with_a_friction_near_its_bound(tmp_path_factory):
+def test_top_gear_fit_converges_with_a_friction_near_its_bound(simulated_log):
     """Gear 14: the per-sample cost (3.2) is about 0.05 and b1 rests near 0; with IPOPT's
     default initial barrier (0.1) the first steps threw J1 and b2 tenfold off and the
     fit ran out of iterations."""
-    path, truth = _log(tmp_path_factory, "top", model=LAG, gear=14, duration=30.0,
-                       seed=914, initial_wheel_speed=25.0, values={"b2": 65.0, "alpha": 0.08})
+    path, truth = simulated_log("top", model=LAG, gear=14, duration=30.0,
+                                seed=914, initial_wheel_speed=25.0,
+                                values={"b2": 65.0, "alpha": 0.08})
     veh = load_vehicle()
     lg = prepare_logs([path], Settings(model=LAG), veh)[0]
     res = fit(LAG, [dataset(lg.estimation)], vehicle=veh, options=FitOptions())

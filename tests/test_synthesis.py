@@ -5,21 +5,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import control
 import numpy as np
 import pytest
 
 from driveline_id.models import build_model
-from driveline_id.params import read_params
 from driveline_id.synthesis import gearshift as gs
 from driveline_id.synthesis import lqg
 from driveline_id.synthesis import speed as sp
 from driveline_id.synthesis.closedloop import (
     GearError,
     Inputs,
-    design_model,
     model1_plant,
     model3_plant,
     params_for_gear,
@@ -28,9 +25,7 @@ from driveline_id.synthesis.closedloop import (
     transmission_split,
     transmission_torque_matrices,
 )
-from driveline_id.vehicle import load_vehicle
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "configs" / "thesis_example.params.yaml"
 LIMITS = (-300.0, 2300.0)
 
 
@@ -39,18 +34,9 @@ def rel(a: float, b: float) -> float:
 
 
 @pytest.fixture(scope="module")
-def pf():
-    return read_params(EXAMPLE)
-
-
-@pytest.fixture(scope="module")
-def vehicle():
-    return load_vehicle("scania_144l530")
-
-
-@pytest.fixture(scope="module")
-def dm(pf, vehicle):
-    return design_model(pf.values, pf.ratios["i_t"], pf.ratios["i_f"], vehicle)
+def pf(example_pf):
+    """The example set (the shared ``dm`` is its design model)."""
+    return example_pf
 
 
 @pytest.fixture(scope="module")
