@@ -242,7 +242,7 @@ def test_a_document_in_memory_is_checked_like_a_file(example_params):
     assert (again.values, again.ratios, again.model_name) == (pf.values, pf.ratios,
                                                               pf.model_name)
     bad = {**pf.raw, "parameters": {**pf.raw["parameters"], "k": {"value": -1.0}}}
-    with pytest.raises(ConfigError, match=r"in memory: parameters.k = -1 .*must be > 0"):
+    with pytest.raises(ConfigError, match=r"in memory: parameters.k = -1: a stiffness must be > 0"):
         params_from_document(bad, "in memory")
     with pytest.raises(ConfigError, match="unknown schema"):
         api.Model({**pf.raw, "schema": "drvid.params/9"}).state_space()
