@@ -154,26 +154,7 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
     params = doc["parameters"]
     if not isinstance(params, dict) or not params:
         raise ConfigError(f"params file {p}: key 'parameters' must map names to values")
-    values, std, fixed = {}, {}, {}
-    for name, entry in params.items():
-        if isinstance(entry, dict):
-            if "value" not in entry:
-                raise ConfigError(f"params file {p}: parameters.{name} has no 'value'")
-            values[name] = _num(entry_value(entry), f"parameters.{name}.value", str(p))
-            if entry.get("std") is not None:
-                std[name] = _num(entry["std"], f"parameters.{name}.std", str(p))
-            if "fixed" in entry:
-                fixed[name] = bool(entry["fixed"])
-        else:
-            values[name] = _num(entry, f"parameters.{name}", str(p))
-    load = doc.get("load")
-    if load is not None and "l" not in values:
-        if isinstance(load, dict):
-            values["l"] = _num(entry_value(load), "load.value", str(p))
-            if load.get("std") is not None:
-                std["l"] = _num(load["std"], "load.std", str(p))
-        else:
-            values["l"] = _num(load, "load", str(p))
+    values, std, fixed = _parameter_entries(params, doc.get("load"), str(p))
     physical = {}
     for name, entry in (doc.get("physical") or {}).items():
         v = entry_value(entry) if isinstance(entry, dict) else entry
@@ -202,6 +183,31 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
             raise ConfigError(f"params file {p}: physical.{name} = {plain(v)} must be a finite "
                               f"value >= 0")
     return pf
+
+
+def _parameter_entries(params: dict, load: Any, path: str
+                       ) -> tuple[dict[str, float], dict[str, float], dict[str, bool]]:
+    """Values, stds and fixed flags of a document's ``parameters:`` and ``load:``."""
+    values, std, fixed = {}, {}, {}
+    for name, entry in params.items():
+        if isinstance(entry, dict):
+            if "value" not in entry:
+                raise ConfigError(f"params file {path}: parameters.{name} has no 'value'")
+            values[name] = _num(entry_value(entry), f"parameters.{name}.value", path)
+            if entry.get("std") is not None:
+                std[name] = _num(entry["std"], f"parameters.{name}.std", path)
+            if "fixed" in entry:
+                fixed[name] = bool(entry["fixed"])
+        else:
+            values[name] = _num(entry, f"parameters.{name}", path)
+    if load is not None and "l" not in values:
+        if isinstance(load, dict):
+            values["l"] = _num(entry_value(load), "load.value", path)
+            if load.get("std") is not None:
+                std["l"] = _num(load["std"], "load.std", path)
+        else:
+            values["l"] = _num(load, "load", path)
+    return values, std, fixed
 
 
 #: significant digits of a standard deviation written to a file
