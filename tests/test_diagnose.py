@@ -416,3 +416,41 @@ def test_two_hidden_effects_are_found_in_two_steps(simulated_log):
     assert abs(a["value"] - 0.11) < 3 * a["std"] and a["value"] == pytest.approx(0.11, rel=0.25)
     assert by["drive_shaft_backlash"].parameters["alpha_b"]["value"] == \
         pytest.approx(0.035, rel=0.15)
+
+
+def test_a_start_fit_that_wanders_is_retried_with_j1_held():
+    """In the top gears J1 i^2 is a percent of J2: a start model that does not converge
+    with J1 free is fitted with J1 held at its start value, and the account says so."""
+    from driveline_id.diagnose.options import DiagnoseOptions
+    from driveline_id.diagnose.search import _flat_parameter_held_if_needed
+    from driveline_id.errors import SolverError
+
+    veh = load_vehicle()
+    m14 = build_model("model1", gear=14, vehicle=veh)
+    calls = []
+
+    def run(fix):
+        calls.append(dict(fix))
+        if "J1" not in fix:
+            raise SolverError("estimation failed: IPOPT status Maximum_Iterations_Exceeded")
+        return "fitted"
+
+    out, held = _flat_parameter_held_if_needed(run, m14, {"cogs_wheel": 100.0}, {},
+                                               DiagnoseOptions())
+    assert out == "fitted" and calls[-1] == {"cogs_wheel": 100.0,
+                                             "J1": m14.default_values()["J1"]}
+    share = m14.default_values()["J1"] * 3.63 ** 2 / m14.default_values()["J2"]
+    assert f"{100 * share:.2g} %" in held["J1"]["reason"]
+    assert "Maximum_Iterations_Exceeded" in held["J1"]["cause"]
+    # a fit that converges is left alone; a clutch model, whose J1 is the engine alone,
+    # and a fit stopped by the time limit are not retried
+    assert _flat_parameter_held_if_needed(lambda fx: 1, m14, {}, {}, DiagnoseOptions()) \
+        == (1, {})
+    m2 = build_model("model2", gear=14, vehicle=veh)
+    with pytest.raises(SolverError):
+        _flat_parameter_held_if_needed(run, m2, {}, {}, DiagnoseOptions())
+
+    def late(fix):
+        raise SolverError("estimation stopped at the time limit (...)")
+    with pytest.raises(SolverError):
+        _flat_parameter_held_if_needed(late, m14, {}, {}, DiagnoseOptions())

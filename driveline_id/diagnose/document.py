@@ -104,6 +104,7 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
             "cross_validated": o.cross_validate,
         },
         "sensors": diag.sensors,
+        "held_parameters": diag.held,
         "folds": [_fold_doc(diag.start, k) for k in range(len(diag.start.folds))],
         "locate": {"window_s": o.window_s, "flag_factor": o.flag_factor},
         "steps": steps,
@@ -156,6 +157,8 @@ def account(diag: Diagnosis) -> str:
                      ("the cogs these data determine free in every model of the search):"
                       if free else "held in the search):"))
         lines += ["  " + x for x in sensor_lines(diag.sensors)]
+    for h in diag.held.values():
+        lines.append(f"held: {h['reason']} ({h['cause']})")
     lines += _extrapolation_lines(diag.start)
     lines.append("where the disagreement is:")
     lines += ["  " + x for x in _where(s0, diag.options.flag_factor)]

@@ -93,6 +93,9 @@ class Diagnosis:
     log_names: list[str] = field(default_factory=list)
     #: the sensor timing the data imply (estimated before the search, held during it)
     sensors: dict = field(default_factory=dict)
+    #: parameters held through the search because the start model did not converge with
+    #: them free: name -> {"value", "reason"}
+    held: dict = field(default_factory=dict)
 
     @property
     def final_model(self) -> str:
@@ -212,6 +215,12 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
         init = warm_start(current.model, current.values, after_m, vehicle)
         d0 = after_m.default_values()
         fix = dict(current.fixed)
+        if FLAT_PARAMETER in fix and \
+                current.model.structure["clutch"] != after_m.structure["clutch"]:
+            # Model 1's J1 (engine to final drive) is J1 + J2 of the clutch family: held
+            # there as the warm start splits it
+            fix.pop(FLAT_PARAMETER)
+            fix.update({n: init[n] for n in ("J1", "J2") if n in init})
         for n in opts.candidate_fix.get(effect, ()):
             if n in after_m.param_names:
                 fix[n] = init.get(n, d0[n])
@@ -535,13 +544,16 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
            and k not in default_fixed and k != "l"}
     sensors: dict = {}
     sensor_values: dict[str, float] = {}
+    held_flat: dict = {}
     if opts.sensors == "estimate" and not m0.has_cog_sensors and \
             all(d.can_reshift for d in (*est, *val)):
         _say(opts, f"estimating the speed sensors' timing with "
                    f"{start_model_for(start_model, 'estimate')} ...")
         try:
-            cogs, sensors, sensor_values = estimate_sensor_timing(
-                est, start_model, vehicle, fit_model, init, opts, ratios, fix)
+            (cogs, sensors, sensor_values), held_flat = _flat_parameter_held_if_needed(
+                lambda fx: estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
+                                                  opts, ratios, fx), m0, fix, init, opts)
+            fix = {**fix, **{k: v["value"] for k, v in held_flat.items()}}
         except DrvidError as exc:
             # the search can still run with the config's timing; the account says so
             sensors = {"error": f"the sensors' timing could not be estimated ({exc}); the "
@@ -561,8 +573,11 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
                 fix = {**fix, **{COG_PARAMETERS[o]: n for o, n in held.items()}}
     _say(opts, f"fitting the start model {start_model} ...")
     try:
-        current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
-                            max_iter=opts.max_iter_start)
+        current, more = _flat_parameter_held_if_needed(
+            lambda fx: fit_stage(start_model, est, val, vehicle, init, opts, ratios, fx,
+                                 max_iter=opts.max_iter_start), m0, fix, init, opts)
+        held_flat = {**held_flat, **more}
+        fix = {**fix, **{k: v["value"] for k, v in more.items()}}
     except DrvidError as exc:
         if "cog_wheel_averaging" not in parse_model_name(start_model).effects:
             raise
@@ -599,4 +614,35 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
                 f.alternatives_reason = ""
                 f.alternatives_evidence = {}
     return Diagnosis(physical_name(start_model), start, current, findings, steps, opts,
-                     wall_s=time.perf_counter() - t_all, sensors=sensors)
+                     wall_s=time.perf_counter() - t_all, sensors=sensors, held=held_flat)
+
+
+#: held when the start model does not converge with it free: in the top gears the
+#: engine-side inertia seen at the wheel, J1 i^2, is a percent of J2; the data barely
+#: determine it, and a model that misses an effect wanders along it (with b1 and k)
+#: without meeting the continuity constraints
+FLAT_PARAMETER = "J1"
+
+
+def _flat_parameter_held_if_needed(run, m0, fix: dict, init: dict | None,
+                             opts: DiagnoseOptions) -> tuple[object, dict]:
+    """``run(fix)``; if it does not converge, again with :data:`FLAT_PARAMETER` held at its
+    start value. Returns the result and what was held (name -> value and reason)."""
+    try:
+        return run(fix), {}
+    except DrvidError as exc:
+        check_interrupt()
+        name = FLAT_PARAMETER
+        if m0.base != "model1" or name in fix or "time limit" in str(exc):
+            raise
+        value = float((init or {}).get(name, m0.default_values()[name]))
+        ratio = m0.i_t * m0.i_f
+        share = value * ratio ** 2 / max(float(m0.default_values().get("J2", 0.0)), 1e-12)
+        reason = (f"{name} is held at {value:g} {m0.spec(name).unit} through the search: "
+                  f"seen at the wheel it is {100 * share:.2g} % of the vehicle's inertia J2 "
+                  f"(J1 i^2, i = {ratio:.3g}), too little for these data to determine")
+        cause = f"the fit did not converge with {name} free ({exc})"
+        _say(opts, f"  {cause}; {reason}")
+        out = run({**fix, name: value})
+        return out, {name: {"value": value, "unit": m0.spec(name).unit, "reason": reason,
+                            "cause": cause}}
