@@ -15,7 +15,7 @@ from driveline_id.diagnose import (
 from driveline_id.diagnose import diagnose as run_diagnose
 from driveline_id.errors import InputError
 from driveline_id.models import EFFECTS, describe_models
-from driveline_id.params import read_params, write_yaml_atomic
+from driveline_id.params import log_beside, read_params, write_yaml_atomic
 from driveline_id.pipeline import Settings, dataset, params_document, prepare_logs
 from driveline_id.vehicle import load_vehicle
 
@@ -36,15 +36,6 @@ DEFAULT_PARAMS = "params.yaml"
 
 def _is_params(path: str) -> bool:
     return Path(path).suffix.lower() in (".yaml", ".yml")
-
-
-def _resolve_log(path: str, params_path: str) -> str:
-    """A log named in a params file: as written, else relative to the params file."""
-    p = Path(path)
-    if p.exists() or p.is_absolute():
-        return str(p)
-    alt = Path(params_path).parent / p
-    return str(alt) if alt.exists() else str(p)
 
 
 @click.command("diagnose")
@@ -189,7 +180,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
             if data.get("cog_correction") is False:
                 cog_correction = False
             if not logs:
-                logs = [_resolve_log(f, params_path) for f in (data.get("files") or [])]
+                logs = [log_beside(f, params_path) for f in (data.get("files") or [])]
                 if not logs:
                     raise InputError(f"params file {params_path} names no logs (data.files); "
                                      f"give the LOG on the command line")

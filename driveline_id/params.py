@@ -210,6 +210,16 @@ def _parameter_entries(params: dict, load: Any, path: str
     return values, std, fixed
 
 
+def log_beside(path: str, params_path: str) -> str:
+    """A log a params file names (``data.files``): as written if it exists or is absolute,
+    else relative to the params file's folder."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return str(p)
+    alt = Path(params_path).parent / p
+    return str(alt) if alt.exists() else str(p)
+
+
 #: significant digits of a standard deviation written to a file
 STD_DIGITS = 2
 

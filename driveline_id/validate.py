@@ -72,7 +72,7 @@ from .innovations import Readings, predict_readings
 from .logs import RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model
 from .models.library import COG_PARAMETERS
-from .params import ParamsFile
+from .params import ParamsFile, log_beside
 from .pipeline import Evaluation, dataset, evaluate
 from .prediction import Prediction, pooled_fit_percent, validation_prediction
 from .preprocess import Prepared, preprocess, split
@@ -415,13 +415,6 @@ class ValidationData:
         return stem if self.segment is None else f"{stem}_{self.segment[0]:.0f}s"
 
 
-def _resolve_log(path: str, pf: ParamsFile) -> str:
-    p = Path(path)
-    if p.exists() or p.is_absolute():
-        return str(p)
-    alt = Path(pf.path).parent / p
-    return str(alt) if alt.exists() else str(p)
-
 
 def _data_settings(pf: ParamsFile) -> tuple[float, float | None, str | None, bool]:
     """Grid rate, filter cutoff, column map and cog correction of ``pf``'s fit."""
@@ -484,7 +477,7 @@ def recorded_data(pf: ParamsFile, vehicle: Vehicle, *, gear: int | None = None,
     stretches = d.get("segments") or []
     out = []
     for i, f in enumerate(files):
-        path = _resolve_log(str(f), pf)
+        path = log_beside(str(f), pf.path)
         if not Path(path).exists():
             raise InputError(f"{pf.path} was fitted on {f}, which is not found; run from the "
                              f"folder of the fit or name the log: drvid validate {pf.path} LOG")
@@ -530,7 +523,7 @@ def _fitted_load(pf: ParamsFile, data: ValidationData) -> float | None:
     idx = data.index
     for i, f in enumerate(files if idx is None else ()):
         if (i < len(shas) and shas[i] == data.sha256) or \
-                Path(_resolve_log(f, pf)).resolve() == Path(data.path).resolve():
+                Path(log_beside(f, pf.path)).resolve() == Path(data.path).resolve():
             idx = i
             break
     if idx is None:

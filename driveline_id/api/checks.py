@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from ..errors import InputError, UsageError
-from ..params import ParamsFile, write_yaml_atomic
+from ..params import ParamsFile, log_beside, write_yaml_atomic
 from .model import SPEEDS, Model
 
 if TYPE_CHECKING:
@@ -265,20 +265,11 @@ def _start(source: ModelLike | Sequence[str | Path] | None, logs: list[str],
             raise InputError(f"{pf.path} was fitted on the stretches of a whole drive; "
                              f"diagnose works on logs in one gear: give one")
         if not logs:
-            logs = [_beside(f, pf.path) for f in (pf.data or {}).get("files") or []]
+            logs = [log_beside(f, pf.path) for f in (pf.data or {}).get("files") or []]
         if not logs:
             raise InputError(f"{pf.path} names no logs (data.files); give the logs")
         return pf.model_name, pf, logs
     return "model1", None, _paths(source) + logs
-
-
-def _beside(path: str, params_path: str) -> str:
-    """A log a params file names: as written, else relative to the params file."""
-    p = Path(path)
-    if p.exists() or p.is_absolute():
-        return str(p)
-    alt = Path(params_path).parent / p
-    return str(alt) if alt.exists() else str(p)
 
 
 def diagnose(source: ModelLike | Sequence[str | Path] | None,
