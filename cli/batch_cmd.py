@@ -20,7 +20,8 @@ from driveline_id.batch import (
     write_fleet,
 )
 from driveline_id.errors import DrvidError
-from driveline_id.pipeline import DEFAULT_MODEL, Settings, parse_assignments
+from driveline_id.pipeline import DEFAULT_MODEL, Settings, command_line_rates, parse_assignments
+from driveline_id.vehicle import load_vehicle
 
 from .common import (
     columns_option,
@@ -139,9 +140,12 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, subste
                                       gear)
         for note in notes if not quiet else []:
             click.echo(f"warning: {note}", err=True)
+    rate_hz, filter_hz, auto_filter = command_line_rates(load_vehicle(vehicle), rate_hz,
+                                                         filter_hz)
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
-                        filter_hz=filter_hz or None, fix=parse_assignments(fix, "--fix"),
+                        filter_hz=filter_hz, auto_filter=auto_filter,
+                        fix=parse_assignments(fix, "--fix"),
                         free=tuple(free), init=start, columns=columns_file,
                         max_iter=max_iter, cog_correction=not no_cog)
     bar = None if quiet else ProgressLine()

@@ -164,11 +164,13 @@ def estimation_options(f):
                           "(1 = all)."),
         click.option("--split-time", type=float, default=None,
                      help="Split at this time [s] instead of a fraction."),
-        click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=100.0,
-                     show_default=True,
-                     help="Uniform grid rate [Hz] (the thesis used 1000 with Euler)."),
-        click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=6.0,
-                     show_default=True, help="Zero-phase low-pass cutoff [Hz]; 0 = no filter."),
+        click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=None,
+                     help="Uniform grid rate [Hz] [default: 100 for a truck; for a bench "
+                          "the log's median logging rate]."),
+        click.option("--filter-hz", type=click.FloatRange(0.0, 5000.0), default=None,
+                     help="Zero-phase low-pass cutoff [Hz]; 0 = no filter [default: 6 for "
+                          "a truck; for a bench 5 x the config's shaft resonance, at most "
+                          "0.8 x the grid's Nyquist]."),
         click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE",
                      help="Fix a parameter (repeatable), e.g. --fix b1=0.43."),
         click.option("--free", "free", multiple=True, metavar="NAME",

@@ -11,11 +11,14 @@ from driveline_id.params import check_parameter_values, entry_value, write_yaml_
 from driveline_id.pipeline import (
     DEFAULT_MODEL,
     Settings,
+    command_line_rates,
+    default_model,
     params_document,
     parse_assignments,
     run_fit,
 )
 from driveline_id.sensors import sensor_lines
+from driveline_id.vehicle import load_vehicle
 
 from .common import (
     columns_option,
@@ -63,20 +66,33 @@ def format_table(doc: dict) -> str:
         lines.append(f"{name:<{w}} {v:14.6g} {s:12.4g} {_relative(v, s):>8}  "
                      f"{e['unit']:<10} {note}")
     trials = doc.get("trials") or [{"file": doc["data"]["files"][0], "load": doc["load"],
-                                    "road_slope_percent": doc["road_slope_percent"],
+                                    "road_slope_percent": doc.get("road_slope_percent"),
                                     "fit": doc["fit"], "gear": doc["gear"]}]
     lines.append("")
+    truck = "plant" not in doc
+    names = (("engine", "transmission", "wheel") if truck
+             else ("motor", "shaft input", "load"))
     for tr in trials:
         ld = tr["load"]
-        lines.append(f"{tr['file']} (gear {tr['gear']}): load {entry_value(ld):.1f} +- "
-                     f"{ld['std']:.1f} Nm, road slope {tr['road_slope_percent']:.2f} %")
+        where = f"gear {tr['gear']}" if truck else doc["plant"]["kind"]
+        slope = (f", road slope {tr['road_slope_percent']:.2f} %" if truck else "")
+        lines.append(f"{tr['file']} ({where}): load {entry_value(ld):.4g} +- "
+                     f"{ld['std']:.2g} Nm{slope}")
         for part in ("estimation", "validation"):
             f = tr["fit"].get(part)
             if f:
                 fp = f["nrmse_fit_percent"]
-                lines.append(f"  {part:<10} fit %: engine {fp['engine_speed']:5.1f}  "
-                             f"transmission {fp['transmission_speed']:5.1f}  wheel "
-                             f"{fp['wheel_speed']:5.1f}   cost/sample {f['cost_per_sample']:.4g}")
+                figs = "  ".join(f"{n} {fp[k]:5.1f}" for n, k in zip(
+                    names, ("engine_speed", "transmission_speed", "wheel_speed"), strict=True)
+                    if truck or fp[k] == fp[k])      # a bench may lack a channel (NaN)
+                lines.append(f"  {part:<10} fit %: {figs}   cost/sample "
+                             f"{f['cost_per_sample']:.4g}")
+    if not truck:
+        d = doc["data"]
+        lines.append(f"data: {d['resample_hz']:g} Hz grid, "
+                     + (f"{d['filter_hz']:g} Hz filter" if d.get("filter_hz") else "no filter")
+                     + f"; input in {doc['plant']['input_unit']} x "
+                       f"{doc['plant']['torque_scale']:g} {doc['plant']['torque_scale_unit']}")
     s = doc["solver"]
     lines.append(f"solver: {s['status']}, {s['iterations']} iterations, "
                  f"{s['wall_s']:.2f} s ({s['discretisation']}, {s['substeps']} sub-steps)")
@@ -103,8 +119,9 @@ def _selection(text: str | None) -> tuple[int, ...] | None:
 
 @click.command("fit")
 @click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--model", "model", default=DEFAULT_MODEL, show_default=True,
-              help="Model and effects, e.g. model1, model2, model1+drive_shaft_backlash. "
+@click.option("--model", "model", default=None,
+              help="Model and effects, e.g. model1, model2, model1+drive_shaft_backlash "
+                   f"[default: {DEFAULT_MODEL}; a bench config's model]. "
                    + describe_models())
 @gear_option
 @vehicle_option
@@ -149,7 +166,10 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
       drvid fit data/j1939_gear1.mf4 --j1939       # a raw J1939 CAN recording
     """
     protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle), dbc])
-    target = build_model(model, gear=gear or 1, vehicle=vehicle)
+    veh = load_vehicle(vehicle)
+    model = model or default_model(veh)
+    target = build_model(model, gear=gear or 1, vehicle=veh)
+    rate_hz, filter_hz, auto_filter = command_line_rates(veh, rate_hz, filter_hz)
     fixed = parse_assignments(fix, "--fix")
     unknown = [n for n in fixed if n not in target.param_names and n not in _SPLIT_NAMES]
     if unknown:
@@ -160,7 +180,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
                                     else ({}, [], None))
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
-                        filter_hz=filter_hz or None, fix=fixed,
+                        filter_hz=filter_hz, auto_filter=auto_filter, fix=fixed,
                         free=tuple(free), init=start, columns=columns_file,
                         max_iter=max_iter, cog_correction=not no_cog,
                         max_duration=max_duration, max_time=max_time or None,

@@ -272,6 +272,8 @@ def settings_hash(settings: Settings) -> str:
     d["free"] = sorted(d["free"])
     # a time limit does not change a fit that finishes; an unset cut is no setting
     d.pop("max_time", None)
+    if not d.get("auto_filter"):
+        d.pop("auto_filter", None)
     if d.get("max_duration") is None:
         d.pop("max_duration", None)
     for key in ("vehicle", "columns"):

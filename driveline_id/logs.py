@@ -164,7 +164,9 @@ class RecordingOptions:
 # --------------------------------------------------------------------------------------
 # column maps
 # --------------------------------------------------------------------------------------
-def read_column_map(path: str | os.PathLike[str]) -> dict[str, ColumnSpec]:
+def read_column_map(path: str | os.PathLike[str],
+                    extra_units: dict[str, dict[str, float]] | None = None
+                    ) -> dict[str, ColumnSpec]:
     """Read a ``--columns`` YAML file: which log column holds which signal, in what unit.
 
     The file maps signal names to ``{column: NAME, unit: UNIT}`` (or just a
@@ -211,12 +213,18 @@ def read_column_map(path: str | os.PathLike[str]) -> dict[str, ColumnSpec]:
         raise ConfigError(f"{source}: file is empty; expected a mapping signal -> column")
     if isinstance(doc, dict) and set(doc) == {"columns"}:
         doc = doc["columns"]
-    return parse_columns(doc, source, prefix="columns")
+    if isinstance(doc, dict):
+        from .plant import place_signals
+
+        doc = place_signals(doc, source)
+    return parse_columns(doc, source, prefix="columns", extra_units=extra_units)
 
 
 def _complete_columns(columns: dict[str, Any], source: str) -> dict[str, ColumnSpec]:
     """Accept a map of ColumnSpec and/or raw YAML-style entries; fill in the defaults."""
-    raw = {sig: ({"column": v.column, "unit": v.unit} if isinstance(v, ColumnSpec) else v)
+    # a ColumnSpec with its own scale (a plant's torque input) is kept as it is
+    raw = {sig: ({"column": v.column, "unit": v.unit}
+                 if isinstance(v, ColumnSpec) and v.scale is None else v)
            for sig, v in columns.items()}
     return parse_columns(raw, source)
 
@@ -640,11 +648,12 @@ def _check_time(t: np.ndarray, column: str, unit: str, name: str, where: _Where)
 
 
 def _check_plausible(sig: str, x: np.ndarray, spec: ColumnSpec, name: str,
-                     where: _Where) -> None:
-    """Values far outside what a truck does mean a wrong unit or column."""
+                     where: _Where, limits: tuple[float, float] | None = None) -> None:
+    """Values far outside what a truck does (or outside the plant's signed speed
+    ``limits`` [rad/s], when its config gives them) mean a wrong unit or column."""
     col = spec.column
     if sig in SPEED_MAX:
-        hi = SPEED_MAX[sig]
+        hi = SPEED_MAX[sig] if limits is None else limits[1]
         over = np.flatnonzero(x > hi)
         if over.size:
             i = int(over[0])
@@ -668,7 +677,15 @@ def _check_plausible(sig: str, x: np.ndarray, spec: ColumnSpec, name: str,
                 f"{value} is implausible (above {hi:g} rad/s); "
                 f"{hint}."
             )
-        under = np.flatnonzero(x < SPEED_MIN)
+        lo = SPEED_MIN if limits is None else limits[0]
+        under = np.flatnonzero(x < lo)
+        if under.size and limits is not None:
+            i = int(under[0])
+            raise InputError(
+                f"{name}, column {col!r}, {where.row(i)}: {sig.replace('_', ' ')} "
+                f"{x[i]:.2f} rad/s is below {lo:g} rad/s, the plant's speed limit (vehicle "
+                f"config speed_limit); check the unit and the column."
+            )
         if under.size:
             i = int(under[0])
             raise InputError(
@@ -827,16 +844,21 @@ def read_log(
                            else f"the column map of vehicle {vehicle.name!r}")
     is_csv, header, sep = table          # read once, above
     note_input(p)
-    miss = [(s, cmap[s]) for s in REQUIRED if cmap[s].column not in header]
+    absent = [s for s in vehicle.optional_signals if cmap[s].column not in header]
+    miss = [(s, cmap[s]) for s in REQUIRED
+            if cmap[s].column not in header and s not in absent]
     if miss:
         used = {cmap[s].column for s in SIGNALS}
         raise _missing_columns_error(name, miss, header, used)
+    if gear is None and gear_col not in header and len(vehicle.i_t) == 1:
+        gear = 1                         # one ratio (a bench): nothing to choose
     if gear is None and gear_col not in header:
         raise InputError(
             f"{name}: no gear column {gear_col!r} and no --gear given; the gear must be known "
             f"to fit. Pass --gear G, or add a gear column (or map yours in a column map). "
             f"Columns found: {', '.join(repr(shorten(c)) for c in header[:30])}."
         )
+    wanted = [c for s, c in zip(REQUIRED, wanted, strict=True) if s not in absent]
     use = list(dict.fromkeys(wanted + [gear_col] * (gear is None)))
     _duplicate_header(name, header, use)
     sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
@@ -850,7 +872,8 @@ def read_log(
                  hint=f"Time stamps must be numbers in {' or '.join(UNITS['time'])} "
                       f"(declare the unit in a column map, --columns FILE)")
     where.time = t * tspec.factor
-    raw = {s: _numeric(df[cmap[s].column], name, cmap[s].column, where) for s in BRIDGED}
+    raw = {s: _numeric(df[cmap[s].column], name, cmap[s].column, where)
+           for s in BRIDGED if s not in absent}
     gear_raw = (_numeric(df[gear_col], name, gear_col, where,
                          hint="Fix the cell, or pass --gear G to ignore the gear column")
                 if gear is None else None)
@@ -870,10 +893,15 @@ def read_log(
     signals: dict[str, np.ndarray] = {}
     for sig in BRIDGED:
         spec = cmap[sig]
+        if sig in absent:
+            # an optional channel the log lacks: a speed has no term in (3.2), no
+            # friction torque means u is the driving torque
+            signals[sig] = np.full(n, np.nan if sig in SPEEDS else 0.0)
+            continue
         x, warning = _bridge(raw[sig] * spec.factor, t, sig, spec.column, name, where)
         if warning:
             warnings.append(warning)
-        _check_plausible(sig, x, spec, name, where)
+        _check_plausible(sig, x, spec, name, where, vehicle.speed_limits)
         signals[sig] = x
 
     if gear is None:

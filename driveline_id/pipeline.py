@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, plausibility, watchdog
+from . import __version__, plausibility, rates, watchdog
 from .errors import InputError, SolverError, UsageError
 from .estimate import (
     Dataset,
@@ -52,8 +52,9 @@ class Settings:
     substeps: int | None = None
     split: float = 0.5
     split_time: float | None = None
-    rate_hz: float = 100.0
-    filter_hz: float | None = 6.0
+    rate_hz: float | None = 100.0      # None: from the data (driveline_id.rates)
+    filter_hz: float | None = 6.0      # None: no filter, unless auto_filter
+    auto_filter: bool = False          # choose the cutoff from the data (driveline_id.rates)
     fix: dict[str, float] = field(default_factory=dict)
     free: Sequence[str] = ()
     init: dict[str, float] = field(default_factory=dict)
@@ -92,7 +93,10 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                  with_validation: bool = True) -> list[PreparedLog]:
     """Read, validate, resample, filter and split each log, then run the pre-fit gate
     (:mod:`driveline_id.plausibility`: size, speed ratios, excitation, distinct logs)."""
-    columns = read_column_map(settings.columns) if settings.columns else None
+    columns = (read_column_map(settings.columns, vehicle.extra_units) if settings.columns
+               else None)
+    if not settings.model:
+        settings.model = default_model(vehicle)
     n_states = build_model(settings.model, gear=vehicle.gears[0], vehicle=vehicle).n_states
     # the largest NLP is the estimation part's fit or the validation part's simulation
     share = (max(settings.split, 1.0 - settings.split)
@@ -100,6 +104,10 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
     out = []
     for path in paths:
         for log, segment in _logs_of(path, settings, vehicle, columns):
+            choose_rates(settings, vehicle, log)
+            note = rates.downsampling_warning(log.time, settings.rate_hz)
+            if note:
+                log.warnings.append(note)
             log = plausibility.limit_log(log, settings.rate_hz, n_states,
                                          settings.max_duration, share)
             prep = preprocess(log, rate_hz=settings.rate_hz, filter_hz=settings.filter_hz,
@@ -121,6 +129,34 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                             gear_option=settings.gear is not None, columns=names,
                             filter_hz=settings.filter_hz)
     return out
+
+
+def choose_rates(settings: Settings, vehicle: Vehicle, log: Log) -> None:
+    """Fill in the grid rate and the filter cutoff from the first log if not given
+    (:mod:`driveline_id.rates`: 100 Hz and 6 Hz for trucks, from the data otherwise)."""
+    if settings.rate_hz is None:
+        settings.rate_hz = rates.grid_rate(vehicle, log.time)
+        _log.info("%s: grid rate %g Hz (%s)", log.path, settings.rate_hz,
+                  rates.rule_text(vehicle))
+    if settings.auto_filter:
+        settings.filter_hz = rates.filter_cutoff(vehicle, settings.rate_hz)
+        settings.auto_filter = False
+
+
+def command_line_rates(vehicle: Vehicle, rate_hz: float | None, filter_hz: float | None
+                       ) -> tuple[float | None, float | None, bool]:
+    """``--rate`` and ``--filter-hz`` as given (None: not given; filter 0: none) ->
+    (rate_hz, filter_hz, auto_filter) of :class:`Settings`: a truck's defaults are the
+    thesis's 100 Hz and 6 Hz, another plant's come from its first log."""
+    if vehicle.is_truck:
+        return (rate_hz or rates.TRUCK_RATE_HZ,
+                rates.TRUCK_FILTER_HZ if filter_hz is None else (filter_hz or None), False)
+    return rate_hz, (filter_hz or None), filter_hz is None
+
+
+def default_model(vehicle: Vehicle) -> str:
+    """The model fitted when none is named: the config's, else :data:`DEFAULT_MODEL`."""
+    return vehicle.default_model or DEFAULT_MODEL
 
 
 def _logs_of(path: str, settings: Settings, vehicle: Vehicle, columns: dict | None
@@ -342,8 +378,10 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         tr = {
             "file": lg.path, "gear": lg.gear, "ratios": m.ratios,
             "load": value_entry(load, res.load_std[d], unit="Nm"),
-            "road_slope_percent": vehicle.slope_from_load(load),
-            "road_slope_std_percent": vehicle.slope_std_from_load_std(load, res.load_std[d]),
+            **({"road_slope_percent": vehicle.slope_from_load(load),
+                "road_slope_std_percent": vehicle.slope_std_from_load_std(load,
+                                                                          res.load_std[d])}
+               if vehicle.is_truck else {}),
             "initial_state": {"names": m.state_names, "values": res.states[d][0]},
             "fit": {"estimation": _figures(res.datasets[d].y, res.y_hat[d], m.i_t, m.i_f)},
         }
@@ -368,7 +406,8 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "ratios": m0.ratios,
         "parameters": {n: pentry(0, n) for n in names},
         "load": trials[0]["load"],
-        "road_slope_percent": trials[0]["road_slope_percent"],
+        **({"road_slope_percent": trials[0]["road_slope_percent"]} if vehicle.is_truck
+           else {"plant": _plant_entry(vehicle)}),
         "initial_state": trials[0]["initial_state"],
         "fit": trials[0]["fit"],
     }
@@ -415,6 +454,13 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         doc["sensors"] = timing
     doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
     return doc
+
+
+def _plant_entry(vehicle: Vehicle) -> dict:
+    """What a params file of a plant that is no truck says about it (kind, input scale)."""
+    return {"kind": vehicle.kind, "torque_scale": vehicle.torque_scale,
+            "torque_scale_unit": f"Nm/{vehicle.torque_input_unit}",
+            "input_unit": vehicle.torque_input_unit}
 
 
 def _cog_shift_entry(cogs: dict[str, float] | None) -> dict[str, float] | None:

@@ -291,8 +291,10 @@ def _explain_ratios(y: np.ndarray, mask: np.ndarray, vehicle: Vehicle, gear: int
 
 def measure(y: np.ndarray, u: np.ndarray, rate_hz: float, vehicle: Vehicle) -> Measures:
     """The gate's measures on prepared data ``y`` (N, 3) [rad/s], ``u`` (N,) [Nm]."""
-    moving = {s: float(np.mean(y[:, k] > MOVING_SPEED)) for k, s in enumerate(_SPEEDS)}
-    mask = np.all(y > MOVING_SPEED, axis=1)
+    # a plant other than a truck may reverse: its speeds count by magnitude
+    turn = y if vehicle.is_truck else np.abs(y)
+    moving = {s: float(np.mean(turn[:, k] > MOVING_SPEED)) for k, s in enumerate(_SPEEDS)}
+    mask = np.all(turn > MOVING_SPEED, axis=1)
     r2 = {}
     for k, s in enumerate(_SPEEDS):
         v = response_r2(y[:, k], u, rate_hz)
@@ -406,7 +408,7 @@ def _ratio_error(path: str, y: np.ndarray, vehicle: Vehicle, gear: int, gear_sou
                  r_et: float, r_tw: float, ok_t: bool, ok_f: bool,
                  columns: dict[str, str] | None = None) -> None:
     i_t, i_f = vehicle.transmission_ratio(gear), vehicle.i_f
-    mask = np.all(y > MOVING_SPEED, axis=1)
+    mask = np.all((y if vehicle.is_truck else np.abs(y)) > MOVING_SPEED, axis=1)
     logged = (f"engine/transmission speed {r_et:.3g} and transmission/wheel speed "
               f"{r_tw:.3g} (medians over the moving samples)")
     expect = (f"gear {gear} ({gear_source}) of vehicle {vehicle.name!r} has i_t = {i_t:g} and "

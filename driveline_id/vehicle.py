@@ -55,10 +55,15 @@ class ColumnSpec:
 
     column: str
     unit: str
+    #: factor to SI of a unit only this plant knows (a torque input in A times the
+    #: torque scale in N m/A); None: the unit tables
+    scale: float | None = None
 
     @property
     def factor(self) -> float:
         """Factor that converts the logged value to SI (rad/s, Nm, s)."""
+        if self.scale is not None:
+            return self.scale
         for table in (SPEED_UNITS, TORQUE_UNITS, TIME_UNITS, {"-": 1.0}):
             if self.unit in table:
                 return table[self.unit]
@@ -88,6 +93,33 @@ class Vehicle:
     #: engine speeds the engine runs at [rad/s] (idle to the governor's end), for the
     #: operating points of the controller designs; None: unknown
     engine_speed_range: tuple[float, float] | None = None
+    #: ``truck`` (road load, gears, the thesis's truck quantities) or ``bench`` (any
+    #: two-inertia driveline: inertias, shaft, one ratio, sensors; nothing about roads)
+    kind: str = "truck"
+    #: N m per unit of the logged input (a motor current in A: the torque constant), and
+    #: that unit; 1 and "Nm" for a torque logged in N m
+    torque_scale: float = 1.0
+    torque_input_unit: str = "Nm"
+    #: plausible range [rad/s] of every speed (signed); None: a truck's (logs.SPEED_MAX,
+    #: logs.SPEED_MIN)
+    speed_limits: tuple[float, float] | None = None
+    #: signals a log may lack (their columns absent): a speed becomes NaN (no term in
+    #: (3.2)), the friction torque 0
+    optional_signals: tuple[str, ...] = ()
+    #: the model ``drvid fit`` fits unless told; None: the pipeline's default
+    default_model: str | None = None
+
+    @property
+    def extra_units(self) -> dict[str, dict[str, float]]:
+        """Units of the torque input beyond N m: ``{signal: {unit: factor to N m}}``."""
+        if self.torque_input_unit in TORQUE_UNITS:
+            return {}
+        return {"engine_torque": {self.torque_input_unit: self.torque_scale}}
+
+    @property
+    def is_truck(self) -> bool:
+        """Whether the plant is a truck (road load and road slope mean something)."""
+        return self.kind == "truck"
 
     def engine_speed_warning(self, engine_speed: float, what: str) -> str | None:
         """A sentence when ``engine_speed`` [rad/s] is outside the engine's range."""
@@ -140,7 +172,15 @@ class Vehicle:
         """Road slope in percent (100 tan(alpha)) that a load l [Nm] implies.
 
         Loads beyond a vertical road are clipped to +-90 degrees.
+
+        Raises
+        ------
+        ConfigError
+            For a plant that is no truck (a bench has no road).
         """
+        if not self.is_truck:
+            raise ConfigError(f"vehicle config {self.source}: a {self.kind} has no road slope; "
+                              f"its load l is a torque on the second inertia")
         t = self.truck
         s = (load / (t["r_w"] * t["m"]) - t["c_r1"]) / t["g"]
         s = min(1.0, max(-1.0, s))
@@ -228,15 +268,22 @@ def _numbers(doc: dict, key: str, keys: tuple[str, ...], source: str,
     return out
 
 
-def parse_columns(sec: Any, source: str, prefix: str = "columns") -> dict[str, ColumnSpec]:
+def parse_columns(sec: Any, source: str, prefix: str = "columns",
+                  extra_units: dict[str, dict[str, float]] | None = None
+                  ) -> dict[str, ColumnSpec]:
     """Validate a column map ``{signal: {column: NAME, unit: UNIT}}``.
 
-    Signals not named keep their default column name and SI unit.
+    Signals not named keep their default column name and SI unit. ``extra_units``
+    adds units per signal with their factor to SI (a plant's torque input in A).
+    A :class:`ColumnSpec` entry is taken as it is (already validated).
     """
     if not isinstance(sec, dict):
         raise ConfigError(f"{source}: key {prefix!r} must be a mapping of signal -> column")
     out: dict[str, ColumnSpec] = {}
     for sig, spec in sec.items():
+        if isinstance(spec, ColumnSpec):
+            out[sig] = spec
+            continue
         if sig not in SIGNALS:
             raise ConfigError(
                 f"{source}: unknown signal {prefix}.{sig} (known: {', '.join(SIGNALS)})"
@@ -252,14 +299,16 @@ def parse_columns(sec: Any, source: str, prefix: str = "columns") -> dict[str, C
         col = spec.get("column", sig)
         if not isinstance(col, str) or not col:
             raise ConfigError(f"{source}: {prefix}.{sig}.column must be a column name")
-        default_unit = next(iter(UNITS[sig]))
+        units = {**UNITS[sig], **(extra_units or {}).get(sig, {})}
+        default_unit = next(iter(units))
         unit = spec.get("unit", default_unit)
-        if unit not in UNITS[sig]:
+        if unit not in units:
             raise ConfigError(
                 f"{source}: {prefix}.{sig}.unit {unit!r} is not a unit for {sig} "
-                f"(use one of: {', '.join(UNITS[sig])})"
+                f"(use one of: {', '.join(units)})"
             )
-        out[sig] = ColumnSpec(col, unit)
+        scale = None if unit in UNITS[sig] else float(units[unit])
+        out[sig] = ColumnSpec(col, unit, scale)
     for sig in SIGNALS:
         out.setdefault(sig, ColumnSpec(sig, next(iter(UNITS[sig]))))
     return out
@@ -285,8 +334,16 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
         raise ConfigError(f"vehicle config {source}: not valid YAML ({exc})") from None
     if not isinstance(doc, dict):
         raise ConfigError(f"vehicle config {source}: expected a mapping at the top level")
+    kind = doc.get("kind", "truck")
+    if kind == "bench":
+        from .plant import parse_bench
+
+        return parse_bench(doc, source)
+    if kind != "truck":
+        raise ConfigError(f"vehicle config {source}: key 'kind' must be 'truck' or 'bench', "
+                          f"got {kind!r}")
     known_top = {"schema", "name", "description", "truck", "ratios", "physical", "limits",
-                 "columns", "sensors", "engine"}
+                 "columns", "sensors", "engine", "kind"}
     unknown = sorted(set(doc) - known_top)
     if unknown:
         raise ConfigError(

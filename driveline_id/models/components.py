@@ -20,6 +20,8 @@ continuously differentiable):
   eps = ``CLUTCH_EPS`` rad and the mechanical end stop as a spring of
   ``END_STOP_FACTOR`` times k_c2. With k_c1 = k_c2 it is the linear clutch of
   Model 2 until the end stop.
+* Coulomb friction: ``F_c tanh(omega / COULOMB_EPS)``, the sign of the speed
+  rounded over ``COULOMB_EPS`` rad/s (within 0.1 % of F_c above 4 COULOMB_EPS).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ CLUTCH_EPS = 1e-3
 END_STOP_FACTOR = 20.0
 #: speed below which the quadratic air drag is rounded off, rad/s
 DRAG_EPS = 0.05
+#: speed over which the sign of the Coulomb friction is rounded off, rad/s
+COULOMB_EPS = 0.1
 #: longest age of a cog-wheel reading the reading model allows [s]: near standstill the
 #: last complete cog interval is arbitrarily old, and the delay is rounded off to this
 COG_DELAY_MAX = 0.25
@@ -44,6 +48,11 @@ COG_DELAY_MAX = 0.25
 def smooth_ramp(z, eps: float):
     """max(z, 0) rounded over a width ``eps``: (z + sqrt(z^2 + eps^2)) / 2."""
     return 0.5 * (z + ca.sqrt(z * z + eps * eps))
+
+
+def coulomb_torque(speed, f_c, eps: float = COULOMB_EPS):
+    """Coulomb friction torque [Nm] against ``speed`` [rad/s]: F_c tanh(omega / eps)."""
+    return f_c * ca.tanh(speed / eps)
 
 
 def dead_zone(x, half_width, eps: float = BACKLASH_EPS):
@@ -81,6 +90,7 @@ class Inertia:
     speed_state: str            # state name of its speed
     description: str
     scale: float = 1.0
+    coulomb: str | None = None  # parameter name of the Coulomb friction F_c [Nm], or None
 
 
 @dataclass(frozen=True)
@@ -257,6 +267,8 @@ class Chain:
             tq = torques[j.key]
             if j.b is not None:
                 tq = tq - p[j.b] * j.scale * speeds[j.key]
+            if j.coulomb is not None:
+                tq = tq - coulomb_torque(speeds[j.key], p[j.coulomb])
             dx.append(tq / (p[j.J] * j.scale))
         raw = self.raw_outputs(x)
         for n, f in enumerate(self.sensors):

@@ -21,6 +21,10 @@ cog_wheel_averaging        the reading model of inductive cog-wheel sensors on
                            every speed: the mean over the last cog interval, on
                            average one interval 2 pi / (cogs |omega|) old, with
                            the cogs per revolution of each sensor as parameters
+coulomb_friction           Coulomb friction Fc1 tanh(omega / 0.1 rad/s) on the
+                           first inertia and Fc2 tanh(...) on the last one
+                           (components.COULOMB_EPS): for drivelines whose
+                           speeds cross zero (a test bench)
 ========================== ==================================================
 
 The reading model is an output equation only (:meth:`DrivelineModel.h`): it
@@ -60,6 +64,7 @@ EFFECTS = (
     "drive_shaft_backlash",
     "quadratic_air_drag",
     "cog_wheel_averaging",
+    "coulomb_friction",
 )
 #: the effects that are sensor reading models, not driveline physics
 SENSOR_EFFECTS = ("cog_wheel_averaging",)
@@ -82,6 +87,20 @@ _CLUTCH_LINEAR_FIXED = ("k_c", "c_c", "J1")
 _CLUTCH_NONLINEAR_FIXED = ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c", "J1")
 
 OUTPUT_NAMES = ("engine_speed", "transmission_speed", "wheel_speed")
+#: starting Coulomb friction without a config value, share of limits.u_max
+COULOMB_START = 0.005
+#: parameters a model cannot do without (> 0), with the config quantities they come from
+_NEEDED = {
+    "J1": "physical J_m, J_t1, J_t2, J_f (bench: plant.J1)",
+    "J2": "physical J_w, truck m, r_w (bench: plant.J2)",
+    "J2_clutch": "physical J_t1, J_t2, J_f (a bench has no transmission inertia)",
+    "J3": "physical J_w, truck m, r_w",
+    "J_f": "physical J_f (a bench has no final drive)",
+    "k": "physical k_d (bench: plant.k)", "k_d": "physical k_d",
+    "k_c": "physical k_c (a bench has no clutch)", "k_c1": "physical k_c1",
+    "k_c2": "physical k_c2", "theta_c1": "physical theta_c1", "theta_c2": "physical theta_c2",
+    "k_p": "physical k_p (a bench has no propeller shaft)",
+}
 
 
 @dataclass(frozen=True)
@@ -148,6 +167,31 @@ def parse_model_name(name: str) -> ModelName:
     return ModelName(new_base, rest)
 
 
+def check_needed(model: DrivelineModel) -> None:
+    """Refuse a model whose inertia or stiffness is zero in the vehicle config.
+
+    A zero inertia gives NaN in the right-hand side; the message names the quantity
+    instead.
+
+    Raises
+    ------
+    ModelError
+        Naming the parameter, the config quantities it comes from and the config.
+    """
+    for n in model.param_names:
+        if n in _NEEDED and not model._defaults[n] > 0:
+            key = "J2_clutch" if n == "J2" and model.structure["clutch"] else n
+            raise ModelError(
+                f"{model.name} needs {n} ({spec_for(n, 0.0).description}) > 0, but vehicle "
+                f"config {model.vehicle.name!r} gives {model._defaults[n]:g} (from "
+                f"{_NEEDED[key]}): give the quantity in the config, or use a model without it")
+    drag = model.chain.load.quadratic_drag is not None and not model.chain.load.drag_factor > 0
+    if drag:
+        raise ModelError(f"{model.name} needs the air-drag constants truck.A_a, rho_a, r_w > 0, "
+                         f"but vehicle config {model.vehicle.name!r} gives 0 "
+                         f"({model.vehicle.kind}): use a model without quadratic_air_drag")
+
+
 def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Chain:
     eff = set(mn.effects)
     clutch = mn.base in ("model2", "model3")
@@ -186,6 +230,9 @@ def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Cha
                             "drive shaft: " + ("theta_t/i_f" if clutch else "theta_m/i")
                             + " - theta_w"))
     inertias.append(Inertia("wheel", wheel_J, wheel_b, "theta_w_dot", "wheels and vehicle"))
+    if "coulomb_friction" in eff:
+        inertias[0] = replace(inertias[0], coulomb="Fc1")
+        inertias[-1] = replace(inertias[-1], coulomb="Fc2")
     if "drive_shaft_backlash" in eff:
         shafts[-1] = replace(shafts[-1], backlash="alpha_b")
     tr = vehicle.truck
@@ -247,6 +294,11 @@ class DrivelineModel:
         for c in self.chain.cog_sensors:
             self._defaults[c.cogs] = float(self.vehicle.sensor_cogs.get(c.output, DEFAULT_COGS))
         self._defaults["l"] = self.vehicle.load_from_slope(0.0)
+        for j in self.chain.inertias:
+            if j.coulomb is not None and not self._defaults[j.coulomb] > 0:
+                # no value known: start at 0.5 % of the torque range, off the bound 0
+                self._defaults[j.coulomb] = COULOMB_START * float(self.vehicle.limits["u_max"])
+        check_needed(self)
         fixed = set(_CLUTCH_LINEAR_FIXED) if self.parsed.base == "model2" else set()
         if self.parsed.base == "model3":
             fixed |= set(_CLUTCH_NONLINEAR_FIXED)
@@ -291,8 +343,8 @@ class DrivelineModel:
     @property
     def is_linear(self) -> bool:
         """Whether the dynamics f are linear (the reading model h may still not be)."""
-        return self.base != "model3" and not {"drive_shaft_backlash", "quadratic_air_drag"} \
-            & set(self.effects)
+        return self.base != "model3" and not {"drive_shaft_backlash", "quadratic_air_drag",
+                                              "coulomb_friction"} & set(self.effects)
 
     @property
     def has_cog_sensors(self) -> bool:
@@ -333,6 +385,9 @@ class DrivelineModel:
         for j in self.chain.inertias:
             if j.b is not None:
                 names.append(j.b)
+        for j in self.chain.inertias:
+            if j.coulomb is not None:
+                names.append(j.coulomb)
         for f in self.chain.sensors:
             names.append(f.alpha)
         for c in self.chain.cog_sensors:

@@ -36,6 +36,8 @@ PARAMETER_INFO: dict[str, tuple[str, str]] = {
     "b3": ("Nm s/rad", "viscous friction on the third inertia"),
     "b_f": ("Nm s/rad", "final-drive viscous friction"),
     "alpha": ("s", "transmission speed sensor time constant (3.6)"),
+    "Fc1": ("Nm", "Coulomb friction on the first inertia"),
+    "Fc2": ("Nm", "Coulomb friction on the last inertia"),
     "alpha_b": ("rad", "drive-shaft backlash half width (2.53)"),
     "c_w": ("-", "air drag coefficient in the quadratic drag (2.52)"),
     "l": ("Nm", "load r_w m (c_r1 + g sin(slope)) (4.2)"),
@@ -151,6 +153,10 @@ def lumped_map(name: str, structure: dict) -> Mapping:
         "k": lambda ph, tr, it, i_f: ph["k_d"],
         "c": lambda ph, tr, it, i_f: ph["c_d"],
         "c_w": lambda ph, tr, it, i_f: tr["c_w"],
+        # Coulomb friction referred to the first / the last inertia; a truck config
+        # states none (0: the model starts from a small value)
+        "Fc1": lambda ph, tr, it, i_f: ph.get("F_c1", 0.0),
+        "Fc2": lambda ph, tr, it, i_f: ph.get("F_c2", 0.0),
     }
     for same in ("k_d", "c_d", "k_c", "c_c", "k_c1", "k_c2", "theta_c1", "theta_c2",
                  "k_p", "c_p", "alpha", "alpha_b"):

@@ -1,0 +1,95 @@
+"""The grid rate and the low-pass cutoff a log is prepared with, when not given.
+
+Truck logs keep the thesis's choice, a 100 Hz grid and a 6 Hz zero-phase filter
+(section 3.3: the logging intervals are 0.05-0.11 s and the drive-shaft resonances
+of gears 1-14 lie below 6 Hz). Any other plant (a ``kind: bench`` config) is
+prepared from its data:
+
+* grid rate: the reciprocal of the median logging interval, to 3 significant
+  digits (resampling equidistant data onto their own rate keeps every sample;
+  a coarser grid would throw information away, a finer one adds none);
+* cutoff: :data:`RESONANCE_FACTOR` (5) times the plant's highest resonance, so
+  that the filter's phase and gain (zero-phase: none; gain 0.99 at a fifth of
+  the cutoff for the 4th-order Butterworth applied twice) leave the resonance
+  untouched, but at most :data:`NYQUIST_SHARE` (0.8) of the grid's Nyquist
+  frequency, where the filter still removes the noise near Nyquist.
+
+The highest resonance is the shaft mode of Model 1 with the config's starting
+values, f = sqrt(k (1/(J1 i^2) + 1/J2)) / (2 pi) ((2.25)-(2.26) linearised).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .vehicle import Vehicle
+
+#: the thesis's grid rate and filter cutoff for truck logs [Hz]
+TRUCK_RATE_HZ = 100.0
+TRUCK_FILTER_HZ = 6.0
+#: cutoff over the plant's highest resonance
+RESONANCE_FACTOR = 5.0
+#: highest cutoff as a share of the grid's Nyquist frequency
+NYQUIST_SHARE = 0.8
+#: highest grid rate chosen from the data [Hz] (the fit's memory grows with it)
+MAX_AUTO_RATE_HZ = 10000.0
+#: a log sampled this much faster than the grid is down-sampled noticeably
+DOWNSAMPLE_FACTOR = 1.5
+
+
+def median_interval(t: np.ndarray) -> float:
+    """Median logging interval [s] of the instants ``t`` [s]."""
+    dt = np.diff(np.asarray(t, dtype=float))
+    return float(np.median(dt)) if dt.size else math.nan
+
+
+def _round3(x: float) -> float:
+    return float(f"{x:.3g}")
+
+
+def shaft_resonance_hz(vehicle: Vehicle, gear: int = 1) -> float:
+    """Shaft resonance [Hz] of Model 1 with the config's starting values in ``gear``."""
+    from .models import build_model
+
+    v = build_model("model1", gear=gear, vehicle=vehicle).default_values()
+    i = vehicle.lumped_ratio(gear)
+    return math.sqrt(v["k"] * (1.0 / (v["J1"] * i * i) + 1.0 / v["J2"])) / (2.0 * math.pi)
+
+
+def grid_rate(vehicle: Vehicle, t: np.ndarray) -> float:
+    """The grid rate [Hz] for a log with instants ``t`` [s] (module docstring)."""
+    if vehicle.is_truck:
+        return TRUCK_RATE_HZ
+    dt = median_interval(t)
+    if not dt > 0:
+        return TRUCK_RATE_HZ
+    return min(MAX_AUTO_RATE_HZ, _round3(1.0 / dt))
+
+
+def filter_cutoff(vehicle: Vehicle, rate_hz: float) -> float:
+    """The low-pass cutoff [Hz] on a ``rate_hz`` grid (module docstring)."""
+    if vehicle.is_truck:
+        return TRUCK_FILTER_HZ
+    top = NYQUIST_SHARE * 0.5 * rate_hz
+    return _round3(min(top, RESONANCE_FACTOR * shaft_resonance_hz(vehicle)))
+
+
+def rule_text(vehicle: Vehicle) -> str:
+    """One line saying how the grid and the cutoff were chosen."""
+    if vehicle.is_truck:
+        return "truck log: the thesis's 100 Hz grid and 6 Hz filter"
+    return (f"grid at the median logging rate, filter at {RESONANCE_FACTOR:g} x the shaft "
+            f"resonance ({shaft_resonance_hz(vehicle):.3g} Hz from the config), at most "
+            f"{NYQUIST_SHARE:g} x Nyquist")
+
+
+def downsampling_warning(t: np.ndarray, rate_hz: float) -> str | None:
+    """A sentence when the log's median rate is well above the grid's ``rate_hz``."""
+    dt = median_interval(t)
+    if not dt > 0 or 1.0 / dt < DOWNSAMPLE_FACTOR * rate_hz:
+        return None
+    return (f"the log is sampled at {1.0 / dt:.4g} Hz (median interval {dt * 1e3:.4g} ms) and "
+            f"resampled to a {rate_hz:g} Hz grid: information above {rate_hz / 2:g} Hz is lost; "
+            f"pass --rate {_round3(1.0 / dt):g} (and a --filter-hz below its Nyquist) to keep it")
