@@ -16,7 +16,13 @@ from driveline_id.diagnose import diagnose as run_diagnose
 from driveline_id.errors import InputError
 from driveline_id.models import EFFECTS, describe_models
 from driveline_id.params import read_params, write_yaml_atomic
-from driveline_id.pipeline import Settings, dataset, params_document, prepare_logs
+from driveline_id.pipeline import (
+    Settings,
+    command_line_rates,
+    dataset,
+    params_document,
+    prepare_logs,
+)
 from driveline_id.vehicle import load_vehicle
 
 from .common import (
@@ -60,15 +66,20 @@ def _resolve_log(path: str, params_path: str) -> str:
                    "[default: the params file's, else 0.5].")
 @click.option("--split-time", type=float, default=None, help="Split at this time [s].")
 @click.option("--rate", "rate_hz", type=click.FloatRange(1.0, 10000.0), default=None,
-              help="Uniform grid rate [Hz] [default: the params file's, else 100].")
-@click.option("--filter-hz", type=click.FloatRange(0.0, 1000.0), default=None,
-              help="Zero-phase low-pass cutoff [Hz] [default: the params file's, else 6].")
+              help="Uniform grid rate [Hz] [default: the params file's, else 100 for a "
+                   "truck and the log's median logging rate for a bench].")
+@click.option("--filter-hz", type=click.FloatRange(0.0, 5000.0), default=None,
+              help="Zero-phase low-pass cutoff [Hz] [default: the params file's, else 6 for "
+                   "a truck and 5 x the shaft resonance (at most 0.8 x Nyquist) for a "
+                   "bench].")
 @click.option("--discretisation", type=click.Choice(["rk4", "euler"]), default="rk4",
               show_default=True)
 @click.option("--max-steps", type=click.IntRange(1, len(EFFECTS)), default=3, show_default=True,
               help="Most effects added.")
 @click.option("--effects", "effects", default=None, metavar="E1,E2,...",
-              help="Effects to test (comma-separated) [default: all of the model library].")
+              help="Effects to test (comma-separated) [default: every effect the vehicle "
+                   "config can build; coulomb_friction only for a bench or speeds that "
+                   "cross zero].")
 @click.option("--min-reduction", type=click.FloatRange(0.0, 100.0), default=10.0,
               show_default=True,
               help="Smallest validation-gap reduction [%] that counts as a finding.")
@@ -76,16 +87,16 @@ def _resolve_log(path: str, params_path: str) -> str:
               show_default=True,
               help="Or: smallest reduction [%] of one channel's part of the gap (with the "
                    "total shrinking too).")
-@click.option("--time-limit", "time_limit", type=click.FloatRange(0.0, None), default=480.0,
-              show_default=True,
+@click.option("--time-limit", "time_limit", type=click.FloatRange(0.0, None), default=None,
               help="Time for testing candidates after the first fit [s] (0: none); "
-                   "candidates not reached are listed as not tested.")
+                   "candidates not reached are listed as not tested [default: 480; for a "
+                   "bench scaled by the estimation samples over 6000].")
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
               show_default=True,
               help="Significance level of the test of a candidate's predictive gain.")
-@click.option("--sensors", type=click.Choice(["estimate", "config"]), default="estimate",
-              show_default=True,
-              help="estimate: the speed sensors' cogs estimated before the search and "
+@click.option("--sensors", type=click.Choice(["estimate", "config"]), default=None,
+              help="[default: estimate for a truck, config for a bench] estimate: the "
+                   "speed sensors' cogs estimated before the search and "
                    "free in every model where the data determine them; config: the "
                    "vehicle config's cogs, and cog_wheel_averaging tested like any effect.")
 @click.option("--one-way", is_flag=True,
@@ -149,7 +160,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     init: dict[str, float] = {}
     ratios = None
     fixed: dict[str, float] = {}
-    defaults = {"split": 0.5, "split_time": None, "rate": 100.0, "filter": 6.0,
+    defaults = {"split": 0.5, "split_time": None, "rate": None, "filter": None,
                 "columns": None}
     vehicle_name = vehicle
     recording: dict = {}
@@ -209,9 +220,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                         discretisation=discretisation, split=sp,
                         split_time=split_time if split_time is not None else (
                             defaults["split_time"] if split is None else None),
-                        rate_hz=float(rate_hz if rate_hz is not None else defaults["rate"]),
-                        filter_hz=(filter_hz if filter_hz is not None else defaults["filter"])
-                        or None,
+                        rate_hz=None, filter_hz=None,
                         columns=columns_file or defaults["columns"],
                         dbc=dbc or recording.get("dbc"), cog_correction=cog_correction,
                         j1939=j1939 or bool(recording.get("j1939", False)))
@@ -222,10 +231,15 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
             raise
         veh = load_vehicle(None)
         settings.vehicle = None
+    settings.rate_hz, settings.filter_hz, settings.auto_filter = command_line_rates(
+        veh, rate_hz if rate_hz is not None else defaults["rate"],
+        filter_hz if filter_hz is not None else defaults["filter"])
+    if sensors is None:
+        sensors = "estimate" if veh.is_truck else "config"
     prepared = prepare_logs(list(logs), settings, veh)
     if any(lg.validation is None for lg in prepared):
         raise InputError("diagnose needs a validation part: use --split below 1 or --split-time")
-    cands = tuple(EFFECTS)
+    cands = None
     if effects:
         cands = tuple(e.strip() for e in effects.split(",") if e.strip())
         bad = [e for e in cands if e not in EFFECTS]
@@ -236,7 +250,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     opts = DiagnoseOptions(max_steps=max_steps, candidates=cands, discretisation=discretisation,
                            min_reduction_percent=min_reduction,
                            min_channel_reduction_percent=min_channel_reduction,
-                           alpha_level=alpha_level, time_budget_s=time_limit,
+                           alpha_level=alpha_level,
+                           time_budget_s=480.0 if time_limit is None else time_limit,
+                           scale_time=time_limit is None,
                            filter_hz=settings.filter_hz, progress=progress, sensors=sensors,
                            cross_validate=not one_way)
     if not quiet:

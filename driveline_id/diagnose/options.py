@@ -5,8 +5,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from ..models import EFFECTS
-
 SCHEMA = "drvid.diagnosis/1"
 #: iterations of the multiple-shooting validation simulation (only x0 is free: a few
 #: suffice when it converges at all)
@@ -34,6 +32,7 @@ EFFECT_PARAMETERS = {
     "drive_shaft_backlash": ("alpha_b",),
     "quadratic_air_drag": ("c_w",),
     "cog_wheel_averaging": ("cogs_engine", "cogs_transmission", "cogs_wheel"),
+    "coulomb_friction": ("Fc1", "Fc2"),
 }
 
 #: the parameter of an effect and its value when the effect is absent: a candidate whose
@@ -55,6 +54,7 @@ EFFECT_CONDITION = {
     "drive_shaft_backlash": "drive_shaft_torque_zero",
     "quadratic_air_drag": "high_speed",
     "cog_wheel_averaging": "phase_lag",
+    "coulomb_friction": "speed_crosses_zero",
 }
 
 #: why the propeller shaft hides in the drive shaft (thesis section 3.4.2)
@@ -88,7 +88,9 @@ class DiagnoseOptions:
         Two significant candidates whose reductions are within this ratio
         (smaller / larger) are reported as alternatives.
     candidates
-        Effects to test (default: every effect of the model library).
+        Effects to test; None: by the rule of :mod:`.candidates` (every effect of the
+        library the config can build, Coulomb friction only for a plant that is no
+        truck or for speeds that cross zero).
     discretisation
         ``rk4`` or ``euler``.
     max_iter
@@ -156,7 +158,8 @@ class DiagnoseOptions:
     min_reduction_percent: float = 10.0
     min_channel_reduction_percent: float = 25.0
     indistinct_ratio: float = 0.8
-    candidates: Sequence[str] = EFFECTS
+    #: None: every effect the plant and its logs can show (diagnose.candidates)
+    candidates: Sequence[str] | None = None
     discretisation: str = "rk4"
     max_iter: int = 100
     candidate_fix: dict[str, tuple[str, ...]] = field(
@@ -167,6 +170,8 @@ class DiagnoseOptions:
     max_iter_start: int = 300
     candidate_time_s: float = 120.0
     time_budget_s: float = 480.0
+    #: scale the two limits with the log's grid samples for a plant that is no truck
+    scale_time: bool = True
     state_curvature_tries: tuple[bool | None, ...] = (False, None)
     candidate_curvature: dict[str, tuple[bool | None, ...]] = field(
         default_factory=lambda: {"drive_shaft_backlash": (None, False)})

@@ -17,6 +17,7 @@ from ..models import OUTPUT_NAMES, build_model, parse_model_name
 from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS, all_effects
 from ..sensors import sensor_lines
 from ..vehicle import Vehicle
+from .candidates import default_candidates, plant_window, scaled_limit
 from .locate import Location, _condition_on, _window_index, ev_dt, locate
 from .options import (
     EFFECT_CONDITION,
@@ -520,6 +521,24 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
                          ratios=ratios, fix=fix)
 
 
+def plant_options(opts: DiagnoseOptions, est: Sequence[Dataset], val: Sequence[Dataset],
+                  start_model: str, vehicle: Vehicle) -> DiagnoseOptions:
+    """The candidates by the rule of :mod:`.candidates` (when none are given) and, for a
+    plant that is no truck, time limits scaled with the log's grid samples."""
+    if opts.candidates is None:
+        cands, left = default_candidates(vehicle, (*est, *val), start_model, est[0].gear)
+        opts = replace(opts, candidates=cands)
+        for e, why in left.items():
+            _say(opts, f"not a candidate: {e}: {why}")
+    if opts.scale_time and not vehicle.is_truck:
+        n = max(len(d.t) for d in est)
+        opts = replace(opts, candidate_time_s=scaled_limit(opts.candidate_time_s, n),
+                       time_budget_s=scaled_limit(opts.time_budget_s, n))
+    if not vehicle.is_truck:
+        opts = replace(opts, window_s=plant_window(opts.window_s, (*est, *val)))
+    return opts
+
+
 def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
               vehicle: Vehicle, *, init: dict[str, float] | None,
               options: DiagnoseOptions | None, ratios: Sequence[dict] | None,
@@ -527,6 +546,7 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
     opts = options or DiagnoseOptions()
     t_all = time.perf_counter()
     start_model = parse_model_name(start_model).canonical
+    opts = plant_options(opts, est, val, start_model, vehicle)
     m0 = build_model(start_model, gear=est[0].gear, vehicle=vehicle,
                      i_t=ratios[0]["i_t"] if ratios else None,
                      i_f=ratios[0]["i_f"] if ratios else None)
