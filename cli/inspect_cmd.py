@@ -21,6 +21,7 @@ from cli.common import (
     vehicle_option,
     verbosity_options,
 )
+from driveline_id import rates
 from driveline_id.atomic import atomic_write
 from driveline_id.logs import SPEEDS, TORQUES, Log, RecordingOptions, read_column_map, read_log
 from driveline_id.plausibility import check_grid
@@ -41,6 +42,15 @@ _LABELS = {
     "wheel_speed": "wheel speed",
     "u": "u = M_m - M_fr:m",
 }
+#: a bench's channels by where the sensor sits (driveline_id.plant)
+_BENCH_LABELS = {
+    "engine_speed": "motor speed (J1)",
+    "transmission_speed": "shaft input (J1/i)",
+    "wheel_speed": "load speed (J2)",
+    "engine_torque": "torque",
+    "friction_torque": "friction torque",
+    "u": "u = torque - friction",
+}
 
 
 # --------------------------------------------------------------------------------------
@@ -48,9 +58,9 @@ _LABELS = {
 # --------------------------------------------------------------------------------------
 def _median_ratio(num: np.ndarray, den: np.ndarray, min_den: float) -> float | None:
     """Median of num/den where den is clearly moving; None if it never is."""
-    moving = den > min_den
+    moving = (den > min_den) & np.isfinite(num)
     if moving.sum() < 10:
-        return None
+        return None                    # never moving, or a channel the log lacks
     return float(np.median(num[moving] / den[moving]))
 
 
@@ -81,6 +91,10 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
     for sig in (*SPEEDS, *TORQUES):
         x = getattr(log, sig)
         spec = columns[sig]
+        if sig in vehicle.optional_signals and spec.column not in log.sources \
+                and not np.isfinite(x).any() or (sig == "friction_torque" and sig in
+                                                 vehicle.optional_signals and not x.any()):
+            continue                   # an optional channel the log lacks
         signals[sig] = {"min": float(np.nanmin(x)), "max": float(np.nanmax(x)),
                         "mean": float(np.nanmean(x)),
                         "unit": "rad/s" if sig in SPEEDS else "Nm",
@@ -128,7 +142,10 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
             f"({top_nyquist:.1f} Hz), so interpolation artefacts pass the filter; the thesis "
             f"filters at about half the sampling rate (6 Hz for 9-20 Hz logs)"
         )
-    if outside > 0:
+    note = rates.downsampling_warning(t_s, prep.rate_hz)
+    if note:
+        notes.append(note)
+    if outside > 0 and vehicle.is_truck:
         notes.append(
             f"{100 * outside:.1f} % of the sampling intervals are outside "
             f"{THESIS_DT[0]:g}-{THESIS_DT[1]:g} s"
@@ -143,8 +160,10 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
                  "duration": log.duration},
         "sampling_interval_s": {
             "min": float(dt.min()), "median": median_dt, "max": float(dt.max()),
-            "fraction_outside": outside, "thesis_range": list(THESIS_DT),
+            "fraction_outside": outside,
+            **({"thesis_range": list(THESIS_DT)} if vehicle.is_truck else {}),
         },
+        "plant": vehicle.kind,
         "gear": {"value": log.gear, "source": gear_source, "vehicle": vehicle.name,
                  "i_t": i_t, "i_f": i_f, "lumped_ratio": vehicle.lumped_ratio(log.gear),
                  "logged_ratio_engine_transmission": r_t,
@@ -163,6 +182,13 @@ def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, Col
     }
 
 
+def _interval(seconds: float) -> str:
+    """A logging interval with the digits it needs (ms below 10 ms: a bench's 0.4 ms)."""
+    if seconds < 0.01:
+        return f"{seconds * 1e3:.4g} ms"
+    return f"{seconds:.3f} s"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The summary as text for the terminal."""
     si, g, pp = s["sampling_interval_s"], s["gear"], s["preprocessing"]
@@ -172,13 +198,17 @@ def format_summary(s: dict[str, Any]) -> str:
         f"Rows          {s['rows']}",
         f"Duration      {s['time']['duration']:.2f} s  "
         f"(time {s['time']['start']:.3f} to {s['time']['end']:.3f} s)",
-        f"Sampling      interval min {si['min']:.3f} s, median {si['median']:.3f} s, "
-        f"max {si['max']:.3f} s; {100 * si['fraction_outside']:.1f} % outside "
-        f"{si['thesis_range'][0]:g}-{si['thesis_range'][1]:g} s",
-        f"Gear          {g['value']} (from {g['source']}); vehicle {g['vehicle']}: "
-        f"i_t = {g['i_t']:g}, i_f = {g['i_f']:g}, lumped ratio i = i_t i_f = "
-        f"{g['lumped_ratio']:.2f}",
+        f"Sampling      interval min {_interval(si['min'])}, median {_interval(si['median'])}, "
+        f"max {_interval(si['max'])}"
+        + (f"; {100 * si['fraction_outside']:.1f} % outside "
+           f"{si['thesis_range'][0]:g}-{si['thesis_range'][1]:g} s" if si.get("thesis_range")
+           else f" ({1.0 / si['median']:.4g} Hz)"),
+        (f"Gear          {g['value']} (from {g['source']}); vehicle {g['vehicle']}: "
+         f"i_t = {g['i_t']:g}, i_f = {g['i_f']:g}, lumped ratio i = i_t i_f = "
+         f"{g['lumped_ratio']:.2f}" if s.get("plant", "truck") == "truck" else
+         f"Plant         {s['plant']} {g['vehicle']}: ratio i = {g['lumped_ratio']:g}"),
     ]
+    labels = _LABELS if s.get("plant", "truck") == "truck" else {**_LABELS, **_BENCH_LABELS}
     logged = []
     if g["logged_ratio_engine_transmission"] is not None:
         logged.append(f"engine/transmission {g['logged_ratio_engine_transmission']:.2f}")
@@ -189,7 +219,7 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append("Signals                    min         max        mean  unit    "
                  "from column (unit)")
     for sig, v in s["signals"].items():
-        label = _LABELS.get(sig, sig.replace("_", " "))
+        label = labels.get(sig, sig.replace("_", " "))
         src = (v["column"] if sig == "u" or not v["logged_unit"]
                else f"{v['column']!r} ({v['logged_unit']})")
         lines.append(f"  {label:<20} {v['min']:>10.3f}  {v['max']:>10.3f}  {v['mean']:>10.3f}  "
@@ -340,10 +370,13 @@ Example:
 @gear_option
 @vehicle_option
 @columns_option
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=100.0,
-              show_default=True, help="Rate of the uniform grid [Hz].")
-@click.option("--filter-hz", type=click.FloatRange(min=0), default=6.0, show_default=True,
-              help="Cutoff of the zero-phase low-pass filter [Hz]; 0 = no filter.")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Rate of the uniform grid [Hz] [default: 100 for a truck; for a bench "
+                   "the log's median logging rate].")
+@click.option("--filter-hz", type=click.FloatRange(min=0), default=None,
+              help="Cutoff of the zero-phase low-pass filter [Hz]; 0 = no filter [default: "
+                   "6 for a truck; for a bench 5 x the shaft resonance, at most 0.8 x "
+                   "Nyquist].")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False), default=None,
               metavar="FILE.png",
               help="Write a PNG: raw samples, linear interpolation and filtered signal.")
@@ -361,9 +394,9 @@ Example:
 @verbosity_options
 @handle_errors
 def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: str | None,
-            rate: float, filter_hz: float, plot_file: str | None, write_file: str | None,
-            out_file: str | None, no_cog: bool, no_sensor_check: bool, j1939: bool,
-            dbc: str | None, quiet: bool) -> None:
+            rate: float | None, filter_hz: float | None, plot_file: str | None,
+            write_file: str | None, out_file: str | None, no_cog: bool,
+            no_sensor_check: bool, j1939: bool, dbc: str | None, quiet: bool) -> None:
     """Check a log before fitting: rows, sampling, gear, signal ranges, preprocessing.
 
     Reads LOG (CSV with a header row, or Parquet), validates it as `drvid fit`
@@ -377,9 +410,13 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     protect_outputs([("--write", write_file), ("--plot", plot_file), ("--out", out_file)],
                     [log_file, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
-    columns = read_column_map(columns_file) if columns_file else veh.columns
+    columns = read_column_map(columns_file, veh.extra_units) if columns_file else veh.columns
     log = read_log(log_file, vehicle=veh, columns=columns, gear=gear,
                    recording=RecordingOptions(dbc, j1939))
+    rate = rate or rates.grid_rate(veh, log.time)
+    filter_hz = rates.filter_cutoff(veh, rate) if filter_hz is None else filter_hz
+    if not veh.is_truck and not veh.sensor_cogs:
+        no_sensor_check = True         # encoders: no cog delay to estimate
     check_grid(log.path, log.duration, rate)
     # the data as fit prepares them: each speed sample moved back by its sensor's cog
     # interval (the config's counts; below, the counts the data imply where they tell)
@@ -404,7 +441,8 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
             cogs = {**cogs, **implied}
             prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None, cogs=cogs)
     summary["preprocessing"]["cog_timing"] = (
-        "none (--no-cog-correction)" if cogs is None else
+        "none (the config states no cog-wheel sensors)" if cogs is None and not veh.sensor_cogs
+        else "none (--no-cog-correction)" if cogs is None else
         "each speed sample moved back by its sensor's cog interval: " + ", ".join(
             f"{k.replace('_speed', '')} {v:.4g} cogs" for k, v in cogs.items()))
     say(format_summary(summary))

@@ -26,6 +26,8 @@ _COMMANDS = {
     "fit-batch": ("cli.batch_cmd:fit_batch", "Fit every log of a fleet, in parallel on dask."),
     "summarize": ("cli.batch_cmd:summarize", "Parameter spread of a fleet from fit-batch."),
     "show": ("cli.show_cmd:show", "Show a params, validation, diagnosis or controller file."),
+    "init-config": ("cli.init_config_cmd:init_config",
+                    "Write a commented truck or bench config template to edit."),
 }
 
 
