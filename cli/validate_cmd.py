@@ -42,8 +42,10 @@ from .common import (
 @plot_options("validation_plots")
 @click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
               help="Also write one self-contained HTML page (figures table and plots).")
-@click.option("--lags", type=click.IntRange(1, 1000), default=DEFAULT_LAGS, show_default=True,
-              help="Largest lag L of the residual tests, in readings.")
+@click.option("--lags", type=click.IntRange(1, 1000), default=None,
+              help=f"Largest lag L of the residual tests, in readings [default: "
+                   f"{DEFAULT_LAGS} for a truck; for a bench 10 periods of the shaft "
+                   f"resonance, 25-1000].")
 @click.option("--level", type=click.FloatRange(1e-6, 0.5), default=DEFAULT_LEVEL,
               show_default=True, help="Significance level of each residual test.")
 @click.option("--horizon", type=click.IntRange(1, 100000), default=None, metavar="K",

@@ -14,6 +14,12 @@ prepared from its data:
   untouched, but at most :data:`NYQUIST_SHARE` (0.8) of the grid's Nyquist
   frequency, where the filter still removes the noise near Nyquist.
 
+The residual tests of ``validate`` (at the logging instants) look at lags up to
+25 readings for a truck log (2.5 s at the thesis's 10 Hz, several drive-shaft
+periods). At a bench's kHz rates 25 readings are a few milliseconds, so there the
+lags span :data:`RESIDUAL_PERIODS` (10) periods of the shaft resonance, at least 25
+and at most 1000 readings (:func:`residual_lags`).
+
 The highest resonance is the shaft mode of Model 1 with the config's starting
 values, f = sqrt(k (1/(J1 i^2) + 1/J2)) / (2 pi) ((2.25)-(2.26) linearised).
 """
@@ -35,6 +41,11 @@ RESONANCE_FACTOR = 5.0
 NYQUIST_SHARE = 0.8
 #: highest grid rate chosen from the data [Hz] (the fit's memory grows with it)
 MAX_AUTO_RATE_HZ = 10000.0
+#: periods of the shaft resonance the residual tests' lags span on a bench
+RESIDUAL_PERIODS = 10.0
+#: lags of the residual tests: a truck's, and the most
+TRUCK_LAGS = 25
+MAX_LAGS = 1000
 #: a log sampled this much faster than the grid is down-sampled noticeably
 DOWNSAMPLE_FACTOR = 1.5
 
@@ -93,3 +104,12 @@ def downsampling_warning(t: np.ndarray, rate_hz: float) -> str | None:
     return (f"the log is sampled at {1.0 / dt:.4g} Hz (median interval {dt * 1e3:.4g} ms) and "
             f"resampled to a {rate_hz:g} Hz grid: information above {rate_hz / 2:g} Hz is lost; "
             f"pass --rate {_round3(1.0 / dt):g} (and a --filter-hz below its Nyquist) to keep it")
+
+
+def residual_lags(vehicle: Vehicle, rate_hz: float) -> int:
+    """Largest lag [readings] of the residual tests on readings at ``rate_hz`` [Hz]
+    (module docstring: 25 for a truck; 10 shaft periods, 25-1000, otherwise)."""
+    if vehicle.is_truck:
+        return TRUCK_LAGS
+    lags = round(RESIDUAL_PERIODS * rate_hz / shaft_resonance_hz(vehicle))
+    return int(min(MAX_LAGS, max(TRUCK_LAGS, lags)))

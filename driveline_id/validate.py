@@ -76,6 +76,7 @@ from .params import ParamsFile
 from .pipeline import Evaluation, dataset, evaluate
 from .prediction import Prediction, pooled_fit_percent, validation_prediction
 from .preprocess import Prepared, preprocess, split
+from .rates import residual_lags
 from .vehicle import Vehicle, load_vehicle
 
 SCHEMA = "drvid.validation/1"
@@ -87,8 +88,10 @@ DEFAULT_LEVEL = 0.05
 Z_95 = 1.96
 #: highest order of the autoregressive model that prewhitens u
 PREWHITEN_MAX_ORDER = 10
-#: shortest data validated on [s]
+#: shortest data validated on [s]; a plant that is no truck (a bench, with resonances of
+#: tens of Hz) only needs its settling time, at least a second
 MIN_SECONDS = 5.0
+PLANT_MIN_SECONDS = 1.0
 #: data must also cover this many time constants of the slowest driveline pole
 SETTLING_TIME_CONSTANTS = 3.0
 
@@ -361,25 +364,26 @@ def settling(model_name: str, values: dict[str, float], ratios: dict[str, float]
     """``max(5 s, 3 tau)`` of the slowest driveline pole (rigid-body pole left out)."""
     m = build_model(model_name, vehicle=vehicle, i_t=ratios["i_t"], i_f=ratios["i_f"])
     vals = {k: v for k, v in values.items() if k in m.param_names}
+    floor = MIN_SECONDS if vehicle.is_truck else PLANT_MIN_SECONDS
     try:
         with _warnings.catch_warnings():
             _warnings.simplefilter("ignore")
             A = m.linearise(vals)[0]
             poles = np.linalg.eigvals(A)
     except (ModelError, np.linalg.LinAlgError, RuntimeError):
-        return Settling(MIN_SECONDS, None)
+        return Settling(floor, None)
     if not np.all(np.isfinite(poles)):
-        return Settling(MIN_SECONDS, None)
+        return Settling(floor, None)
     real = [k for k, p in enumerate(poles) if abs(p.imag) <= 1e-9 * max(1.0, abs(p))]
     rest = list(range(len(poles)))
     if real:
         rest.remove(min(real, key=lambda k: abs(poles[k])))
     rates = [abs(poles[k].real) for k in rest]
     if not rates:
-        return Settling(MIN_SECONDS, None, list(poles))
+        return Settling(floor, None, list(poles))
     slowest = min(rates)
     tau = math.inf if slowest <= 0 else 1.0 / slowest
-    return Settling(max(MIN_SECONDS, SETTLING_TIME_CONSTANTS * tau), tau, list(poles))
+    return Settling(max(floor, SETTLING_TIME_CONSTANTS * tau), tau, list(poles))
 
 
 # --------------------------------------------------------------------------------------
@@ -685,7 +689,7 @@ def _vehicle_for(pf: ParamsFile, vehicle: str | None) -> Vehicle:
 def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                    vehicle: str | None = None, gear: int | None = None,
                    columns: str | None = None, cog_correction: bool | None = None,
-                   lags: int = DEFAULT_LAGS,
+                   lags: int | None = DEFAULT_LAGS,
                    level: float = DEFAULT_LEVEL,
                    horizon: int | None = None) -> ValidationResult:
     """Validate each params file on the same data.
@@ -703,7 +707,8 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
         time correction (default: as recorded in the first params file's
         ``data:``, else on, like ``drvid fit``).
     lags, level
-        Largest lag and significance level of the residual tests.
+        Largest lag (None: by the plant, :func:`driveline_id.rates.residual_lags`) and
+        significance level of the residual tests.
     horizon
         K of the K-step-ahead predictions, in grid steps (:mod:`driveline_id.prediction`);
         None: simulation only.
@@ -717,7 +722,7 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
     """
     if not params:
         raise InputError("no params file to validate")
-    if lags < 1:
+    if lags is not None and lags < 1:
         raise InputError(f"--lags must be at least 1, got {lags}")
     if not 0.0 < level < 1.0:
         raise InputError(f"--level must be between 0 and 1, got {level}")
@@ -753,7 +758,9 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                 what = ("the validation part of " if d.part == "validation" else "") + d.path
                 why = (f"3 time constants of its slowest driveline pole "
                        f"({st.slowest_time_constant_s:.2f} s each)"
-                       if st.required_s > MIN_SECONDS else f"the minimum of {MIN_SECONDS:g} s")
+                       if st.slowest_time_constant_s and st.required_s > 3.0 *
+                       st.slowest_time_constant_s - 1e-9 else
+                       f"the minimum of {st.required_s:g} s")
                 raise InputError(
                     f"{what} is {dur:.2f} s long, shorter than the settling time "
                     f"{st.required_s:.2f} s of {pf.model_name} ({why}); validate on a longer "
@@ -774,14 +781,15 @@ def run_validation(params: Sequence[ParamsFile], logs: Sequence[str] = (), *,
                       estimate_load=load is None, discretisation=disc)
         rd = logged_readings(pf.model_name, {**vals, "l": ev.load}, d.prepared, ev.x0, veh,
                              ratios)
-        tests, lags_used = residual_tests(rd, lags=lags, level=level)
+        want = lags if lags is not None else residual_lags(veh, d.prepared.rate_hz)
+        tests, lags_used = residual_tests(rd, lags=want, level=level)
         _log.info("%s on %s: fit %% %s; Kalman predictor noise %s", pf.path, d.label,
                   ", ".join(f"{v:.1f}" for v in ev.fit_percent.values()),
                   rd.noise.as_dict() if rd.noise is not None else None)
-        if lags_used < lags:
+        if lags_used < want:
             n_test = min(t.whiteness.n for t in tests.values())
             msg = (f"{d.path}: only {n_test} readings of a speed; the residual tests use "
-                   f"lags up to {lags_used} instead of {lags}")
+                   f"lags up to {lags_used} instead of {want}")
             if msg not in warns:
                 warns.append(msg)
         pred = (validation_prediction(pf.model_name, {**vals, "l": ev.load}, ev, veh, ratios,
