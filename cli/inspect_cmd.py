@@ -410,7 +410,8 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
     protect_outputs([("--write", write_file), ("--plot", plot_file), ("--out", out_file)],
                     [log_file, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
-    columns = read_column_map(columns_file, veh.extra_units) if columns_file else veh.columns
+    columns = (read_column_map(columns_file, veh.extra_units, not veh.is_truck)
+               if columns_file else veh.columns)
     log = read_log(log_file, vehicle=veh, columns=columns, gear=gear,
                    recording=RecordingOptions(dbc, j1939))
     rate = rate or rates.grid_rate(veh, log.time)

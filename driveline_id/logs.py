@@ -165,8 +165,8 @@ class RecordingOptions:
 # column maps
 # --------------------------------------------------------------------------------------
 def read_column_map(path: str | os.PathLike[str],
-                    extra_units: dict[str, dict[str, float]] | None = None
-                    ) -> dict[str, ColumnSpec]:
+                    extra_units: dict[str, dict[str, float]] | None = None,
+                    places: bool = False) -> dict[str, ColumnSpec]:
     """Read a ``--columns`` YAML file: which log column holds which signal, in what unit.
 
     The file maps signal names to ``{column: NAME, unit: UNIT}`` (or just a
@@ -183,6 +183,12 @@ def read_column_map(path: str | os.PathLike[str],
     ----------
     path
         The YAML file.
+    extra_units
+        Units a plant adds per signal with their factor to SI (a torque input in A:
+        :attr:`driveline_id.vehicle.Vehicle.extra_units`).
+    places
+        Accept a bench's channel names by place (``motor_speed``, ``load_speed``, ...;
+        :data:`driveline_id.plant.PLACES`).
 
     Returns
     -------
@@ -213,7 +219,7 @@ def read_column_map(path: str | os.PathLike[str],
         raise ConfigError(f"{source}: file is empty; expected a mapping signal -> column")
     if isinstance(doc, dict) and set(doc) == {"columns"}:
         doc = doc["columns"]
-    if isinstance(doc, dict):
+    if isinstance(doc, dict) and places:
         from .plant import place_signals
 
         doc = place_signals(doc, source)

@@ -93,8 +93,8 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                  with_validation: bool = True) -> list[PreparedLog]:
     """Read, validate, resample, filter and split each log, then run the pre-fit gate
     (:mod:`driveline_id.plausibility`: size, speed ratios, excitation, distinct logs)."""
-    columns = (read_column_map(settings.columns, vehicle.extra_units) if settings.columns
-               else None)
+    columns = (read_column_map(settings.columns, vehicle.extra_units, not vehicle.is_truck)
+               if settings.columns else None)
     if not settings.model:
         settings.model = default_model(vehicle)
     n_states = build_model(settings.model, gear=vehicle.gears[0], vehicle=vehicle).n_states
