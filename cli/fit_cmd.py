@@ -76,8 +76,10 @@ def format_table(doc: dict) -> str:
         ld = tr["load"]
         where = f"gear {tr['gear']}" if truck else doc["plant"]["kind"]
         slope = (f", road slope {tr['road_slope_percent']:.2f} %" if truck else "")
-        lines.append(f"{tr['file']} ({where}): load {entry_value(ld):.4g} +- "
-                     f"{ld['std']:.2g} Nm{slope}")
+        # a bench's load is a small torque: significant digits, not tenths of N m
+        fmt = ".1f" if truck else ".4g"
+        lines.append(f"{tr['file']} ({where}): load {entry_value(ld):{fmt}} +- "
+                     f"{ld['std']:{fmt}} Nm{slope}")
         for part in ("estimation", "validation"):
             f = tr["fit"].get(part)
             if f:
