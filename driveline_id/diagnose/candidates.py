@@ -14,7 +14,9 @@ Candidate rule
       with the quantity named (:func:`driveline_id.models.library.check_needed`),
       and :func:`unavailable` reports that reason;
     * ``cog_wheel_averaging`` for a plant that is no truck and whose config states
-      no cog-wheel sensor (``sensors:``): encoders and resolvers have no cog delay.
+      no cog-wheel sensor (``sensors:``): encoders and resolvers have no cog delay;
+    * ``transmission_sensor_lag`` for a plant that is no truck whose logs have no
+      shaft-input speed (the lag would filter a speed nobody measured).
 
 Windows
     The residual windows of the test are 2 s for trucks (several drive-shaft
@@ -62,6 +64,10 @@ def speeds_cross_zero(datasets: Sequence) -> bool:
     return False
 
 
+def _has_shaft_input_speed(datasets: Sequence) -> bool:
+    return any(np.isfinite(np.asarray(d.y, dtype=float)[:, 1]).any() for d in datasets)
+
+
 def unavailable(effect: str, model_name: str, vehicle: Vehicle, gear: int) -> str | None:
     """Why ``model_name + effect`` cannot be built for ``vehicle`` (None: it can)."""
     from .warmstart import extended_name
@@ -83,6 +89,10 @@ def default_candidates(vehicle: Vehicle, datasets: Sequence, model_name: str,
     out, left = [], {}
     for e in EFFECTS:
         if e in ZERO_CROSSING_EFFECTS and not zero:
+            continue
+        if e == "transmission_sensor_lag" and not vehicle.is_truck and \
+                not _has_shaft_input_speed(datasets):
+            left[e] = "no log has the shaft-input speed the sensor lag would act on"
             continue
         if e == "cog_wheel_averaging" and not vehicle.is_truck and not vehicle.sensor_cogs:
             left[e] = "the config states no cog-wheel sensor (sensors:): no cog delay to model"
