@@ -294,8 +294,15 @@ def run_fit(paths: Sequence[str], settings: Settings,
                       max_iter=settings.max_iter, progress=dog, ipopt=dog.ipopt_options())
     vals: list[Evaluation | None] = []
     with dog.guard():                 # Ctrl-C: stop at the next iteration, exit 130
-        res = dog.run(lambda: fit(settings.model, [dataset(lg.estimation) for lg in logs],
-                                  vehicle=veh, options=opts))
+        try:
+            res = dog.run(lambda: fit(settings.model, [dataset(lg.estimation) for lg in logs],
+                                      vehicle=veh, options=opts))
+        except SolverError as exc:
+            hint = rates.grid_hint(veh, [lg.full for lg in logs], settings.rate_hz,
+                                   settings.filter_hz)
+            if hint is None:
+                raise
+            raise SolverError(f"{str(exc).rstrip('.')}; {hint}") from None
         for d, lg in enumerate(logs):
             if lg.validation is None:
                 vals.append(None)

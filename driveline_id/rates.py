@@ -113,3 +113,32 @@ def residual_lags(vehicle: Vehicle, rate_hz: float) -> int:
         return TRUCK_LAGS
     lags = round(RESIDUAL_PERIODS * rate_hz / shaft_resonance_hz(vehicle))
     return int(min(MAX_LAGS, max(TRUCK_LAGS, lags)))
+
+
+def grid_hint(vehicle: Vehicle, prepared: list, rate_hz: float | None,
+              filter_hz: float | None) -> str | None:
+    """Why a failed fit of a plant that is no truck may lie in the grid or the filter.
+
+    ``prepared`` are the logs as prepared (:class:`~driveline_id.preprocess.Prepared`).
+    A grid well below the logging rate, or a cutoff below twice the config's shaft
+    resonance, hides the dynamics the model must follow. None for a truck (its
+    messages stay the thesis workflow's) or when neither holds.
+    """
+    if vehicle.is_truck:
+        return None
+    reasons = []
+    for p in prepared:
+        raw = p.raw_part()
+        note = downsampling_warning(raw.t, rate_hz) if raw is not None and rate_hz else None
+        if note:
+            reasons.append(note)
+            break
+    f_res = shaft_resonance_hz(vehicle)
+    if filter_hz and filter_hz < 2.0 * f_res:
+        reasons.append(f"the {filter_hz:g} Hz filter lies below twice the config's shaft "
+                       f"resonance {f_res:.3g} Hz")
+    if not reasons:
+        return None
+    return ("the grid or the filter may hide what the model must follow: "
+            + "; ".join(reasons) + f". Omit --rate and --filter-hz to take them from the "
+            f"data ({rule_text(vehicle)})")

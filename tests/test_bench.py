@@ -138,6 +138,25 @@ def test_coulomb_friction_recovered(tmp_path):
         assert e.get("value_full", e["value"]) == pytest.approx(truth[name], rel=0.1), name
 
 
+def test_inspect_prints_short_intervals_and_warns_of_down_sampling(bench_log):
+    path, _ = bench_log
+    r = CliRunner().invoke(main, ["inspect", str(path), "--vehicle", "bench_two_mass"])
+    assert r.exit_code == 0, r.output
+    assert "median 1 ms" in r.output and "1000 Hz grid" in r.output
+    assert "motor speed (J1)" in r.output and "transmission speed" not in r.output
+    r = CliRunner().invoke(main, ["inspect", str(path), "--vehicle", "bench_two_mass",
+                                  "--rate", "100"])
+    assert "resampled to a 100 Hz grid" in r.output and "--rate 1000" in r.output
+
+
+def test_a_truck_grid_on_a_bench_log_fails_naming_rate_and_filter(bench_log, tmp_path):
+    path, _ = bench_log
+    r = CliRunner().invoke(main, ["fit", str(path), "--vehicle", "bench_two_mass", "--rate",
+                                  "100", "--filter-hz", "6", "--out", str(tmp_path / "p.yaml")])
+    assert r.exit_code == 1 and not (tmp_path / "p.yaml").exists()
+    assert "Omit --rate and --filter-hz" in r.output, r.output
+
+
 def test_candidate_rule_keeps_the_truck_set(bench_log):
     truck, veh = load_vehicle(), load_vehicle("bench_two_mass")
 
@@ -146,6 +165,10 @@ def test_candidate_rule_keeps_the_truck_set(bench_log):
 
     cands, left = default_candidates(truck, [Forward()], "model1", 1)
     assert cands == tuple(e for e in EFFECTS if e != "coulomb_friction") and not left
+    class Reversing:
+        y = np.array([[10.0, 5.0, 2.0], [-12.0, -6.0, -2.5]])
+
+    assert "coulomb_friction" in default_candidates(truck, [Reversing()], "model1", 1)[0]
     cands, left = default_candidates(veh, [Forward()], "model1", 1)
     assert "coulomb_friction" in cands and "transmission_sensor_lag" in cands
     assert {"propeller_shaft_flexibility", "clutch_flexibility", "quadratic_air_drag",
