@@ -35,12 +35,14 @@ Time budget
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from ..errors import ModelError
 from ..models import EFFECTS, build_model
 from ..vehicle import Vehicle
+from .options import DiagnoseOptions
 
 #: a speed crosses zero when it is above +this and below -this somewhere [rad/s]
 CROSSING_SPEED = 0.5
@@ -117,3 +119,39 @@ def plant_window(window_s: float, datasets: Sequence) -> float:
     (``.t`` [s]) over :data:`MIN_WINDOWS` (module doc)."""
     shortest = min(float(d.t[-1] - d.t[0]) for d in datasets)
     return min(window_s, shortest / MIN_WINDOWS)
+
+
+def _say(opts: DiagnoseOptions, msg: str) -> None:
+    if opts.progress is not None:
+        opts.progress(msg)
+
+
+def plant_options(opts: DiagnoseOptions, est: Sequence, val: Sequence, start_model: str,
+                  vehicle: Vehicle) -> DiagnoseOptions:
+    """``opts`` with the candidates by this module's rule (when none are given) and, for
+    a plant that is no truck, the time limits scaled with the estimation grid samples
+    and the residual windows cut to the logs (module docstring).
+
+    Parameters
+    ----------
+    opts
+        The options as given; ``candidates`` None asks for the rule.
+    est, val
+        Estimation and validation parts (``.t`` [s], ``.y`` (N, 3) [rad/s]).
+    start_model
+        The model the search starts from.
+    vehicle
+        The plant config.
+    """
+    if opts.candidates is None:
+        cands, left = default_candidates(vehicle, (*est, *val), start_model, est[0].gear)
+        opts = replace(opts, candidates=cands)
+        for e, why in left.items():
+            _say(opts, f"not a candidate: {e}: {why}")
+    if opts.scale_time and not vehicle.is_truck:
+        n = max(len(d.t) for d in est)
+        opts = replace(opts, candidate_time_s=scaled_limit(opts.candidate_time_s, n),
+                       time_budget_s=scaled_limit(opts.time_budget_s, n))
+    if not vehicle.is_truck:
+        opts = replace(opts, window_s=plant_window(opts.window_s, (*est, *val)))
+    return opts

@@ -17,7 +17,7 @@ from ..models import OUTPUT_NAMES, build_model, parse_model_name
 from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS, all_effects
 from ..sensors import sensor_lines
 from ..vehicle import Vehicle
-from .candidates import default_candidates, plant_window, scaled_limit
+from .candidates import plant_options
 from .locate import Location, _condition_on, _window_index, ev_dt, locate
 from .options import (
     EFFECT_CONDITION,
@@ -519,24 +519,6 @@ def diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str, v
     with interruptible():
         return _diagnose(est, val, start_model, vehicle, init=init, options=options,
                          ratios=ratios, fix=fix)
-
-
-def plant_options(opts: DiagnoseOptions, est: Sequence[Dataset], val: Sequence[Dataset],
-                  start_model: str, vehicle: Vehicle) -> DiagnoseOptions:
-    """The candidates by the rule of :mod:`.candidates` (when none are given) and, for a
-    plant that is no truck, time limits scaled with the log's grid samples."""
-    if opts.candidates is None:
-        cands, left = default_candidates(vehicle, (*est, *val), start_model, est[0].gear)
-        opts = replace(opts, candidates=cands)
-        for e, why in left.items():
-            _say(opts, f"not a candidate: {e}: {why}")
-    if opts.scale_time and not vehicle.is_truck:
-        n = max(len(d.t) for d in est)
-        opts = replace(opts, candidate_time_s=scaled_limit(opts.candidate_time_s, n),
-                       time_budget_s=scaled_limit(opts.time_budget_s, n))
-    if not vehicle.is_truck:
-        opts = replace(opts, window_s=plant_window(opts.window_s, (*est, *val)))
-    return opts
 
 
 def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,

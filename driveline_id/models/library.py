@@ -52,6 +52,7 @@ from .components import (
     SensorFilter,
     Shaft,
 )
+from .needs import check_needed
 from .parameters import ParameterSpec, lumped_map, spec_for
 
 PRESETS = ("model1", "model2", "model3")
@@ -89,18 +90,6 @@ _CLUTCH_NONLINEAR_FIXED = ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c", "J1")
 OUTPUT_NAMES = ("engine_speed", "transmission_speed", "wheel_speed")
 #: starting Coulomb friction without a config value, share of limits.u_max
 COULOMB_START = 0.005
-#: parameters a model cannot do without (> 0), with the config quantities they come from
-_NEEDED = {
-    "J1": "physical J_m, J_t1, J_t2, J_f (bench: plant.J1)",
-    "J2": "physical J_w, truck m, r_w (bench: plant.J2)",
-    "J2_clutch": "physical J_t1, J_t2, J_f (a bench has no transmission inertia)",
-    "J3": "physical J_w, truck m, r_w",
-    "J_f": "physical J_f (a bench has no final drive)",
-    "k": "physical k_d (bench: plant.k)", "k_d": "physical k_d",
-    "k_c": "physical k_c (a bench has no clutch)", "k_c1": "physical k_c1",
-    "k_c2": "physical k_c2", "theta_c1": "physical theta_c1", "theta_c2": "physical theta_c2",
-    "k_p": "physical k_p (a bench has no propeller shaft)",
-}
 
 
 @dataclass(frozen=True)
@@ -165,31 +154,6 @@ def parse_model_name(name: str) -> ModelName:
     rest = tuple(e for e in EFFECTS
                  if e in have and e not in ("clutch_flexibility", "clutch_nonlinearity"))
     return ModelName(new_base, rest)
-
-
-def check_needed(model: DrivelineModel) -> None:
-    """Refuse a model whose inertia or stiffness is zero in the vehicle config.
-
-    A zero inertia gives NaN in the right-hand side; the message names the quantity
-    instead.
-
-    Raises
-    ------
-    ModelError
-        Naming the parameter, the config quantities it comes from and the config.
-    """
-    for n in model.param_names:
-        if n in _NEEDED and not model._defaults[n] > 0:
-            key = "J2_clutch" if n == "J2" and model.structure["clutch"] else n
-            raise ModelError(
-                f"{model.name} needs {n} ({spec_for(n, 0.0).description}) > 0, but vehicle "
-                f"config {model.vehicle.name!r} gives {model._defaults[n]:g} (from "
-                f"{_NEEDED[key]}): give the quantity in the config, or use a model without it")
-    drag = model.chain.load.quadratic_drag is not None and not model.chain.load.drag_factor > 0
-    if drag:
-        raise ModelError(f"{model.name} needs the air-drag constants truck.A_a, rho_a, r_w > 0, "
-                         f"but vehicle config {model.vehicle.name!r} gives 0 "
-                         f"({model.vehicle.kind}): use a model without quadratic_air_drag")
 
 
 def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Chain:
@@ -298,7 +262,7 @@ class DrivelineModel:
             if j.coulomb is not None and not self._defaults[j.coulomb] > 0:
                 # no value known: start at 0.5 % of the torque range, off the bound 0
                 self._defaults[j.coulomb] = COULOMB_START * float(self.vehicle.limits["u_max"])
-        check_needed(self)
+        check_needed(self)           # a zero inertia or stiffness named, not a NaN later
         fixed = set(_CLUTCH_LINEAR_FIXED) if self.parsed.base == "model2" else set()
         if self.parsed.base == "model3":
             fixed |= set(_CLUTCH_NONLINEAR_FIXED)
