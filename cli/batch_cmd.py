@@ -20,7 +20,13 @@ from driveline_id.batch import (
     write_fleet,
 )
 from driveline_id.errors import DrvidError
-from driveline_id.pipeline import DEFAULT_MODEL, Settings, command_line_rates, parse_assignments
+from driveline_id.pipeline import (
+    DEFAULT_MODEL,
+    Settings,
+    command_line_rates,
+    default_model,
+    parse_assignments,
+)
 from driveline_id.vehicle import load_vehicle
 
 from .common import (
@@ -89,8 +95,9 @@ class ProgressLine:
 
 @click.command("fit-batch")
 @click.argument("inputs", nargs=-1, required=True, metavar="PATH_OR_GLOB...")
-@click.option("--model", "model", default=DEFAULT_MODEL, show_default=True,
-              help="Model and effects, as for drvid fit.")
+@click.option("--model", "model", default=None,
+              help=f"Model and effects, as for drvid fit [default: {DEFAULT_MODEL}; a bench "
+                   f"config's model].")
 @gear_option
 @vehicle_option
 @columns_option
@@ -132,6 +139,8 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, subste
       drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
       drvid summarize batch_out
     """
+    veh = load_vehicle(vehicle)
+    model = model or default_model(veh)
     start: dict[str, float] = {}
     if init:
         from driveline_id.models import build_model
@@ -140,8 +149,7 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, subste
                                       gear)
         for note in notes if not quiet else []:
             click.echo(f"warning: {note}", err=True)
-    rate_hz, filter_hz, auto_filter = command_line_rates(load_vehicle(vehicle), rate_hz,
-                                                         filter_hz)
+    rate_hz, filter_hz, auto_filter = command_line_rates(veh, rate_hz, filter_hz)
     settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
                         substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
                         filter_hz=filter_hz, auto_filter=auto_filter,

@@ -524,7 +524,7 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
     hashes = list(doc["data"].get("sha256") or [None] * len(files))
     trials = doc.get("trials") or [{
         "file": files[0], "gear": doc["gear"], "load": doc["load"],
-        "road_slope_percent": doc["road_slope_percent"], "fit": doc["fit"]}]
+        "road_slope_percent": doc.get("road_slope_percent"), "fit": doc["fit"]}]
     model = "+".join([doc["model"], *(doc.get("effects") or [])])
     solver = doc.get("solver") or {}
     sh = (doc.get("batch") or {}).get("settings_hash")
@@ -544,7 +544,9 @@ def rows_from_doc(doc: dict, params_file: str, group: str | None = None,
         ld = tr["load"]
         r["load"] = float(entry_value(ld))
         r["load_std"] = float(ld.get("std") or 0.0)
-        r["road_slope_percent"] = float(tr["road_slope_percent"])
+        # a plant that is no truck has no road (NaN in the table)
+        slope = tr.get("road_slope_percent")
+        r["road_slope_percent"] = float("nan") if slope is None else float(slope)
         for part, tag in (("estimation", "est"), ("validation", "val")):
             f = (tr.get("fit") or {}).get(part)
             for ch in OUTPUT_NAMES:
