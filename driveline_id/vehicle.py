@@ -3,7 +3,8 @@
 A vehicle config is a YAML file (``configs/scania_144l530.yaml`` is the default
 vehicle of docs/log-format.md). Loading validates every key: an unknown, missing
 or mistyped key is a :class:`~driveline_id.errors.ConfigError` naming the key
-and the file.
+and the file. A config with ``kind: bench`` describes any two-inertia driveline
+instead of a truck (:mod:`driveline_id.plant`); both load into a :class:`Vehicle`.
 """
 
 from __future__ import annotations
