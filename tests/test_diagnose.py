@@ -308,8 +308,9 @@ def test_clean_model1_log_gives_no_finding(tmp_path_factory):
     assert d.findings == [], dg.account(d)
     assert "no significant missing effect was found" in dg.account(d)
     # the sensors' timing is estimated before the search, so cog_wheel_averaging is not
-    # among the candidates
-    assert {c.effect for c in d.rejected} == set(EFFECTS) - {"cog_wheel_averaging"}
+    # among the candidates; a truck driving forwards does not test coulomb_friction
+    assert {c.effect for c in d.rejected} == set(EFFECTS) - {"cog_wheel_averaging",
+                                                             "coulomb_friction"}
     assert set(d.sensors) == {"engine_speed", "transmission_speed", "wheel_speed"}
 
 
