@@ -807,7 +807,10 @@ def read_log(
         or 50 rows, a gear that changes or does not exist, and values implausible
         for the declared unit (engine or transmission speed above 450 rad/s,
         wheel speed above 150 rad/s, a speed below -5 rad/s, |torque| above
-        10000 Nm).
+        10000 Nm; for a plant whose config gives ``speed_limit`` (a bench), a
+        |speed| above it instead). A bench config's optional signals
+        (``Vehicle.optional_signals``) may be absent: a speed is then NaN, the
+        friction torque 0; a plant with one ratio needs no gear.
 
     Notes
     -----
