@@ -29,6 +29,7 @@ from .logs import Log, RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model, reads_through_cog_sensors
 from .models.library import COG_PARAMETERS
 from .params import SCHEMA, value_entry
+from .plant import channel_warning
 from .preprocess import Prepared, preprocess, split
 from .sensors import sensor_timing
 from .vehicle import Vehicle, load_vehicle
@@ -119,6 +120,9 @@ def prepare_logs(paths: Sequence[str], settings: Settings, vehicle: Vehicle,
                 est, val = prep, None
             out.append(PreparedLog(str(path), log.sha256, log.gear, prep, est, val,
                                    list(log.warnings), segment))
+            note = channel_warning(str(path), prep.y, vehicle)
+            if note:
+                out[-1].warnings.append(note)
             _log.info("%s: gear %s, %d samples at %g Hz, %.2f-%.2f s%s; estimation %d, "
                       "validation %d samples", path, log.gear, len(prep), prep.rate_hz,
                       prep.t[0], prep.t[-1],

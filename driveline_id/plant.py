@@ -36,6 +36,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from .errors import ConfigError
 
 #: channel names by place -> the log signal of the model's output order
@@ -189,6 +191,34 @@ def parse_bench(doc: dict, source: str) -> Any:
                    sensor_cogs=_sensor_cogs(doc.get("sensors") or {}, source), kind="bench",
                    torque_scale=scale, torque_input_unit=unit, speed_limits=(-vmax, vmax),
                    optional_signals=BENCH_OPTIONAL, default_model=model)
+
+
+#: the shaft-input speed is taken for a load speed when it is this much closer to it
+MISMAPPED_FACTOR = 2.0
+
+
+def channel_warning(path: str, y: np.ndarray, vehicle: Any) -> str | None:
+    """A sentence when a bench log's shaft-input speed looks like its load speed.
+
+    In Model 1 the shaft-input (``transmission_speed``) channel is J1's speed after
+    the ratio, theta_1 dot / i; the load speed differs from it by the shaft's torsion
+    rate. A channel :data:`MISMAPPED_FACTOR` times closer (RMS) to the load speed
+    than to the motor speed / i is probably the load speed mapped to the wrong place.
+    ``y`` (N, 3) [rad/s]: motor, shaft-input, load speed. None when it looks right,
+    the channel is absent, or the plant is a truck (its ratios tell the places).
+    """
+    if vehicle.is_truck or not np.isfinite(y[:, 1]).any():
+        return None
+    ok = np.all(np.isfinite(y), axis=1)
+    i = vehicle.i_t[0]
+    to_motor = float(np.sqrt(np.mean((y[ok, 1] - y[ok, 0] / i) ** 2)))
+    to_load = float(np.sqrt(np.mean((y[ok, 1] - y[ok, 2]) ** 2)))
+    if to_load * MISMAPPED_FACTOR >= to_motor:
+        return None
+    return (f"{path}: the shaft-input speed (transmission_speed) follows the load speed "
+            f"(RMS difference {to_load:.3g} rad/s) more closely than the motor speed / ratio "
+            f"({to_motor:.3g} rad/s); in Model 1 it is the motor side of the shaft, theta_1 "
+            f"dot / i: map a load-side speed as load_speed, not shaft_input_speed")
 
 
 def config_template(kind: str) -> str:

@@ -98,6 +98,25 @@ def test_signed_speeds_and_optional_channels(bench_log, tmp_path):
         read_log(tmp_path / "as_truck.csv")
 
 
+def test_a_load_speed_mapped_as_shaft_input_is_named(bench_log, tmp_path):
+    path, _ = bench_log
+    frame = pd.read_csv(path)
+    frame["load_copy"] = frame["load_speed"]
+    frame["motor_copy"] = frame["motor_speed"]
+    frame.to_csv(tmp_path / "mapped.csv", index=False)
+    cols = tmp_path / "c.yaml"
+    cols.write_text("motor_speed: motor_speed\nshaft_input_speed: load_copy\n"
+                    "load_speed: load_speed\ntorque: {column: motor_current, unit: A}\n")
+    veh = load_vehicle("bench_two_mass")
+    st = Settings(model="model1", vehicle="bench_two_mass", rate_hz=None, filter_hz=None,
+                  auto_filter=True, columns=str(cols))
+    (lg,) = prepare_logs([str(tmp_path / "mapped.csv")], st, veh, with_validation=False)
+    assert any("map a load-side speed as load_speed" in w for w in lg.warnings)
+    cols.write_text(cols.read_text().replace("load_copy", "motor_copy"))
+    (lg,) = prepare_logs([str(tmp_path / "mapped.csv")], st, veh, with_validation=False)
+    assert not any("load-side" in w for w in lg.warnings)
+
+
 def test_rates_from_the_data():
     veh, truck = load_vehicle("bench_two_mass"), load_vehicle()
     t = np.arange(0, 5, 1 / 2500.0)
