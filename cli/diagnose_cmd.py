@@ -149,6 +149,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
       drvid diagnose params.yaml trial2.csv         # another log for the same truck
       drvid diagnose --model model1 trial1.csv      # fit Model 1 first
       drvid diagnose --model model1 t1.csv --gear 12 --max-steps 2 --out diag.yaml
+      drvid diagnose --model model1 data/bench1.csv --vehicle bench_two_mass
     """
     inputs = list(inputs)
     # the earlier names of --plot-dir and --no-plots still work

@@ -166,6 +166,7 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
       drvid fit t1.csv --model model1+transmission_sensor_lag --init params.yaml
       drvid fit long_drive.csv --max-duration 600 --max-time 120
       drvid fit data/j1939_gear1.mf4 --j1939       # a raw J1939 CAN recording
+      drvid fit data/bench1.csv --vehicle bench_two_mass   # a two-inertia bench
     """
     protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle), dbc])
     veh = load_vehicle(vehicle)
