@@ -17,6 +17,7 @@ from ..models import OUTPUT_NAMES, build_model, parse_model_name
 from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS, all_effects
 from ..sensors import sensor_lines
 from ..vehicle import Vehicle
+from .candidates import plant_options
 from .locate import Location, _condition_on, _window_index, ev_dt, locate
 from .options import (
     EFFECT_CONDITION,
@@ -536,6 +537,7 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
     opts = options or DiagnoseOptions()
     t_all = time.perf_counter()
     start_model = parse_model_name(start_model).canonical
+    opts = plant_options(opts, est, val, start_model, vehicle)
     m0 = build_model(start_model, gear=est[0].gear, vehicle=vehicle,
                      i_t=ratios[0]["i_t"] if ratios else None,
                      i_f=ratios[0]["i_f"] if ratios else None)

@@ -21,6 +21,10 @@ cog_wheel_averaging        the reading model of inductive cog-wheel sensors on
                            every speed: the mean over the last cog interval, on
                            average one interval 2 pi / (cogs |omega|) old, with
                            the cogs per revolution of each sensor as parameters
+coulomb_friction           Coulomb friction Fc1 tanh(omega / 0.1 rad/s) on the
+                           first inertia and Fc2 tanh(...) on the last one
+                           (components.COULOMB_EPS): for drivelines whose
+                           speeds cross zero (a test bench)
 ========================== ==================================================
 
 The reading model is an output equation only (:meth:`DrivelineModel.h`): it
@@ -48,6 +52,7 @@ from .components import (
     SensorFilter,
     Shaft,
 )
+from .needs import check_needed
 from .parameters import ParameterSpec, lumped_map, spec_for
 
 PRESETS = ("model1", "model2", "model3")
@@ -60,6 +65,7 @@ EFFECTS = (
     "drive_shaft_backlash",
     "quadratic_air_drag",
     "cog_wheel_averaging",
+    "coulomb_friction",
 )
 #: the effects that are sensor reading models, not driveline physics
 SENSOR_EFFECTS = ("cog_wheel_averaging",)
@@ -82,6 +88,8 @@ _CLUTCH_LINEAR_FIXED = ("k_c", "c_c", "J1")
 _CLUTCH_NONLINEAR_FIXED = ("k_c1", "k_c2", "theta_c1", "theta_c2", "c_c", "J1")
 
 OUTPUT_NAMES = ("engine_speed", "transmission_speed", "wheel_speed")
+#: starting Coulomb friction without a config value, share of limits.u_max
+COULOMB_START = 0.005
 
 
 @dataclass(frozen=True)
@@ -186,6 +194,9 @@ def _build_chain(mn: ModelName, i_t: float, i_f: float, vehicle: Vehicle) -> Cha
                             "drive shaft: " + ("theta_t/i_f" if clutch else "theta_m/i")
                             + " - theta_w"))
     inertias.append(Inertia("wheel", wheel_J, wheel_b, "theta_w_dot", "wheels and vehicle"))
+    if "coulomb_friction" in eff:
+        inertias[0] = replace(inertias[0], coulomb="Fc1")
+        inertias[-1] = replace(inertias[-1], coulomb="Fc2")
     if "drive_shaft_backlash" in eff:
         shafts[-1] = replace(shafts[-1], backlash="alpha_b")
     tr = vehicle.truck
@@ -247,6 +258,11 @@ class DrivelineModel:
         for c in self.chain.cog_sensors:
             self._defaults[c.cogs] = float(self.vehicle.sensor_cogs.get(c.output, DEFAULT_COGS))
         self._defaults["l"] = self.vehicle.load_from_slope(0.0)
+        for j in self.chain.inertias:
+            if j.coulomb is not None and not self._defaults[j.coulomb] > 0:
+                # no value known: start at 0.5 % of the torque range, off the bound 0
+                self._defaults[j.coulomb] = COULOMB_START * float(self.vehicle.limits["u_max"])
+        check_needed(self)           # a zero inertia or stiffness named, not a NaN later
         fixed = set(_CLUTCH_LINEAR_FIXED) if self.parsed.base == "model2" else set()
         if self.parsed.base == "model3":
             fixed |= set(_CLUTCH_NONLINEAR_FIXED)
@@ -291,8 +307,8 @@ class DrivelineModel:
     @property
     def is_linear(self) -> bool:
         """Whether the dynamics f are linear (the reading model h may still not be)."""
-        return self.base != "model3" and not {"drive_shaft_backlash", "quadratic_air_drag"} \
-            & set(self.effects)
+        return self.base != "model3" and not {"drive_shaft_backlash", "quadratic_air_drag",
+                                              "coulomb_friction"} & set(self.effects)
 
     @property
     def has_cog_sensors(self) -> bool:
@@ -333,6 +349,9 @@ class DrivelineModel:
         for j in self.chain.inertias:
             if j.b is not None:
                 names.append(j.b)
+        for j in self.chain.inertias:
+            if j.coulomb is not None:
+                names.append(j.coulomb)
         for f in self.chain.sensors:
             names.append(f.alpha)
         for c in self.chain.cog_sensors:
