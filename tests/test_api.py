@@ -246,3 +246,30 @@ def test_a_document_in_memory_is_checked_like_a_file(example_params):
         params_from_document(bad, "in memory")
     with pytest.raises(ConfigError, match="unknown schema"):
         api.Model({**pf.raw, "schema": "drvid.params/9"}).state_space()
+
+
+def test_fit_of_a_bench_takes_the_plants_model_grid_and_filter(data_dir):
+    """As `drvid fit data/bench1.csv --vehicle bench_two_mass`: the config's model, the
+    grid from the logging rate and the filter from the shaft resonance."""
+    f = drv.fit(str(data_dir / "bench1.csv"), vehicle="bench_two_mass",
+                model="model1+coulomb_friction")
+    truth = yaml.safe_load((data_dir / "bench1.truth.yaml").read_text())["parameters"]
+    for name in ("J1", "J2", "k"):
+        assert f.parameters.loc[name, "value"] == pytest.approx(truth[name]["value"],
+                                                                rel=0.01), name
+    assert f.logs[0].full.rate_hz == pytest.approx(1000.0, rel=0.01)
+    assert f.document["data"]["filter_hz"] > 6.0
+    from driveline_id.vehicle import load_vehicle
+
+    plain = drv.fit(str(data_dir / "bench1.csv"), vehicle="bench_two_mass")
+    assert plain.settings.model == load_vehicle("bench_two_mass").default_model
+
+
+def test_diagnose_without_effects_leaves_the_candidates_to_the_plants_rule():
+    from driveline_id.api.diagnosing import _options
+
+    assert _options({}, effects=None, max_steps=1).candidates is None
+    assert _options({}, effects=["drive_shaft_backlash"],
+                    max_steps=1).candidates == ("drive_shaft_backlash",)
+    with pytest.raises(UsageError, match="unknown effect 'gravity'"):
+        _options({}, effects=["gravity"], max_steps=1)

@@ -62,8 +62,10 @@ def _options(options: Mapping[str, Any], **given: Any):
     if unknown:
         raise UsageError(f"diagnose has no option {unknown[0]!r}; the options are "
                          f"{', '.join(sorted(fields))}")
-    cands = tuple(given.pop("effects") or EFFECTS)
-    bad = [e for e in cands if e not in EFFECTS]
+    effects = given.pop("effects")
+    # no effects named: the plant's rule (diagnose.candidates), as drvid diagnose
+    cands = tuple(effects) if effects else None
+    bad = [e for e in cands or () if e not in EFFECTS]
     if bad:
         raise UsageError(f"unknown effect {bad[0]!r}; known: {', '.join(EFFECTS)}")
     return DiagnoseOptions(candidates=cands, **given, **options)

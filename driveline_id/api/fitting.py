@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import UsageError
-from ..pipeline import DEFAULT_MODEL, Settings
+from ..pipeline import Settings
 from .model import SPEEDS, Model
 
 if TYPE_CHECKING:
@@ -87,11 +87,15 @@ def _as_paths(logs: str | Path | Sequence[str | Path]) -> list[str]:
     return paths
 
 
-def _settings(model: str, gear: int | None, vehicle: str | None,
+def _settings(model: str | None, gear: int | None, vehicle: str | None,
               options: Mapping[str, Any]) -> Settings:
-    """:class:`Settings` from keywords, with the checks ``drvid fit`` makes on ``fix``."""
+    """:class:`Settings` from keywords, with the checks ``drvid fit`` makes on ``fix``; the
+    model, grid and filter not given: the vehicle's (a truck: 100 Hz and 6 Hz; another
+    plant: from its data), as ``drvid fit``."""
     from ..models import build_model
     from ..params import check_parameter_values
+    from ..pipeline import command_line_rates, default_model
+    from ..vehicle import load_vehicle
 
     unknown = sorted(set(options) - set(SETTINGS))
     if unknown:
@@ -101,7 +105,14 @@ def _settings(model: str, gear: int | None, vehicle: str | None,
     opts["fix"] = {str(k): float(v) for k, v in dict(opts.get("fix") or {}).items()}
     opts["init"] = {str(k): float(v) for k, v in dict(opts.get("init") or {}).items()}
     opts["free"] = tuple(opts.get("free") or ())
-    target = build_model(model, gear=gear or 1, vehicle=vehicle)
+    veh = load_vehicle(vehicle)
+    model = model or default_model(veh)
+    if "auto_filter" not in opts:
+        # a filter_hz given as None means no filter; one not given, the plant's default
+        filt = (opts["filter_hz"] or 0.0) if "filter_hz" in opts else None
+        opts["rate_hz"], opts["filter_hz"], opts["auto_filter"] = command_line_rates(
+            veh, opts.get("rate_hz"), filt)
+    target = build_model(model, gear=gear or 1, vehicle=veh)
     bad = [n for n in opts["fix"] if n not in target.param_names and n not in SPLIT_NAMES]
     if bad:
         raise UsageError(f"fix {bad[0]}: {target.name} has no parameter {bad[0]!r} "
@@ -127,7 +138,7 @@ def fit_settings(logs: Sequence[str], settings: Settings,
     return Fit(doc, res, prepared, vals, settings, veh, header)
 
 
-def fit(logs: str | Path | Sequence[str | Path], model: str = DEFAULT_MODEL,
+def fit(logs: str | Path | Sequence[str | Path], model: str | None = None,
         gear: int | None = None, vehicle: str | None = None, *,
         progress: Callable[[int, float, float], None] | None = None,
         **settings: Any) -> Fit:
@@ -143,7 +154,8 @@ def fit(logs: str | Path | Sequence[str | Path], model: str = DEFAULT_MODEL,
         One log or several (CSV, Parquet or MDF4; docs/log-format.md).
     model
         Model and effects, e.g. ``model1+transmission_sensor_lag`` (docs/models.md);
-        by default Model 1 with the sensor lag (3.6) read through cog-wheel sensors.
+        by default the vehicle config's model, else Model 1 with the sensor lag (3.6)
+        read through cog-wheel sensors.
     gear
         The engaged gear; by default the logs' ``gear`` column.
     vehicle
@@ -154,7 +166,8 @@ def fit(logs: str | Path | Sequence[str | Path], model: str = DEFAULT_MODEL,
         Any field of :class:`driveline_id.pipeline.Settings`, the options of
         ``drvid fit``: ``split`` (fraction for estimation, default 0.5),
         ``split_time`` [s], ``discretisation`` (``rk4`` or ``euler``), ``substeps``,
-        ``rate_hz`` (grid, 100 Hz), ``filter_hz`` (6 Hz; None: no filter),
+        ``rate_hz`` (grid; a truck 100 Hz, another plant from its data), ``filter_hz``
+        (a truck 6 Hz, another plant from its data; None: no filter),
         ``fix`` ({name: value}), ``free`` (names), ``init`` ({name: start value}),
         ``columns`` (column map file), ``max_iter``, ``cog_correction``,
         ``max_duration`` [s], ``max_time`` [s], ``segments``, ``dbc``, ``j1939``.
