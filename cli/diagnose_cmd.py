@@ -13,17 +13,15 @@ from driveline_id.diagnose import (
     write_report,
 )
 from driveline_id.diagnose import diagnose as run_diagnose
+from driveline_id.diagnose.setup import data_settings, logs_of
 from driveline_id.errors import InputError
 from driveline_id.models import EFFECTS, describe_models
-from driveline_id.params import log_beside, read_params, write_yaml_atomic
+from driveline_id.params import read_params, write_yaml_atomic
 from driveline_id.pipeline import (
-    Settings,
-    command_line_rates,
     dataset,
     params_document,
     prepare_logs,
 )
-from driveline_id.vehicle import load_vehicle
 
 from .common import (
     columns_option,
@@ -149,83 +147,29 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     protect_outputs([("--out", out), ("--out-params", out_params)],
                     [*inputs, DEFAULT_PARAMS if not inputs and model is None else None,
                      columns_file, vehicle_file(vehicle), dbc])
-    init: dict[str, float] = {}
-    ratios = None
-    fixed: dict[str, float] = {}
-    defaults = {"split": 0.5, "split_time": None, "rate": None, "filter": None,
-                "columns": None}
-    vehicle_name = vehicle
-    recording: dict = {}
-    cog_correction = not no_cog
+    pf = None
     if model is not None:
         if not inputs:
             raise click.UsageError("--model needs at least one LOG to fit")
         if any(_is_params(p) for p in inputs):
             raise click.UsageError("with --model all INPUTS are logs; drop the params file "
                                    "or --model")
-        logs, start_model, source = inputs, model, None
+        logs, start_model = inputs, model
+    elif inputs and not _is_params(inputs[0]):
+        logs, start_model = inputs, "model1"
+        if not quiet:
+            click.echo("no params file given: starting from model1", err=True)
     else:
-        if inputs and _is_params(inputs[0]):
-            params_path, logs = inputs[0], inputs[1:]
-        elif inputs:
-            params_path, logs = None, inputs
-        else:
-            params_path, logs = DEFAULT_PARAMS, []
-        if params_path is None:
-            start_model, source = "model1", None
-            if not quiet:
-                click.echo("no params file given: starting from model1", err=True)
-        else:
-            pf = read_params(params_path)
-            source = params_path
-            start_model = pf.model_name
-            init = {k: v for k, v in pf.values.items() if k != "l"}
-            fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values}
-            ratios = pf.ratios
-            data = pf.data or {}
-            if data.get("segments") and not logs:
-                raise InputError(
-                    f"{params_path} was fitted on the stretches of a whole drive; diagnose "
-                    f"works on logs in one gear: give one (e.g. a stretch exported with "
-                    f"`drvid inspect --write`, or a log in one gear) on the command line")
-            recording = {"dbc": data.get("dbc"), "j1939": bool(data.get("j1939", False))}
-            if data.get("cog_correction") is False:
-                cog_correction = False
-            if not logs:
-                logs = [log_beside(f, params_path) for f in (data.get("files") or [])]
-                if not logs:
-                    raise InputError(f"params file {params_path} names no logs (data.files); "
-                                     f"give the LOG on the command line")
-            for k, key in (("split", "split"), ("split_time", "split_time"),
-                           ("rate", "resample_hz"), ("filter", "filter_hz"),
-                           ("columns", "columns")):
-                if data.get(key) is not None:
-                    defaults[k] = data[key]
-            if gear is None and pf.gear:
-                gear = pf.gear
-            if vehicle_name is None and pf.vehicle:
-                vehicle_name = pf.vehicle
-    sp = split if split is not None else float(defaults["split"])
-    if split is None and split_time is None and sp >= 1.0:
-        sp = 0.5
-    settings = Settings(model=start_model, gear=gear, vehicle=vehicle_name,
-                        discretisation=discretisation, split=sp,
-                        split_time=split_time if split_time is not None else (
-                            defaults["split_time"] if split is None else None),
-                        rate_hz=None, filter_hz=None,
-                        columns=columns_file or defaults["columns"],
-                        dbc=dbc or recording.get("dbc"), cog_correction=cog_correction,
-                        j1939=j1939 or bool(recording.get("j1939", False)))
-    try:
-        veh = load_vehicle(settings.vehicle)
-    except InputError:
-        if vehicle is not None or settings.vehicle is None:
-            raise
-        veh = load_vehicle(None)
-        settings.vehicle = None
-    settings.rate_hz, settings.filter_hz, settings.auto_filter = command_line_rates(
-        veh, rate_hz if rate_hz is not None else defaults["rate"],
-        filter_hz if filter_hz is not None else defaults["filter"])
+        pf = read_params(inputs[0] if inputs else DEFAULT_PARAMS)
+        logs, start_model = logs_of(pf, inputs[1:]), pf.model_name
+    settings, veh = data_settings(
+        start_model, pf, gear=gear, vehicle=vehicle, split=split, split_time=split_time,
+        rate_hz=rate_hz, filter_hz=filter_hz, discretisation=discretisation,
+        columns=columns_file, dbc=dbc, j1939=j1939, cog_correction=False if no_cog else None)
+    source = pf.path if pf is not None else None
+    init = {k: v for k, v in pf.values.items() if k != "l"} if pf else {}
+    fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values} if pf else {}
+    ratios = pf.ratios if pf else None
     if sensors is None:
         sensors = "estimate" if veh.is_truck else "config"
     prepared = prepare_logs(list(logs), settings, veh)

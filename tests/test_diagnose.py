@@ -455,3 +455,34 @@ def test_a_start_fit_that_wanders_is_retried_with_j1_held():
         raise SolverError("estimation stopped at the time limit (...)")
     with pytest.raises(SolverError):
         _flat_parameter_held_if_needed(late, m14, {}, {}, DiagnoseOptions())
+
+
+def test_data_settings_come_from_the_params_file_unless_given(tmp_path):
+    from driveline_id.diagnose.setup import data_settings, logs_of
+    from driveline_id.errors import InputError
+    from driveline_id.params import params_from_document
+
+    doc = yaml.safe_load(open(os.path.join(os.path.dirname(__file__), "..", "data",
+                                           "trial1.truth.yaml")))
+    doc["data"] = {"files": ["trial1.csv"], "split": 1.0, "split_time": None,
+                   "resample_hz": 200.0, "filter_hz": 4.0, "cog_correction": False,
+                   "j1939": True}
+    pf = params_from_document(doc, str(tmp_path / "p.yaml"))
+    s, veh = data_settings(pf.model_name, pf)
+    # a fit on all of a log leaves no validation part: the default split instead
+    assert (s.split, s.rate_hz, s.filter_hz, s.cog_correction, s.j1939) == \
+        (0.5, 200.0, 4.0, False, True)
+    assert s.gear == 1 and veh.is_truck
+    s, _ = data_settings(pf.model_name, pf, split=0.7, rate_hz=100.0, filter_hz=0.0,
+                         cog_correction=True)
+    assert (s.split, s.rate_hz, s.filter_hz, s.cog_correction) == (0.7, 100.0, None, True)
+    s, veh = data_settings("model1", None, vehicle="bench_two_mass")
+    assert not veh.is_truck and s.rate_hz is None and s.auto_filter     # from the data
+    (tmp_path / "trial1.csv").write_text("time\n")      # found beside the params file
+    assert logs_of(pf, []) == [str(tmp_path / "trial1.csv")]
+    assert logs_of(pf, ["x.csv"]) == ["x.csv"]
+    with pytest.raises(InputError, match="names no logs"):
+        logs_of(params_from_document({**doc, "data": {}}, "q.yaml"), [])
+    with pytest.raises(InputError, match="stretches of a whole drive"):
+        logs_of(params_from_document({**doc, "data": {**doc["data"], "segments": [[1, 20]]}},
+                                     "q.yaml"), [])

@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from ..errors import InputError, UsageError
-from ..params import ParamsFile, log_beside, write_yaml_atomic
+from ..errors import UsageError
+from ..params import ParamsFile, write_yaml_atomic
 from .model import SPEEDS, Model
 
 if TYPE_CHECKING:
@@ -260,15 +260,10 @@ def _start(source: ModelLike | Sequence[str | Path] | None, logs: list[str],
     if source is None:
         raise UsageError("diagnose needs a model, a params file or model= with logs")
     if isinstance(source, (Model, ParamsFile)) or Path(str(source)).suffix in (".yaml", ".yml"):
+        from ..diagnose.setup import logs_of
+
         pf = _params_file(source)
-        if (pf.data or {}).get("segments") and not logs:
-            raise InputError(f"{pf.path} was fitted on the stretches of a whole drive; "
-                             f"diagnose works on logs in one gear: give one")
-        if not logs:
-            logs = [log_beside(f, pf.path) for f in (pf.data or {}).get("files") or []]
-        if not logs:
-            raise InputError(f"{pf.path} names no logs (data.files); give the logs")
-        return pf.model_name, pf, logs
+        return pf.model_name, pf, logs_of(pf, logs)
     return "model1", None, _paths(source) + logs
 
 

@@ -13,44 +13,7 @@ from typing import Any
 
 from ..errors import InputError, UsageError
 from ..params import ParamsFile
-from ..pipeline import Settings
-from ..vehicle import Vehicle
 from .model import Model
-
-
-def _settings(start: str, pf: ParamsFile | None, *, gear: int | None, vehicle: str | None,
-              split: float | None, split_time: float | None, discretisation: str,
-              cog_correction: bool | None) -> Settings:
-    """The data settings of a diagnosis: given, else the params', else drvid fit's."""
-    data = (pf.data or {}) if pf is not None else {}
-    sp = split if split is not None else float(data.get("split") or 0.5)
-    if split is None and split_time is None and sp >= 1.0:
-        sp = 0.5                   # a fit on all of a log leaves no validation part
-    filter_hz = data["filter_hz"] if data.get("filter_hz") is not None else 6.0
-    return Settings(
-        model=start, gear=gear if gear is not None else (pf.gear if pf else None),
-        vehicle=vehicle if vehicle is not None else (pf.vehicle if pf else None),
-        discretisation=discretisation, split=sp,
-        split_time=split_time if split_time is not None else (
-            data.get("split_time") if split is None else None),
-        rate_hz=float(data.get("resample_hz") or 100.0), filter_hz=filter_hz or None,
-        columns=data.get("columns"), dbc=data.get("dbc"), j1939=bool(data.get("j1939", False)),
-        cog_correction=(data.get("cog_correction") is not False) if cog_correction is None
-        else bool(cog_correction))
-
-
-def _vehicle(settings: Settings, given: str | None) -> Vehicle:
-    """The vehicle of the diagnosis; a params file's vehicle that cannot be loaded gives
-    way to the default truck (as in ``drvid diagnose``)."""
-    from ..vehicle import load_vehicle
-
-    try:
-        return load_vehicle(settings.vehicle)
-    except InputError:
-        if given is not None or settings.vehicle is None:
-            raise
-        settings.vehicle = None
-        return load_vehicle(None)
 
 
 def _options(options: Mapping[str, Any], **given: Any):
@@ -79,15 +42,16 @@ def run_diagnosis(start: str, pf: ParamsFile | None, logs: Sequence[str], *,
     :func:`driveline_id.api.diagnose`)."""
     from ..diagnose import diagnose as search
     from ..diagnose import diagnosis_document
+    from ..diagnose.setup import data_settings
     from ..pipeline import dataset, params_document, prepare_logs
     from .checks import Diagnosis
 
     opts = dict(options)
     disc = str(opts.pop("discretisation", "rk4"))
-    settings = _settings(start, pf, gear=gear, vehicle=vehicle, split=split,
-                         split_time=opts.pop("split_time", None), discretisation=disc,
-                         cog_correction=opts.pop("cog_correction", None))
-    veh = _vehicle(settings, vehicle)
+    settings, veh = data_settings(start, pf, gear=gear, vehicle=vehicle, split=split,
+                                  split_time=opts.pop("split_time", None),
+                                  discretisation=disc,
+                                  cog_correction=opts.pop("cog_correction", None))
     prepared = prepare_logs(list(logs), settings, veh)
     if any(lg.validation is None for lg in prepared):
         raise InputError("diagnose needs a validation part: use a split below 1 or split_time")
