@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import click
 
-from driveline_id.api.fitting import SPLIT_NAMES, fit_settings
+from driveline_id.api.fitting import fit_settings
 from driveline_id.errors import UsageError
 from driveline_id.estimate import stderr_progress
 from driveline_id.models import build_model, describe_models
+from driveline_id.models.gears import SPLIT_NAMES
 from driveline_id.params import check_parameter_values, entry_value
 from driveline_id.pipeline import (
     DEFAULT_MODEL,

@@ -53,6 +53,8 @@ import numpy as np
 
 from .errors import InputError, ModelError, SolverError
 from .models import DrivelineModel, build_model
+from .models.gears import GEAR_SPLITS, SPLIT_INFO, gear_scale
+from .models.gears import family as gear_family
 from .simulate import discrete_step, stable_substeps
 from .vehicle import Vehicle, load_vehicle
 
@@ -65,22 +67,6 @@ POORLY_DETERMINED = 0.2
 ALPHA_MIN_STEPS_RK4 = 0.5
 MAP_PARALLELIZATION = "serial"
 MAP_THREADS = 2
-
-#: gear-dependent lumped parameters in a joint fit over gears: name ->
-#: (constant part, part times s(gear)), s = 1/i_t^2 (Model 1 family) or i_t^2 (Model 2/3)
-_GEAR_SPLITS = {
-    "model1": {"J1": ("J_in", "J_out"), "b1": ("b_in", "b_out")},
-    "clutch": {"J2": ("J_out", "J_t1"), "b2": ("b_out", "b_t1")},
-}
-_SPLIT_INFO = {
-    "J_in": ("kg m^2", "engine and transmission input side, J_m + J_t1"),
-    "J_out": ("kg m^2", "transmission output side and final drive, referred to the "
-              "transmission output, J_t2 + J_f/i_f^2"),
-    "J_t1": ("kg m^2", "transmission input side J_t1 (6.11)"),
-    "b_in": ("Nm s/rad", "viscous friction, transmission input side b_t1"),
-    "b_out": ("Nm s/rad", "viscous friction, output side b_t2 + b_f/i_f^2"),
-    "b_t1": ("Nm s/rad", "viscous friction, transmission input side b_t1 (6.12)"),
-}
 
 _log = logging.getLogger(__name__)
 
@@ -514,10 +500,10 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     fixed_default = {s.name for s in m0.parameters if s.fixed_by_default}
     fixed = (fixed_default - set(opts.free)) | set(opts.fix)
     gear_ratios = sorted({round(m.i_t, 9) for m in models})
-    family = "clutch" if m0.structure["clutch"] else "model1"
+    family = gear_family(m0.name)
     splits = {}
     if len(gear_ratios) > 1:
-        splits = {k: v for k, v in _GEAR_SPLITS[family].items() if k in names and k not in fixed}
+        splits = {k: v for k, v in GEAR_SPLITS[family].items() if k in names and k not in fixed}
     # starting values: vehicle physical set, overridden by --init
     start = m0.default_values()
     start.update({k: v for k, v in opts.init.items() if k in start})
@@ -557,7 +543,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
                for k, nm in enumerate(free_names)}
 
     def lumped_vector(model: DrivelineModel, load) -> ca.MX:
-        s_gear = 1.0 / model.i_t**2 if family == "model1" else model.i_t**2
+        s_gear = gear_scale(family, model.i_t)
         parts = []
         for nm in names:
             if nm in fixed:
@@ -590,7 +576,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
             raise InputError(f"{ds.name}: only {N} samples to fit")
         p_start = m.parameter_vector({**{k: v for k, v in start.items() if k in m.param_names}})
         if splits:
-            s_gear = 1.0 / m.i_t**2 if family == "model1" else m.i_t**2
+            s_gear = gear_scale(family, m.i_t)
             for nm, (a, b) in splits.items():
                 p_start[m.param_names.index(nm)] = phys_start[a] + phys_start[b] * s_gear
         if opts.fixed_loads is not None:
@@ -776,7 +762,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
                 sd_d[nm] = 0.0
             elif nm in splits:
                 a, b = splits[nm]
-                s_gear = 1.0 / m.i_t**2 if family == "model1" else m.i_t**2
+                s_gear = gear_scale(family, m.i_t)
                 ia, ib = free_names.index(a), free_names.index(b)
                 var = (cov[ia, ia] * scales[a] ** 2 + cov[ib, ib] * (scales[b] * s_gear) ** 2
                        + 2 * cov[ia, ib] * scales[a] * scales[b] * s_gear)
@@ -1048,7 +1034,7 @@ def _decision_rate(v: float, scale: float, reciprocal: bool) -> float:
 
 
 def _all_splits() -> list[tuple[str, str]]:
-    return [v for fam in _GEAR_SPLITS.values() for v in fam.values()]
+    return [v for fam in GEAR_SPLITS.values() for v in fam.values()]
 
 
 def _split_start(veh: Vehicle, family: str, prop: bool) -> dict[str, float]:
@@ -1061,7 +1047,7 @@ def _split_start(veh: Vehicle, family: str, prop: bool) -> dict[str, float]:
 
 def split_parameter_info(name: str) -> tuple[str, str]:
     """(unit, description) of a gear-independent parameter of a joint multi-gear fit."""
-    return _SPLIT_INFO[name]
+    return SPLIT_INFO[name]
 
 
 def _advice(status: str, iters: int) -> str:

@@ -71,6 +71,7 @@ from .errors import ConfigError, InputError, ModelError
 from .innovations import Readings, predict_readings
 from .logs import RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model
+from .models.gears import GEAR_SPLITS, family, gear_scale
 from .models.library import COG_PARAMETERS
 from .params import ParamsFile, log_beside
 from .pipeline import Evaluation, dataset, evaluate
@@ -97,13 +98,6 @@ SETTLING_TIME_CONSTANTS = 3.0
 
 CHANNEL_LABELS = {"engine_speed": "engine", "transmission_speed": "transmission",
                   "wheel_speed": "wheel"}
-#: gear-dependent lumped parameters: family -> {lumped: (constant part, part scaled by s)},
-#: s = 1/i_t^2 for the Model 1 family, i_t^2 for Models 2 and 3
-GEAR_SPLITS = {
-    "model1": {"J1": ("J_in", "J_out"), "b1": ("b_in", "b_out")},
-    "clutch": {"J2": ("J_out", "J_t1"), "b2": ("b_out", "b_t1")},
-}
-
 _log = logging.getLogger(__name__)
 
 
@@ -309,10 +303,6 @@ def residual_tests(readings: Readings, *, lags: int = DEFAULT_LAGS,
 # --------------------------------------------------------------------------------------
 # parameters for the data's gear, settling time
 # --------------------------------------------------------------------------------------
-def family(model_base: str) -> str:
-    return "clutch" if model_base in ("model2", "model3") else "model1"
-
-
 def values_for_gear(pf: ParamsFile, gear: int, vehicle: Vehicle, source: str
                     ) -> tuple[dict[str, float], dict[str, float]]:
     """Lumped parameter values and ratios of ``pf``'s model for ``gear``.
@@ -342,7 +332,7 @@ def values_for_gear(pf: ParamsFile, gear: int, vehicle: Vehicle, source: str
     except ConfigError as exc:
         raise InputError(f"{source}: {exc}") from None
     i_t = ratios["i_t"]
-    s = 1.0 / i_t**2 if family(pf.model) == "model1" else i_t**2
+    s = gear_scale(family(pf.model), i_t)
     values = dict(pf.values)
     for k, (a, b) in have.items():
         values[k] = pf.physical[a] + pf.physical[b] * s

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import UsageError
+from ..models.gears import SPLIT_NAMES
 from ..pipeline import Settings
 from .model import SPEEDS, Model
 
@@ -29,8 +30,6 @@ if TYPE_CHECKING:
 #: Settings fields :func:`fit` takes as keywords (model, gear and vehicle are arguments)
 SETTINGS = tuple(f.name for f in dataclasses.fields(Settings)
                  if f.name not in ("model", "gear", "vehicle"))
-#: gear-independent parameters of a joint fit over gears (a ``fix`` may name them)
-SPLIT_NAMES = ("J_in", "J_out", "J_t1", "b_in", "b_out", "b_t1")
 
 
 class Fit(Model):
