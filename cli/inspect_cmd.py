@@ -304,11 +304,9 @@ def write_plot(path: str | os.PathLike[str], log: Log, prep: Prepared) -> None:
     Left column: the whole log; right column: a few seconds around the fastest
     change of the engine speed, where the three curves can be told apart.
     """
-    import matplotlib
+    from driveline_id.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     raw = np.column_stack([log.engine_speed, log.transmission_speed, log.wheel_speed, log.u])
     t_lin, lin = resample(log.time, raw, prep.rate_hz)
     filt = np.column_stack([prep.y, prep.u])

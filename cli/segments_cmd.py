@@ -81,12 +81,10 @@ def segments(log_file: str, vehicle: str | None, columns_file: str | None, j1939
 def _plot(path: str, drive, segs) -> None:
     import io
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from driveline_id.atomic import atomic_write
+    from driveline_id.plotting import pyplot
+
+    plt = pyplot()
 
     fig, (ax, axg) = plt.subplots(2, 1, sharex=True, figsize=(11, 5.5),
                                   gridspec_kw={"height_ratios": [3, 1]})

@@ -63,6 +63,7 @@ import yaml
 
 from .atomic import atomic_write
 from .errors import DrvidError, InputError
+from .logs import TABLE_SUFFIXES
 from .models import OUTPUT_NAMES
 from .params import entry_value, value_entry, write_yaml_atomic
 from .pipeline import Settings, params_document, run_fit
@@ -72,8 +73,9 @@ SUMMARY_PARQUET = "summary.parquet"
 SUMMARY_CSV = "summary.csv"
 #: how long a batch waits for the first worker of an external scheduler [s]
 WAIT_FOR_WORKERS_S = 60.0
-#: suffixes of log files picked up from a folder
-LOG_SUFFIXES = (".csv", ".parquet", ".pq")
+#: log files picked up from a folder: the tables (an MDF4 recording may need a decoder,
+#: --j1939 or --dbc, that a batch does not take)
+FOLDER_SUFFIXES = TABLE_SUFFIXES
 #: robust outlier rule: |x - median| > OUTLIER_Z * MAD_SCALE * MAD
 OUTLIER_Z = 3.5
 MAD_SCALE = 1.4826
@@ -127,9 +129,9 @@ def expand_inputs(items: Sequence[str], exclude: str | os.PathLike[str] | None =
         item = str(item)
         if os.path.isdir(item):
             found = sorted(str(p) for p in Path(item).iterdir()
-                           if p.is_file() and p.suffix.lower() in LOG_SUFFIXES)
+                           if p.is_file() and p.suffix.lower() in FOLDER_SUFFIXES)
             if not found:
-                notes.append(f"{item}: no .csv or .parquet files in this folder")
+                notes.append(f"{item}: no .csv, .tsv or .parquet files in this folder")
             for p in found:
                 add(p)
         elif glob.has_magic(item):
@@ -1195,11 +1197,9 @@ def plot_fleet(st: FleetStats, path: str | os.PathLike[str]) -> Path:
 
     Outliers are drawn in red and labelled with their log (or group).
     """
-    import matplotlib
+    from .plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     good = st.fits
     params = [n for n in st.params if good[n].notna().any()] if len(good) else []
     p = Path(path)

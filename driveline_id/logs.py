@@ -72,6 +72,11 @@ _PARQUET_MAGIC = b"PAR1"
 _GZIP_MAGIC = b"\x1f\x8b"
 _SCAN_CHUNK = 4 << 20
 _PARQUET_SUFFIXES = (".parquet", ".pq", ".parq")
+#: names of the logs drvid reads: tables (CSV/TSV, Parquet) and MDF4 recordings; other
+#: names are read by their contents
+TABLE_SUFFIXES = (".csv", ".tsv", *_PARQUET_SUFFIXES)
+MDF_SUFFIXES = (".mf4", ".mdf")
+LOG_SUFFIXES = (*TABLE_SUFFIXES, *MDF_SUFFIXES)
 
 
 @dataclass(eq=False)

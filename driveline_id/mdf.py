@@ -29,11 +29,10 @@ from . import j1939
 from .atomic import note_input
 from .drive import Channel, Drive
 from .errors import InputError
-from .logs import _check_file, _sha256
+from .logs import MDF_SUFFIXES, _check_file, _sha256
 from .vehicle import ColumnSpec, Vehicle
 
 MDF_MAGIC = b"MDF     "
-MDF_SUFFIXES = (".mf4", ".mdf")
 #: the most CAN frames read from one recording (about 3 h of a 1000-frame/s J1939 bus)
 MAX_FRAMES = 10_000_000
 #: signals a J1939 recording provides, and from which SPN

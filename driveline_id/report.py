@@ -72,12 +72,9 @@ _TORSION_LABELS = {"clutch_torsion": "clutch torsion theta_m - theta_t i_t",
 
 
 def _plt():
-    import matplotlib
+    from .plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def _png(fig) -> bytes:

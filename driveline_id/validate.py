@@ -69,7 +69,7 @@ import numpy as np
 
 from .errors import ConfigError, InputError, ModelError
 from .innovations import Readings, predict_readings
-from .logs import RecordingOptions, read_column_map, read_log
+from .logs import LOG_SUFFIXES, RecordingOptions, read_column_map, read_log
 from .models import OUTPUT_NAMES, build_model
 from .models.gears import GEAR_SPLITS, family, gear_scale
 from .models.library import COG_PARAMETERS
@@ -991,13 +991,12 @@ def format_table(result: ValidationResult) -> str:
 # command-line arguments: params files and logs
 # --------------------------------------------------------------------------------------
 PARAMS_SUFFIXES = (".yaml", ".yml")
-LOG_SUFFIXES = (".csv", ".parquet", ".pq", ".tsv")
 
 
 def classify_paths(paths: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Tell params files from logs: ``.yaml``/``.yml`` is a params file, ``.csv``,
-    ``.tsv``, ``.parquet``/``.pq`` a log; another name is a params file if it
-    holds a YAML mapping with a ``schema:`` key, else a log.
+    """Tell params files from logs: ``.yaml``/``.yml`` is a params file, a name of
+    :data:`driveline_id.logs.LOG_SUFFIXES` (CSV/TSV, Parquet, MDF4) a log; another name
+    is a params file if it holds a YAML mapping with a ``schema:`` key, else a log.
 
     Raises
     ------

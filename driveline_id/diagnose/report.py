@@ -17,11 +17,9 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
     import html
     from pathlib import Path
 
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: list[str] = []

@@ -605,12 +605,9 @@ def round_sig(v, digits: int = 6):
 # --- plots ---------------------------------------------------------------------------------
 
 def _pyplot():
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def plot_poles(path, title: str, closed_loop, open_loop, zeros: dict[str, np.ndarray]) -> str:
