@@ -53,8 +53,8 @@ class Settings:
     substeps: int | None = None
     split: float = 0.5
     split_time: float | None = None
-    rate_hz: float | None = 100.0      # None: from the data (driveline_id.rates)
-    filter_hz: float | None = 6.0      # None: no filter, unless auto_filter
+    rate_hz: float | None = rates.TRUCK_RATE_HZ     # None: from the data (driveline_id.rates)
+    filter_hz: float | None = rates.TRUCK_FILTER_HZ  # None: no filter, unless auto_filter
     auto_filter: bool = False          # choose the cutoff from the data (driveline_id.rates)
     fix: dict[str, float] = field(default_factory=dict)
     free: Sequence[str] = ()

@@ -20,6 +20,7 @@ from scipy import signal
 from .errors import InputError
 from .logs import SPEEDS, Log
 from .models.components import COG_DELAY_MAX, cog_interval
+from .rates import TRUCK_FILTER_HZ, TRUCK_RATE_HZ
 
 #: shortest estimation or validation part accepted by :func:`split` [s]
 MIN_PART_SECONDS = 2.0
@@ -84,7 +85,8 @@ def _sos(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
     return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
 
 
-def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = 6.0, order: int = 4) -> np.ndarray:
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = TRUCK_FILTER_HZ, order: int = 4
+            ) -> np.ndarray:
     """Zero-phase Butterworth low-pass filter along axis 0.
 
     The filter runs forwards and backwards (``scipy.signal.sosfiltfilt``), so
@@ -311,7 +313,7 @@ def prepare_grid(raw: RawSamples, rate_hz: float, filter_hz: float | None,
     return t, np.ascontiguousarray(x[:, :3]), np.ascontiguousarray(x[:, 3])
 
 
-def preprocess(log: Log, rate_hz: float = 100.0, filter_hz: float | None = 6.0,
+def preprocess(log: Log, rate_hz: float = TRUCK_RATE_HZ, filter_hz: float | None = TRUCK_FILTER_HZ,
                cogs: dict[str, float] | None = None) -> Prepared:
     """Resample a log onto a uniform grid and low-pass filter it (thesis section 3.2).
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from .estimate import FitResult
 from .models.library import COG_PARAMETERS
+from .rates import TRUCK_FILTER_HZ, TRUCK_RATE_HZ
 from .vehicle import Vehicle
 
 #: estimated and configured cogs disagree beyond this many standard deviations
@@ -127,8 +128,8 @@ CHECK_MAX_SECONDS = 10.0
 CHECK_MODEL = "model1+transmission_sensor_lag+cog_wheel_averaging"
 
 
-def check_sensor_timing(log, vehicle: Vehicle, rate_hz: float = 100.0,
-                        filter_hz: float | None = 6.0,
+def check_sensor_timing(log, vehicle: Vehicle, rate_hz: float = TRUCK_RATE_HZ,
+                        filter_hz: float | None = TRUCK_FILTER_HZ,
                         time_limit_s: float = CHECK_MAX_SECONDS) -> dict:
     """The cogs per revolution a log's speed readings imply, against the config's.
 
