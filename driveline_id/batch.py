@@ -1152,15 +1152,11 @@ def write_fleet(st: FleetStats, path: str | os.PathLike[str], source: str) -> No
 
 
 def _unit(name: str) -> str:
-    from .estimate import split_parameter_info
     from .models import PARAMETER_INFO
+    from .models.gears import SPLIT_INFO
 
-    if name in PARAMETER_INFO:
-        return PARAMETER_INFO[name][0]
-    try:
-        return split_parameter_info(name)[0]
-    except KeyError:
-        return "-"
+    info = PARAMETER_INFO.get(name) or SPLIT_INFO.get(name)
+    return info[0] if info else "-"
 
 
 def _fleet_panel(ax, good: pd.DataFrame, keys: pd.Series, cats: list[str], n: str,

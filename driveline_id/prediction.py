@@ -107,11 +107,14 @@ class _Dynamics:
         self.u = u
         self.C = np.asarray(Cf(x0, p))
         self.linear = model.is_linear
-        sim = self.F.mapaccum("simulation", len(u) - 1)
-        xs = sim(ca.DM(x0), ca.DM(u[:-1]).T, ca.DM(u[1:]).T, ca.repmat(ca.DM(p), 1, len(u) - 1))
-        self.x_sim = np.vstack([np.asarray(x0, float), np.asarray(xs).T])
-        _, A, Gu, Gl = (np.asarray(v) for v in self.jac(x0, u[0], u[1], p))
-        self.A, self.Gu, self.Gl = A, Gu.reshape(-1, 1), Gl.reshape(-1, 1)
+        if self.linear:
+            # the simulation and the constant Jacobians serve every step of a linear model
+            sim = self.F.mapaccum("simulation", len(u) - 1)
+            xs = sim(ca.DM(x0), ca.DM(u[:-1]).T, ca.DM(u[1:]).T,
+                     ca.repmat(ca.DM(p), 1, len(u) - 1))
+            self.x_sim = np.vstack([np.asarray(x0, float), np.asarray(xs).T])
+            _, A, Gu, Gl = (np.asarray(v) for v in self.jac(x0, u[0], u[1], p))
+            self.A, self.Gu, self.Gl = A, Gu.reshape(-1, 1), Gl.reshape(-1, 1)
 
     def step(self, j: int, x: np.ndarray) -> tuple[np.ndarray, ...]:
         """x at grid instant j + 1 from x at j, and the step's Jacobians."""

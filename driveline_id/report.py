@@ -183,14 +183,14 @@ def _overlay(t: np.ndarray, y: np.ndarray, series: list[tuple[str, np.ndarray, n
     return fig
 
 
-def _prediction_plot(mv: ModelValidation, lv: LogValidation, horizon_s: float) -> Figure:
+def _prediction_plot(mv: ModelValidation, lv: LogValidation) -> Figure:
     ev = lv.evaluation
     k = lv.prediction.horizon
     return _overlay(ev.t, ev.y, [("simulation", ev.y_hat, lv.fit_percent),
                                  (f"{k}-step prediction", lv.prediction.y_hat,
                                   lv.prediction_fit_percent)],
                     f"{mv.model_name} ({mv.label}) on {Path(lv.data.label).name}: simulation "
-                    f"and {k}-step-ahead prediction ({horizon_s:g} s ahead)")
+                    f"and {k}-step-ahead prediction ({lv.prediction.horizon_s:g} s ahead)")
 
 
 def _comparisons(result: ValidationResult) -> Iterator[tuple[str, Figure]]:
@@ -321,7 +321,7 @@ def validation_figures(result: ValidationResult, zoom_seconds: float = ZOOM_SECO
         yield f"{tag}_residuals.png", _residuals(mv, lv)
         yield f"{tag}_correlation.png", _correlation(mv, lv)
         if lv.prediction is not None:
-            yield f"{tag}_prediction.png", _prediction_plot(mv, lv, lv.prediction.horizon_s)
+            yield f"{tag}_prediction.png", _prediction_plot(mv, lv)
     if len(result.models) > 1:
         yield from _comparisons(result)
         lv0 = result.models[0].logs[0]
