@@ -1,4 +1,4 @@
-"""Benchmark of `drvid fit-batch`: serial fits against a local dask cluster.
+"""Benchmark of `drvid fit-batch`: serial fits against worker processes and dask.
 
 Run by hand (not a test)::
 
@@ -10,11 +10,16 @@ folder; each is fitted with ``--model model1`` (the data's own model) three ways
 
 * serial: :func:`driveline_id.batch.fit_task` for one log after the other in
   this process (the same work a worker does: ingest, fit, validate, params file);
-* dask, cold: :func:`driveline_id.batch.run_batch` with ``--force``, the local
-  cluster started and stopped inside the timing (what ``drvid fit-batch`` costs);
+* processes: :func:`driveline_id.batch.run_batch` with ``--force`` (what ``drvid
+  fit-batch --jobs N`` costs: the worker processes started and stopped inside the
+  timing);
+* dask, cold: the same on a dask LocalCluster started and stopped inside the
+  timing (what ``--scheduler`` costs with a scheduler started for the batch);
 * dask, warm: the same on a cluster that is already running.
 
-The table gives the wall time, the time per log and the speed-up over serial.
+The table gives the wall time, the time per log, the time as a fraction of the
+serial time (target for ``drvid fit-batch``: at most 0.6 on 2 workers) and the
+speed-up.
 The parameters of the parallel fits are checked against the serial ones.
 """
 
@@ -68,9 +73,19 @@ def main() -> None:
         t_serial = time.perf_counter() - t0
         assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
 
+        # worker processes, started and stopped inside the timing (drvid fit-batch)
+        t0 = time.perf_counter()
+        pool = run_batch(paths, settings, tmp / "pool", force=True, jobs=args.jobs)
+        t_pool = time.perf_counter() - t0
+
         # dask, the cluster started and stopped inside the timing
         t0 = time.perf_counter()
-        cold = run_batch(paths, settings, tmp / "cold", force=True, jobs=args.jobs)
+        client = make_client(args.jobs)
+        try:
+            cold = run_batch(paths, settings, tmp / "cold", force=True, client=client)
+        finally:
+            client.close()
+            client._drvid_cluster.close()
         t_cold = time.perf_counter() - t0
 
         # dask, on a running cluster
@@ -88,7 +103,7 @@ def main() -> None:
     ref = {r["files"][0]: r["rows"][0] for r in serial}
     names = [c for c in ("J1", "J2", "k", "c", "b1", "b2") if c in cold.summary.columns]
     worst = 0.0
-    for res in (cold, warm):
+    for res in (pool, cold, warm):
         assert res.n_ok == args.logs, res.summary[["file", "error"]]
         for _, row in res.summary.iterrows():
             for n in names:
@@ -98,19 +113,24 @@ def main() -> None:
     cpu_s = np.array([r["rows"][0]["cpu_s"] for r in serial])
 
     print()
-    print(f"{'run':<34} {'workers':>7} {'wall s':>8} {'s / log':>8} {'speed-up':>9}")
-    print("-" * 70)
+    print(f"{'run':<34} {'workers':>7} {'wall s':>8} {'s / log':>8} {'/ serial':>9} "
+          f"{'speed-up':>9}")
+    print("-" * 80)
     for label, w, t in (("serial (one process)", 1, t_serial),
+                        ("processes, incl. start (default)", args.jobs, t_pool),
                         ("dask LocalCluster, incl. start", args.jobs, t_cold),
                         ("dask LocalCluster, running", args.jobs, t_warm)):
-        print(f"{label:<34} {w:>7} {t:>8.1f} {t / args.logs:>8.2f} {t_serial / t:>8.2f}x")
+        print(f"{label:<34} {w:>7} {t:>8.1f} {t / args.logs:>8.2f} {t / t_serial:>9.2f} "
+              f"{t_serial / t:>8.2f}x")
     print()
     print(f"per-log fit, serial: median {np.median(fit_s):.2f} s (min {fit_s.min():.2f}, max "
-          f"{fit_s.max():.2f}); on a worker: median {cold.summary['wall_s'].median():.2f} s "
-          f"(cold), {warm.summary['wall_s'].median():.2f} s (running)")
+          f"{fit_s.max():.2f}); on a worker: median {pool.summary['wall_s'].median():.2f} s "
+          f"(processes), {cold.summary['wall_s'].median():.2f} s (dask cold), "
+          f"{warm.summary['wall_s'].median():.2f} s (dask running)")
     print(f"CPU time per fit, serial: median {np.median(cpu_s):.2f} s; on a worker: "
-          f"{cold.summary['cpu_s'].median():.2f} s (cold), {warm.summary['cpu_s'].median():.2f}"
-          f" s (running); cluster start {t_start:.1f} s; load average now "
+          f"{pool.summary['cpu_s'].median():.2f} s (processes), "
+          f"{warm.summary['cpu_s'].median():.2f} s (dask running); dask cluster start "
+          f"{t_start:.1f} s; load average now "
           f"{os.getloadavg()[0]:.1f}")
     print(f"largest relative parameter difference, parallel vs serial: {worst:.1e}")
 

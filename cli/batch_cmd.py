@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from driveline_id.api.options import resolve_fit_options
 from driveline_id.batch import (
     SUMMARY_CSV,
     SUMMARY_PARQUET,
@@ -20,21 +21,13 @@ from driveline_id.batch import (
     write_fleet,
 )
 from driveline_id.errors import DrvidError
-from driveline_id.pipeline import (
-    DEFAULT_MODEL,
-    Settings,
-    command_line_rates,
-    default_model,
-    parse_assignments,
-)
-from driveline_id.vehicle import load_vehicle
+from driveline_id.pipeline import DEFAULT_MODEL
 
 from .common import (
     columns_option,
     estimation_options,
     gear_option,
     handle_errors,
-    init_values,
     protect_outputs,
     vehicle_option,
     verbosity_options,
@@ -109,7 +102,8 @@ class ProgressLine:
 @click.option("--out-dir", "out_dir", type=click.Path(file_okay=False), default="batch_out",
               show_default=True, help="Folder of the params files and the summary table.")
 @click.option("--jobs", "-j", type=click.IntRange(1, 1024), default=2, show_default=True,
-              help="Worker processes of the local dask cluster.")
+              help="Worker processes on this machine (1: one fit after the other in this "
+                   "process).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Use a running dask scheduler, e.g. tcp://10.0.0.5:8786 (the workers "
                    "must see the logs and --out-dir under the same paths); --jobs is ignored.")
@@ -119,7 +113,7 @@ class ProgressLine:
 def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, substeps, split,
               split_time, rate_hz, filter_hz, fix, free, init, max_iter, no_cog, group_by,
               out_dir, jobs, scheduler, force, quiet):
-    """Fit every log (or every group of logs) of a fleet, in parallel on dask.
+    """Fit every log (or every group of logs) of a fleet, in parallel.
 
     One params file per log or group in --out-dir (named after it), and a table
     of all fits, summary.parquet and summary.csv, one row per log: parameters
@@ -139,23 +133,14 @@ def fit_batch(inputs, model, gear, vehicle, columns_file, discretisation, subste
       drvid fit-batch fleet/ --scheduler tcp://10.0.0.5:8786
       drvid summarize batch_out
     """
-    veh = load_vehicle(vehicle)
-    model = model or default_model(veh)
-    start: dict[str, float] = {}
-    if init:
-        from driveline_id.models import build_model
-
-        start, notes, _ = init_values(init, build_model(model, gear=gear or 1, vehicle=vehicle),
-                                      gear)
-        for note in notes if not quiet else []:
-            click.echo(f"warning: {note}", err=True)
-    rate_hz, filter_hz, auto_filter = command_line_rates(veh, rate_hz, filter_hz)
-    settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
-                        substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
-                        filter_hz=filter_hz, auto_filter=auto_filter,
-                        fix=parse_assignments(fix, "--fix"),
-                        free=tuple(free), init=start, columns=columns_file,
-                        max_iter=max_iter, cog_correction=not no_cog)
+    resolved = resolve_fit_options(
+        model=model, gear=gear, vehicle=vehicle, fix=fix, init=init, rate_hz=rate_hz,
+        filter_hz=filter_hz, no_cog=no_cog, discretisation=discretisation, substeps=substeps,
+        split=split, split_time=split_time, free=tuple(free), columns=columns_file,
+        max_iter=max_iter)
+    settings = resolved.settings
+    for note in resolved.notes if not quiet else []:
+        click.echo(f"warning: {note}", err=True)
     bar = None if quiet else ProgressLine()
     try:
         res = run_batch(list(inputs), settings, out_dir, group_by=group_by, force=force,

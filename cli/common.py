@@ -189,36 +189,3 @@ def estimation_options(f):
     for o in reversed(opts):
         f = o(f)
     return f
-
-
-#: parameters that mean the same in Model 1 and in the clutch models (effects)
-_SHARED_ACROSS_FAMILIES = ("alpha", "alpha_b", "c_w")
-
-
-def init_values(path: str, target, gear: int | None) -> tuple[dict[str, float], list[str], int]:
-    """Starting values from an ``--init`` params file, only those of the ``target`` model.
-
-    Returns the values, warnings (another model, another gear) that name the
-    file, and the file's gear.
-    """
-    from driveline_id.models import build_model
-    from driveline_id.params import read_params
-
-    pf = read_params(path)
-    # J1, J2, b1, b2 mean other inertias in Model 1 than in the clutch models 2 and 3: across
-    # the families only the effects' parameters carry over
-    source = build_model(pf.model_name, i_t=pf.ratios["i_t"], i_f=pf.ratios["i_f"])
-    same_family = source.structure["clutch"] == target.structure["clutch"]
-    usable = set(target.param_names) if same_family else set(_SHARED_ACROSS_FAMILIES)
-    values = {k: v for k, v in pf.values.items() if k != "l" and k in usable}
-    dropped = sorted(k for k in pf.values if k != "l" and k not in values)
-    notes = []
-    if pf.model_name != target.name or dropped:
-        used = ", ".join(sorted(values)) or "none"
-        notes.append(f"--init {path} is a fit of {pf.model_name}, not of {target.name}: "
-                     f"starting values taken for {used}"
-                     + (f"; ignored {', '.join(dropped)}" if dropped else ""))
-    if gear is not None and pf.gear != gear:
-        notes.append(f"--init {path} is a fit in gear {pf.gear}, not gear {gear}: the "
-                     f"gear-dependent values (J1, b1) start from gear {pf.gear}'s")
-    return values, notes, pf.gear

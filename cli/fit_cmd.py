@@ -5,27 +5,20 @@ from __future__ import annotations
 import click
 
 from driveline_id.api.fitting import fit_settings
-from driveline_id.errors import UsageError
+from driveline_id.api.options import resolve_fit_options
 from driveline_id.estimate import stderr_progress
-from driveline_id.models import build_model, describe_models
-from driveline_id.models.gears import SPLIT_NAMES
-from driveline_id.params import check_parameter_values, entry_value
+from driveline_id.models import describe_models
+from driveline_id.params import entry_value
 from driveline_id.pipeline import (
     DEFAULT_MODEL,
-    Settings,
-    command_line_rates,
-    default_model,
-    parse_assignments,
 )
 from driveline_id.sensors import sensor_lines
-from driveline_id.vehicle import load_vehicle
 
 from .common import (
     columns_option,
     estimation_options,
     gear_option,
     handle_errors,
-    init_values,
     protect_outputs,
     recording_options,
     vehicle_file,
@@ -169,25 +162,14 @@ def fit(logs, model, gear, vehicle, columns_file, discretisation, substeps, spli
       drvid fit data/bench1.csv --vehicle bench_two_mass   # a two-inertia bench
     """
     protect_outputs([("--out", out)], [*logs, init, columns_file, vehicle_file(vehicle), dbc])
-    veh = load_vehicle(vehicle)
-    model = model or default_model(veh)
-    target = build_model(model, gear=gear or 1, vehicle=veh)
-    rate_hz, filter_hz, auto_filter = command_line_rates(veh, rate_hz, filter_hz)
-    fixed = parse_assignments(fix, "--fix")
-    unknown = [n for n in fixed if n not in target.param_names and n not in SPLIT_NAMES]
-    if unknown:
-        raise UsageError(f"--fix {unknown[0]}: {target.name} has no parameter {unknown[0]!r} "
-                         f"(it has {', '.join(target.param_names)})")
-    check_parameter_values(fixed, target, "--fix", error=UsageError)
-    start, init_notes, init_gear = (init_values(init, target, gear) if init
-                                    else ({}, [], None))
-    settings = Settings(model=model, gear=gear, vehicle=vehicle, discretisation=discretisation,
-                        substeps=substeps, split=split, split_time=split_time, rate_hz=rate_hz,
-                        filter_hz=filter_hz, auto_filter=auto_filter, fix=fixed,
-                        free=tuple(free), init=start, columns=columns_file,
-                        max_iter=max_iter, cog_correction=not no_cog,
-                        max_duration=max_duration, max_time=max_time or None,
-                        dbc=dbc, j1939=j1939, segments=_selection(segments))
+    resolved = resolve_fit_options(
+        model=model, gear=gear, vehicle=vehicle, fix=fix, init=init, rate_hz=rate_hz,
+        filter_hz=filter_hz, no_cog=no_cog, discretisation=discretisation, substeps=substeps,
+        split=split, split_time=split_time, free=tuple(free), columns=columns_file,
+        max_iter=max_iter, max_duration=max_duration, max_time=max_time or None, dbc=dbc,
+        j1939=j1939, segments=_selection(segments))
+    settings, init_notes, init_gear = resolved.settings, resolved.notes, resolved.init_gear
+    model = settings.model
     progress = None if quiet else stderr_progress(2.0)
     if not quiet:
         for note in init_notes:

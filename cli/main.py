@@ -23,7 +23,7 @@ _COMMANDS = {
     "diagnose": ("cli.diagnose_cmd:diagnose",
                  "Find the effect a model is missing, add it, show the gap shrink."),
     "synth": ("cli.synth_cmd:synth", "Design speed and gear-shift controllers."),
-    "fit-batch": ("cli.batch_cmd:fit_batch", "Fit every log of a fleet, in parallel on dask."),
+    "fit-batch": ("cli.batch_cmd:fit_batch", "Fit every log of a fleet, in parallel."),
     "summarize": ("cli.batch_cmd:summarize", "Parameter spread of a fleet from fit-batch."),
     "show": ("cli.show_cmd:show", "Show a params, validation, diagnosis or controller file."),
     "init-config": ("cli.init_config_cmd:init_config",

@@ -302,7 +302,7 @@ def test_fleet_panel_has_units_error_bars_and_boxes_only_for_large_groups():
     import matplotlib.pyplot as plt
     from matplotlib.container import ErrorbarContainer
 
-    from driveline_id.batch import MIN_FOR_OUTLIERS, _fleet_panel, _unit
+    from driveline_id.batch.fleet import MIN_FOR_OUTLIERS, _fleet_panel, _unit
 
     rng = np.random.default_rng(0)
     n_big = MIN_FOR_OUTLIERS + 1
