@@ -4,7 +4,8 @@ Thesis section 3.2: the logs are not equidistant in time (0.05-0.11 s), so they
 are resampled by linear interpolation; interpolation adds frequencies above
 those in the data, so the result is low-pass filtered at 6 Hz (about half the
 original sampling rate), offline and without phase shift. Here the filter is a
-Butterworth low-pass run forwards and backwards (``scipy.signal.sosfiltfilt``),
+Butterworth low-pass run forwards and backwards (:mod:`driveline_id.filters`, the
+computation of ``scipy.signal.sosfiltfilt``),
 whose response is ``|H(f)|^2``: real, so zero phase. Speeds and the input u are
 filtered with the same filter, so that a linear time-invariant relation between
 u and the speeds holds exactly for the filtered signals too.
@@ -15,9 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from .errors import InputError
+from .filters import butterworth_lowpass_sos, edge_padding, zero_phase_filter
 from .logs import SPEEDS, Log
 from .models.components import COG_DELAY_MAX, cog_interval
 from .rates import TRUCK_FILTER_HZ, TRUCK_RATE_HZ
@@ -82,14 +83,14 @@ def _sos(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
         )
     if int(order) != order or order < 1:
         raise InputError(f"filter order must be a positive whole number, got {order}")
-    return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
+    return butterworth_lowpass_sos(int(order), cutoff_hz, rate_hz)
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = TRUCK_FILTER_HZ, order: int = 4
             ) -> np.ndarray:
     """Zero-phase Butterworth low-pass filter along axis 0.
 
-    The filter runs forwards and backwards (``scipy.signal.sosfiltfilt``), so
+    The filter runs forwards and backwards (as ``scipy.signal.sosfiltfilt``), so
     the amplitude response is that of the Butterworth filter squared (-6 dB at
     the cutoff, effective order ``2 * order``) and the phase is zero.
 
@@ -116,13 +117,13 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = TRUCK_FILTER_HZ, o
     """
     sos = _sos(rate_hz, cutoff_hz, order)
     x = np.asarray(x, dtype=float)
-    # sosfiltfilt's default edge padding; the signal must be longer than it
-    padlen = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))
+    # the odd extension at each end; the signal must be longer than it
+    padlen = edge_padding(sos)
     if x.shape[0] <= padlen:
         raise InputError(
             f"signal of {x.shape[0]} samples is too short to filter (needs more than {padlen})"
         )
-    return signal.sosfiltfilt(sos, x, axis=0)
+    return zero_phase_filter(sos, x)
 
 
 @dataclass(eq=False)

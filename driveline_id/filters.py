@@ -1,0 +1,124 @@
+"""Zero-phase Butterworth low-pass filtering (the thesis's 6 Hz pre-filter, ch. 3).
+
+The same computation as ``scipy.signal.butter(..., output="sos")`` followed by
+``scipy.signal.sosfiltfilt`` (odd extension of ``3 * (2 * sections + 1)`` samples
+at each end, the steady-state initial conditions of ``sosfilt_zi``, transposed
+direct form II sections), written with numpy alone: importing ``scipy.signal``
+costs a command about a second of start-up, several times the filtering itself.
+The tests compare every function with scipy's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def butterworth_lowpass_sos(order: int, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    """Second-order sections of a digital Butterworth low-pass (bilinear transform).
+
+    Parameters
+    ----------
+    order : int
+        Filter order (number of poles), at least 1.
+    cutoff_hz : float
+        -3 dB frequency [Hz], below ``rate_hz / 2``.
+    rate_hz : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    numpy.ndarray, shape (ceil(order / 2), 6)
+        Rows ``[b0, b1, b2, 1, a1, a2]``; the sections farthest from the unit
+        circle first and the gain in the first one (scipy's ``zpk2sos`` order).
+    """
+    n = int(order)
+    fs = 2.0                                      # frequencies normalised to Nyquist = 1
+    warped = 2 * fs * math.tan(math.pi * (2.0 * cutoff_hz / rate_hz) / fs)
+    analog = -np.exp(1j * np.pi * np.arange(-n + 1, n, 2) / (2 * n)) * warped
+    k = warped ** n
+    fs2 = 2 * fs
+    poles = (fs2 + analog) / (fs2 - analog)       # bilinear transform of the poles
+    k = k * np.real(1.0 / np.prod(fs2 - analog))  # the zeros all go to z = -1
+    # scipy's zpk2sos pairing "nearest": the pole (pair) closest to the unit circle
+    # first, with the zeros nearest to it; it becomes the last section. An odd
+    # order pads a pole and a zero at 0; the real pole goes with the padded pole.
+    groups = sorted([p for p in poles if p.imag > 0] + [p for p in poles if p.imag == 0],
+                    key=lambda p: 1.0 - abs(p))
+    zeros = [-1.0] * n + [0.0] * (n % 2)
+    sections = []
+    for p in groups:
+        pair = []
+        for _ in range(2):
+            nearest = int(np.argmin([abs(z - p) for z in zeros]))
+            pair.append(zeros.pop(nearest))
+        b = [1.0, -(pair[0] + pair[1]), pair[0] * pair[1]]
+        a = ([1.0, -2.0 * p.real, abs(p) ** 2] if p.imag > 0 else [1.0, -p.real, 0.0])
+        sections.append(b + a)
+    sos = np.array(sections[::-1], dtype=float)
+    sos[0, :3] *= k
+    return sos
+
+
+def sosfilt_initial(sos: np.ndarray) -> np.ndarray:
+    """Initial states of each section for the steady state of a unit step input.
+
+    Returns
+    -------
+    numpy.ndarray, shape (sections, 2)
+    """
+    zi = np.empty((len(sos), 2))
+    scale = 1.0
+    for s, row in enumerate(sos):
+        b, a = row[:3], row[3:]
+        i_minus_a = np.eye(2) - np.array([[-a[1], -a[2]], [1.0, 0.0]]).T
+        zi[s] = scale * np.linalg.solve(i_minus_a, b[1:] - a[1:] * b[0])
+        scale *= b.sum() / a.sum()
+    return zi
+
+
+def sosfilt_series(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """Filter one series ``x`` through the sections from states ``zi`` (sections, 2)."""
+    y = x.tolist()
+    for (b0, b1, b2, _, a1, a2), (z0, z1) in zip(sos.tolist(), zi.tolist(), strict=True):
+        for n, v in enumerate(y):
+            out = b0 * v + z0
+            z0 = b1 * v - a1 * out + z1
+            z1 = b2 * v - a2 * out
+            y[n] = out
+    return np.array(y)
+
+
+def edge_padding(sos: np.ndarray) -> int:
+    """Samples of odd extension at each end of a zero-phase filtering."""
+    taps = 2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    return 3 * taps
+
+
+def zero_phase_filter(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Run the sections forwards and backwards along axis 0 (zero phase).
+
+    Parameters
+    ----------
+    sos : numpy.ndarray, shape (sections, 6)
+    x : numpy.ndarray, shape (n,) or (n, k)
+        Uniform samples, ``n`` greater than :func:`edge_padding`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Same shape as ``x``; the amplitude response is the filter's squared.
+    """
+    x = np.asarray(x, dtype=float)
+    columns = x.reshape(len(x), -1)
+    edge = edge_padding(sos)
+    zi = sosfilt_initial(sos)
+    out = np.empty_like(columns)
+    for j in range(columns.shape[1]):
+        c = columns[:, j]
+        ext = np.concatenate([2 * c[0] - c[edge:0:-1], c, 2 * c[-1] - c[-2:-(edge + 2):-1]])
+        y = sosfilt_series(sos, ext, zi * ext[0])
+        y = sosfilt_series(sos, y[::-1], zi * y[-1])[::-1]
+        out[:, j] = y[edge:-edge]
+    return out.reshape(x.shape)
