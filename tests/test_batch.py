@@ -328,3 +328,35 @@ def test_fleet_panel_has_units_error_bars_and_boxes_only_for_large_groups():
     assert xs and all(1.6 < x < 2.4 for x in xs), xs     # box lines only at the second group
     assert _unit("k") == "Nm/rad" and _unit("J_in") == "kg m^2"
     plt.close(fig)
+
+
+def _exit_on_second(task, settings, sh):
+    """A stand-in fit: the worker of trial_01 dies, the others report a plain failure."""
+    import os as _os
+
+    from driveline_id.batch import task_failed
+
+    if task.name == "trial_01":
+        _os._exit(3)
+    return task_failed(task, "not fitted in this test", settings, sh, error_type="InputError")
+
+
+def test_a_dying_worker_fails_its_log_and_the_batch_finishes(tmp_path, monkeypatch):
+    import driveline_id.batch.run as batch_run
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(3):
+        (logs / f"trial_{i:02d}.csv").write_text("time,engine_speed\n0,1\n", encoding="utf-8")
+    monkeypatch.setattr(batch_run, "fit_task", _exit_on_second)
+    res = run_batch([str(logs)], Settings(model=MODEL, gear=1), tmp_path / "out", jobs=2)
+    s = res.summary.set_index("file")
+    assert len(s) == 3
+    dead = s.loc[str(logs / "trial_01.csv")]
+    assert dead["status"] == "failed" and dead["error_type"] == "worker"
+    assert "did not finish on its worker" in dead["error"]
+    # a lost worker is retried by the next run, a plain failure with the same data is not
+    again = run_batch([str(logs)], Settings(model=MODEL, gear=1), tmp_path / "out", jobs=2)
+    assert again.fits_run >= 1
+    assert str(logs / "trial_01.csv") in set(
+        again.summary.loc[~again.summary["cached"].astype(bool), "file"])

@@ -22,13 +22,28 @@ Errors are :class:`~driveline_id.errors.InputError` (bad data or files),
 message the command line would print. docs/api.md describes the API with examples.
 """
 
-from .checks import Diagnosis, Validation, diagnose, validate
-from .fitting import Fit, fit, fit_settings, plot_fit
-from .model import Model, read_params
-from .synth import Controller, synth_gearshift, synth_speed
+import importlib
 
-__all__ = [
-    "Controller", "Diagnosis", "Fit", "Model", "Validation",
-    "diagnose", "fit", "fit_settings", "plot_fit", "read_params", "synth_gearshift",
-    "synth_speed", "validate",
-]
+#: name -> the module of this package that defines it; imported on first use, so
+#: that a fit does not pay for importing validation, diagnosis and synthesis
+_WHERE = {
+    "Diagnosis": "checks", "Validation": "checks", "diagnose": "checks", "validate": "checks",
+    "Fit": "fitting", "fit": "fitting", "fit_settings": "fitting", "plot_fit": "fitting",
+    "Model": "model", "read_params": "model",
+    "Controller": "synth", "synth_gearshift": "synth", "synth_speed": "synth",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_WHERE])

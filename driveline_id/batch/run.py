@@ -160,7 +160,7 @@ def run_batch(inputs: Sequence[str], settings: Settings, out_dir: str | os.PathL
         run = _TaskRun(plan, state, progress, t0, tick_s)
         if client is not None or scheduler:
             workers = _run_on_dask(run, tasks, client, jobs, scheduler)
-        elif jobs > 1 and len(tasks) > 1:
+        elif jobs > 1:
             workers = _run_on_processes(run, tasks, min(int(jobs), len(tasks)))
         else:
             workers = 1
