@@ -343,6 +343,27 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     if kind != "truck":
         raise ConfigError(f"vehicle config {source}: key 'kind' must be 'truck' or 'bench', "
                           f"got {kind!r}")
+    name = _truck_name(doc, source)
+    truck = _numbers(doc, "truck", _TRUCK_KEYS, source)
+    for k in ("r_w", "m", "g"):
+        if truck[k] <= 0:
+            raise ConfigError(f"vehicle config {source}: key truck.{k} must be > 0")
+    i_t, i_f = _gear_ratios(doc, source)
+    physical = _numbers(doc, "physical", _PHYSICAL_KEYS, source)
+    limits = _numbers(doc, "limits", _LIMIT_KEYS, source, positive=False)
+    if limits["u_min"] >= limits["u_max"]:
+        raise ConfigError(f"vehicle config {source}: limits.u_min must be below limits.u_max")
+    columns = parse_columns(doc.get("columns", {}), f"vehicle config {source}")
+    desc = doc.get("description", "")
+    cogs = _sensor_cogs(doc.get("sensors") or {}, source)
+    ref, fmap, rng = _engine_data(doc, source)
+    return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
+                   limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs,
+                   reference_torque=ref, friction_map=fmap, engine_speed_range=rng)
+
+
+def _truck_name(doc: dict, source: str) -> str:
+    """Check a truck config's top-level keys and schema; return its ``name``."""
     known_top = {"schema", "name", "description", "truck", "ratios", "physical", "limits",
                  "columns", "sensors", "engine", "kind"}
     unknown = sorted(set(doc) - known_top)
@@ -359,10 +380,11 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     name = doc.get("name")
     if not isinstance(name, str) or not name:
         raise ConfigError(f"vehicle config {source}: missing key 'name' (a string)")
-    truck = _numbers(doc, "truck", _TRUCK_KEYS, source)
-    for k in ("r_w", "m", "g"):
-        if truck[k] <= 0:
-            raise ConfigError(f"vehicle config {source}: key truck.{k} must be > 0")
+    return name
+
+
+def _gear_ratios(doc: dict, source: str) -> tuple[tuple[float, ...], float]:
+    """``ratios: {i_t: [...], i_f: ...}`` -> (transmission ratio per gear, final drive ratio)."""
     ratios = _section(doc, "ratios", source)
     bad = sorted(set(ratios) - {"i_t", "i_f"})
     if bad:
@@ -377,13 +399,15 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     i_f = _number(ratios["i_f"], "ratios.i_f", source)
     if min(i_t) <= 0 or i_f <= 0:
         raise ConfigError(f"vehicle config {source}: gear ratios must be > 0")
-    physical = _numbers(doc, "physical", _PHYSICAL_KEYS, source)
-    limits = _numbers(doc, "limits", _LIMIT_KEYS, source, positive=False)
-    if limits["u_min"] >= limits["u_max"]:
-        raise ConfigError(f"vehicle config {source}: limits.u_min must be below limits.u_max")
-    columns = parse_columns(doc.get("columns", {}), f"vehicle config {source}")
-    desc = doc.get("description", "")
-    cogs = _sensor_cogs(doc.get("sensors") or {}, source)
+    return i_t, i_f
+
+
+def _engine_data(doc: dict, source: str
+                 ) -> tuple[float | None, tuple[float, ...] | None, tuple[float, ...] | None]:
+    """The optional ``engine:`` section -> (reference torque [Nm], friction map, speed range).
+
+    Each is None when the config does not give it.
+    """
     engine = _section(doc, "engine", source) if doc.get("engine") is not None else {}
     bad = sorted(set(engine) - {"reference_torque", "friction", "speed_range"})
     if bad:
@@ -410,9 +434,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
         if ref <= 0:
             raise ConfigError(f"vehicle config {source}: key engine.reference_torque must be "
                               f"> 0 (Nm)")
-    return Vehicle(name=name, source=source, truck=truck, i_t=i_t, i_f=i_f, physical=physical,
-                   limits=limits, columns=columns, description=str(desc), sensor_cogs=cogs,
-                   reference_torque=ref, friction_map=fmap, engine_speed_range=rng)
+    return ref, fmap, rng
 
 
 def _sensor_cogs(sec: Any, source: str) -> dict[str, int]:
