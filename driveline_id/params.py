@@ -126,6 +126,26 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
         Wrong schema, or a missing or mistyped required key (named).
     """
     p = Path(path)
+    model, effects, gear = _model_and_gear(doc, p)
+    ratios = _document_ratios(doc["ratios"], p)
+    params = doc["parameters"]
+    if not isinstance(params, dict) or not params:
+        raise ConfigError(f"params file {p}: key 'parameters' must map names to values")
+    values, std, fixed = _parameter_entries(params, doc.get("load"), str(p))
+    physical = {}
+    for name, entry in (doc.get("physical") or {}).items():
+        v = entry_value(entry) if isinstance(entry, dict) else entry
+        physical[name] = _num(v, f"physical.{name}", str(p))
+    pf = ParamsFile(path=str(p), model=model, effects=list(effects), gear=gear, ratios=ratios,
+                    values=values, std=std, fixed=fixed, vehicle=doc.get("vehicle"),
+                    physical=physical, initial_state=doc.get("initial_state"),
+                    data=doc.get("data") or {}, raw=doc)
+    _check_against_model(pf, p)
+    return pf
+
+
+def _model_and_gear(doc: Any, p: Path) -> tuple[str, list, int]:
+    """Check the schema and the required keys; return ``model``, ``effects`` and ``gear``."""
     if not isinstance(doc, dict):
         raise ConfigError(f"params file {p}: expected a mapping at the top level")
     schema = doc.get("schema")
@@ -143,7 +163,11 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
     gear = doc["gear"]
     if isinstance(gear, bool) or not isinstance(gear, int) or gear < 1:
         raise ConfigError(f"params file {p}: key 'gear' must be a positive integer, got {gear!r}")
-    ratios = doc["ratios"]
+    return model, effects, gear
+
+
+def _document_ratios(ratios: Any, p: Path) -> dict[str, float]:
+    """``ratios: {i_t, i_f}`` as positive finite numbers."""
     if not isinstance(ratios, dict) or "i_t" not in ratios or "i_f" not in ratios:
         raise ConfigError(f"params file {p}: key 'ratios' must hold i_t and i_f")
     ratios = {k: _num(ratios[k], f"ratios.{k}", str(p)) for k in ("i_t", "i_f")}
@@ -151,20 +175,14 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
         if not (math.isfinite(ratios[k]) and ratios[k] > 0):
             raise ConfigError(f"params file {p}: ratios.{k} = {plain(ratios[k])} must be a "
                               f"positive finite gear ratio")
-    params = doc["parameters"]
-    if not isinstance(params, dict) or not params:
-        raise ConfigError(f"params file {p}: key 'parameters' must map names to values")
-    values, std, fixed = _parameter_entries(params, doc.get("load"), str(p))
-    physical = {}
-    for name, entry in (doc.get("physical") or {}).items():
-        v = entry_value(entry) if isinstance(entry, dict) else entry
-        physical[name] = _num(v, f"physical.{name}", str(p))
-    pf = ParamsFile(path=str(p), model=model, effects=list(effects), gear=gear, ratios=ratios,
-                    values=values, std=std, fixed=fixed, vehicle=doc.get("vehicle"),
-                    physical=physical, initial_state=doc.get("initial_state"),
-                    data=doc.get("data") or {}, raw=doc)
-    # the names must be those of the model (checked against the model library)
+    return ratios
+
+
+def _check_against_model(pf: ParamsFile, p: Path) -> None:
+    """The parameter names must be those of the model (checked against the model library),
+    their values in the physical ranges, the physical (split) values finite and >= 0."""
     from .models import build_model
+    values, ratios = pf.values, pf.ratios
     try:
         m = build_model(pf.model_name, i_t=ratios["i_t"], i_f=ratios["i_f"],
                         vehicle=pf.vehicle if _vehicle_exists(pf.vehicle) else None)
@@ -178,11 +196,10 @@ def params_from_document(doc: Any, path: str | Path) -> ParamsFile:
     if missing:
         raise ConfigError(f"params file {p}: missing parameters.{missing[0]} for {m.name}")
     check_parameter_values(values, m, f"params file {p}", prefix="parameters.")
-    for name, v in physical.items():
+    for name, v in pf.physical.items():
         if not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"params file {p}: physical.{name} = {plain(v)} must be a finite "
                               f"value >= 0")
-    return pf
 
 
 def _parameter_entries(params: dict, load: Any, path: str
