@@ -345,7 +345,15 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
         y[:, 1] = y[:, 2] * vehicle.i_f
     m = measure(y, u, rate_hz, vehicle)
     span = f"time {t[0]:.2f}-{t[-1]:.2f} s"
-    # 1. the vehicle moves
+    _check_moving(path, m, span)
+    _check_gear_ratios(path, y, m, gear, vehicle, gear_source, columns)
+    _check_excitation(path, m, vehicle, filter_hz)
+    _check_response(path, m, span)
+    return m
+
+
+def _check_moving(path: str, m: Measures, span: str) -> None:
+    """Gate 1: the vehicle moves, and every speed sensor sees it."""
     low = [s for s, f in m.moving_fraction.items() if f < MIN_MOVING_FRACTION]
     if len(low) == 3:
         share = 100 * max(m.moving_fraction.values())
@@ -364,14 +372,22 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
             f"sensor or the wrong column. "
             f"Check the column (or the column map, --columns)."
         )
-    # 2. speed ratios of the gear
+
+
+def _check_gear_ratios(path: str, y: np.ndarray, m: Measures, gear: int, vehicle: Vehicle,
+                       gear_source: str, columns: dict[str, str] | None) -> None:
+    """Gate 2: the speed ratios are those of the gear i_t and the final drive i_f."""
     i_t, i_f = vehicle.transmission_ratio(gear), vehicle.i_f
     r_et, r_tw = m.ratio_engine_transmission, m.ratio_transmission_wheel
     ok_t = abs(r_et / i_t - 1.0) <= gear_tolerance(list(vehicle.i_t), gear)
     ok_f = abs(r_tw / i_f - 1.0) <= FINAL_DRIVE_TOLERANCE
     if not (ok_t and ok_f):
         _ratio_error(path, y, vehicle, gear, gear_source, r_et, r_tw, ok_t, ok_f, columns)
-    # 3. excitation
+
+
+def _check_excitation(path: str, m: Measures, vehicle: Vehicle,
+                      filter_hz: float | None) -> None:
+    """Gate 3: the input u varies enough in the analysis band to tell the parameters apart."""
     band = (EXCITATION_BAND_HZ[0], filter_hz or EXCITATION_BAND_HZ[1])
     if m.excitation_rms < m.excitation_threshold:
         what = "is constant" if m.excitation_rms < 1e-6 else "hardly varies"
@@ -383,7 +399,10 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
             f"CAN torque signal). Without torque changes the parameters cannot be told apart; "
             f"use a log with accelerator presses and releases."
         )
-    # 4. the speeds respond to u
+
+
+def _check_response(path: str, m: Measures, span: str) -> None:
+    """Gate 4: the speeds respond to u (the impulse-response fit of :func:`response_r2`)."""
     known = {s: v for s, v in m.response_r2.items() if math.isfinite(v)}
     if known and max(known.values()) < MIN_RESPONSE_R2:
         best = max(known, key=known.get)
@@ -401,7 +420,6 @@ def check_prepared(path: str, t: np.ndarray, y: np.ndarray, u: np.ndarray, rate_
             f"driven by u shows. u and the speeds do not belong together: check the torque "
             f"columns, the time base and that all columns come from the same drive."
         )
-    return m
 
 
 def _ratio_error(path: str, y: np.ndarray, vehicle: Vehicle, gear: int, gear_source: str,
