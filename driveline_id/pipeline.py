@@ -370,43 +370,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
 
     m0 = res.models[0]
     at_bound = set(res.at_bound())
-
-    def pentry(d: int, name: str) -> dict:
-        spec = m0.spec(name)
-        v = res.values[d][name]
-        s = res.std[d].get(name, 0.0)
-        fixed = name in res.fixed_names
-        # each row's flags from its own figures (a lumped value of well-determined parts
-        # is not flagged for a poorly determined split of it)
-        flags = _flags(v, s, fixed, name in at_bound)
-        return value_entry(v, s, unit=spec.unit, description=spec.description, fixed=fixed,
-                           **({"flag": flags} if flags else {}))
-
-    def trial(d: int) -> dict:
-        m = res.models[d]
-        lg = logs[d]
-        load = res.loads[d]
-        tr = {
-            "file": lg.path, "gear": lg.gear, "ratios": m.ratios,
-            "load": value_entry(load, res.load_std[d], unit="Nm"),
-            **({"road_slope_percent": vehicle.slope_from_load(load),
-                "road_slope_std_percent": vehicle.slope_std_from_load_std(load,
-                                                                          res.load_std[d])}
-               if vehicle.is_truck else {}),
-            "initial_state": {"names": m.state_names, "values": res.states[d][0]},
-            "fit": {"estimation": _figures(res.datasets[d].y, res.y_hat[d], m.i_t, m.i_f)},
-        }
-        if lg.segment is not None:
-            # a stretch of a whole drive: where it is and its gear's lumped parameters
-            tr["segment"] = [float(lg.segment[0]), float(lg.segment[1])]
-            tr["lumped"] = {n: float(res.values[d][n]) for n in m.param_names if n != "l"}
-        if vals[d] is not None:
-            v = vals[d]
-            tr["fit"]["validation"] = _figures(v.y, v.y_hat, v.i_t, v.i_f)
-            tr["validation_initial_state"] = v.x0
-        return tr
-
-    trials = [trial(d) for d in range(len(logs))]
+    trials = [_trial_entry(res, logs[d], vals[d], vehicle, d) for d in range(len(logs))]
     names = [n for n in m0.param_names if n != "l"]
     doc = {
         "schema": SCHEMA,
@@ -415,7 +379,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "vehicle": vehicle.source if Path(vehicle.source).suffix else vehicle.name,
         "gear": logs[0].gear,
         "ratios": m0.ratios,
-        "parameters": {n: pentry(0, n) for n in names},
+        "parameters": {n: _parameter_entry(res, at_bound, 0, n) for n in names},
         "load": trials[0]["load"],
         **({"road_slope_percent": trials[0]["road_slope_percent"]} if vehicle.is_truck
            else {"plant": _plant_entry(vehicle)}),
@@ -423,14 +387,7 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         "fit": trials[0]["fit"],
     }
     if res.split_names:
-        phys = {}
-        for n in res.free_names:
-            if any(n in parts for parts in res.split_names.values()):
-                unit, desc = split_parameter_info(n)
-                flags = _flags(res.theta[n], res.theta_std[n], False, n in at_bound)
-                phys[n] = value_entry(res.theta[n], res.theta_std[n], unit=unit,
-                                      description=desc, **({"flag": flags} if flags else {}))
-        doc["physical"] = phys
+        doc["physical"] = _physical_entries(res, at_bound)
     if len(logs) > 1:
         doc["trials"] = trials
         est = [t["fit"]["estimation"]["cost"] for t in trials]
@@ -438,7 +395,68 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
     free = [n for n in res.free_names]
     doc["correlation"] = {"names": free, "matrix": np.round(res.correlation, 4)}
     doc["flagged"] = sorted(res.flagged())
-    doc["data"] = {
+    doc["data"] = _data_entry(res, logs, settings)
+    doc["solver"] = _solver_entry(res)
+    timing = sensor_timing(res, vehicle)
+    if timing:
+        doc["sensors"] = timing
+    doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
+    return doc
+
+
+def _parameter_entry(res: FitResult, at_bound: set[str], d: int, name: str) -> dict:
+    """The ``parameters:`` row of lumped parameter ``name`` of log ``d``: value, std, flags."""
+    spec = res.models[0].spec(name)
+    v = res.values[d][name]
+    s = res.std[d].get(name, 0.0)
+    fixed = name in res.fixed_names
+    # each row's flags from its own figures (a lumped value of well-determined parts
+    # is not flagged for a poorly determined split of it)
+    flags = _flags(v, s, fixed, name in at_bound)
+    return value_entry(v, s, unit=spec.unit, description=spec.description, fixed=fixed,
+                       **({"flag": flags} if flags else {}))
+
+
+def _trial_entry(res: FitResult, lg: PreparedLog, val: Evaluation | None, vehicle: Vehicle,
+                 d: int) -> dict:
+    """One log's part of the document: file, gear, load (and slope), state, fit figures."""
+    m = res.models[d]
+    load = res.loads[d]
+    tr = {
+        "file": lg.path, "gear": lg.gear, "ratios": m.ratios,
+        "load": value_entry(load, res.load_std[d], unit="Nm"),
+        **({"road_slope_percent": vehicle.slope_from_load(load),
+            "road_slope_std_percent": vehicle.slope_std_from_load_std(load,
+                                                                      res.load_std[d])}
+           if vehicle.is_truck else {}),
+        "initial_state": {"names": m.state_names, "values": res.states[d][0]},
+        "fit": {"estimation": _figures(res.datasets[d].y, res.y_hat[d], m.i_t, m.i_f)},
+    }
+    if lg.segment is not None:
+        # a stretch of a whole drive: where it is and its gear's lumped parameters
+        tr["segment"] = [float(lg.segment[0]), float(lg.segment[1])]
+        tr["lumped"] = {n: float(res.values[d][n]) for n in m.param_names if n != "l"}
+    if val is not None:
+        tr["fit"]["validation"] = _figures(val.y, val.y_hat, val.i_t, val.i_f)
+        tr["validation_initial_state"] = val.x0
+    return tr
+
+
+def _physical_entries(res: FitResult, at_bound: set[str]) -> dict:
+    """The ``physical:`` rows: the free physical parameters a lumped one was split into."""
+    phys = {}
+    for n in res.free_names:
+        if any(n in parts for parts in res.split_names.values()):
+            unit, desc = split_parameter_info(n)
+            flags = _flags(res.theta[n], res.theta_std[n], False, n in at_bound)
+            phys[n] = value_entry(res.theta[n], res.theta_std[n], unit=unit,
+                                  description=desc, **({"flag": flags} if flags else {}))
+    return phys
+
+
+def _data_entry(res: FitResult, logs: Sequence[PreparedLog], settings: Settings) -> dict:
+    """The ``data:`` section: the logs (files, hashes, stretches) and how they were prepared."""
+    return {
         "files": [lg.path for lg in logs], "sha256": [lg.sha256 for lg in logs],
         **({"segments": [list(lg.segment) if lg.segment else None for lg in logs]}
            if any(lg.segment for lg in logs) else {}),
@@ -453,18 +471,17 @@ def params_document(res: FitResult, logs: Sequence[PreparedLog], vals: Sequence[
         **({"dbc": settings.dbc} if settings.dbc else {}),
         **({"j1939": True} if settings.j1939 else {}),
     }
-    doc["solver"] = {
+
+
+def _solver_entry(res: FitResult) -> dict:
+    """The ``solver:`` section: method, status, iterations and timings [s] of the fit."""
+    return {
         "method": "multiple_shooting", "discretisation": res.discretisation,
         "substeps": res.substeps, "status": res.status, "iterations": res.iterations,
         "build_s": round(res.build_s, 3), "solve_s": round(res.solve_s, 3),
         "wall_s": round(res.wall_s, 3), "uncertainty": "gauss_newton",
         "autocorrelation_factor": round(res.autocorrelation_factor, 2),
     }
-    timing = sensor_timing(res, vehicle)
-    if timing:
-        doc["sensors"] = timing
-    doc["software"] = {"drvid": __version__, "casadi": casadi.__version__}
-    return doc
 
 
 def _plant_entry(vehicle: Vehicle) -> dict:
