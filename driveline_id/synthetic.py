@@ -115,13 +115,29 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import yaml
-from scipy.signal import lfilter
 
 from . import __version__
 from .atomic import atomic_write
 from .errors import InputError, SolverError
 from .models import DrivelineModel, build_model
 from .simulate import simulate
+from .synthetic_profile import _friction, _profile, _Rigid, _rigid_model, fuel_torque
+from .synthetic_sensors import SPEED_DECIMALS as SPEED_DECIMALS
+from .synthetic_sensors import (
+    TIME_DECIMALS,
+    TORQUE_DECIMALS,
+    SensorSpec,
+    _engine_sensor,
+    _log_times,
+    _logged,
+    _measure,
+    _transmission_sensor,
+    _wheel_sensor,
+    cog_passage_times,
+    cog_speed,
+    first_order_filter,
+    shaft_angle,
+)
 from .vehicle import Vehicle, load_vehicle
 
 #: engine speed [rad/s] that sets the default initial wheel speed of a gear (~1150 rpm)
@@ -134,39 +150,6 @@ FIXED_POINT_MAXIT = 40
 #: columns of a synthetic log (docs/log-format.md)
 LOG_COLUMNS = ("time", "engine_speed", "transmission_speed", "wheel_speed",
                "engine_torque", "friction_torque", "gear")
-#: resolution of the written values: time [s], speeds [rad/s], torques [Nm]
-TIME_DECIMALS, SPEED_DECIMALS, TORQUE_DECIMALS = 3, 4, 2
-
-
-@dataclass
-class SensorSpec:
-    """An inductive cog-wheel speed sensor and its logging channel.
-
-    Attributes
-    ----------
-    cogs
-        Cogs per revolution of the cog wheel.
-    noise_std
-        Standard deviation of the additive Gaussian noise [rad/s].
-    quantum
-        Resolution of the logged value [rad/s]; 0 for none.
-    """
-
-    cogs: int
-    noise_std: float = 0.0
-    quantum: float = 0.0
-
-
-def _engine_sensor() -> SensorSpec:
-    return SensorSpec(cogs=120, noise_std=0.3, quantum=0.01)
-
-
-def _transmission_sensor() -> SensorSpec:
-    return SensorSpec(cogs=40, noise_std=0.04, quantum=0.01)
-
-
-def _wheel_sensor() -> SensorSpec:
-    return SensorSpec(cogs=100, noise_std=0.005, quantum=0.001)
 
 
 @dataclass
@@ -228,206 +211,6 @@ class DriveSpec:
     min_step: float = 100.0
     friction: tuple[float, ...] = (60.0, 0.25)
     fine_rate: float = 1000.0
-
-
-# --------------------------------------------------------------------------------------
-# cog-wheel sensor
-# --------------------------------------------------------------------------------------
-def shaft_angle(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Shaft angle [rad] on the grid ``t`` [s]: trapezoidal integral of ``omega`` [rad/s].
-
-    The angle is 0 at ``t[0]``.
-    """
-    t = np.asarray(t, dtype=float)
-    omega = np.asarray(omega, dtype=float)
-    inc = 0.5 * np.diff(t) * (omega[:-1] + omega[1:])
-    return np.concatenate(([0.0], np.cumsum(inc)))
-
-
-def cog_passage_times(t: np.ndarray, omega: np.ndarray, cogs: int,
-                      phase: float = 0.0) -> np.ndarray:
-    """Times [s] at which the cogs of a cog wheel pass the sensor.
-
-    Parameters
-    ----------
-    t
-        Time grid [s], increasing.
-    omega
-        Shaft speed on the grid [rad/s], positive.
-    cogs
-        Cogs per revolution.
-    phase
-        Angle of the first cog [rad] relative to the shaft angle at ``t[0]``.
-
-    The angle between grid points is the cubic Hermite polynomial through the
-    angles (:func:`shaft_angle`) and speeds at the grid points; the passages
-    ``theta = phase + n 2 pi / cogs`` are located with ``np.searchsorted`` and
-    refined by Newton steps, all cogs at once.
-    """
-    t = np.asarray(t, dtype=float)
-    omega = np.asarray(omega, dtype=float)
-    if np.min(omega) <= 0.0:
-        raise InputError("cog sensor: the shaft speed must stay positive")
-    theta = shaft_angle(t, omega)
-    pitch = 2.0 * math.pi / cogs
-    n0 = math.ceil((theta[0] - phase) / pitch)
-    n1 = math.floor((theta[-1] - phase) / pitch)
-    if n1 < n0:
-        return np.empty(0)
-    levels = phase + pitch * np.arange(n0, n1 + 1)
-    seg = np.clip(np.searchsorted(theta, levels, side="right") - 1, 0, len(t) - 2)
-    h = t[seg + 1] - t[seg]
-    a0, a1 = theta[seg], theta[seg + 1]
-    d0, d1 = h * omega[seg], h * omega[seg + 1]
-    s = np.clip((levels - a0) / (a1 - a0), 0.0, 1.0)
-    for _ in range(6):
-        s2, s3 = s * s, s * s * s
-        val = ((2 * s3 - 3 * s2 + 1) * a0 + (s3 - 2 * s2 + s) * d0
-               + (-2 * s3 + 3 * s2) * a1 + (s3 - s2) * d1) - levels
-        der = ((6 * s2 - 6 * s) * a0 + (3 * s2 - 4 * s + 1) * d0
-               + (-6 * s2 + 6 * s) * a1 + (3 * s2 - 2 * s) * d1)
-        s = np.clip(s - val / der, 0.0, 1.0)
-    return t[seg] + s * h
-
-
-def cog_speed(t: np.ndarray, omega: np.ndarray, cogs: int, t_query: np.ndarray,
-              phase: float = 0.0) -> np.ndarray:
-    """Speed [rad/s] an inductive cog-wheel sensor reports at the instants ``t_query``.
-
-    The mean speed over the last complete cog interval before each instant,
-    ``(2 pi / cogs) / (T_n - T_{n-1})`` with T_n the last passage at or before
-    the instant (:func:`cog_passage_times`); NaN where fewer than two cogs have
-    passed yet. Exact for a constant speed; for a ramp it is the true speed at
-    the middle of the last cog interval.
-    """
-    passages = cog_passage_times(t, omega, cogs, phase)
-    tq = np.asarray(t_query, dtype=float)
-    idx = np.searchsorted(passages, tq, side="right") - 1
-    ok = idx >= 1
-    out = np.full(tq.shape, np.nan)
-    k = idx[ok]
-    out[ok] = (2.0 * math.pi / cogs) / (passages[k] - passages[k - 1])
-    return out
-
-
-def first_order_filter(c: np.ndarray, h: float, alpha: float, y0: float) -> np.ndarray:
-    """1 / (1 + alpha s) applied to a signal held over each step of a uniform grid.
-
-    ``y_{n+1} = a y_n + (1 - a) c_n`` with ``a = exp(-h / alpha)``, ``y_0 = y0``;
-    ``h`` and ``alpha`` in s.
-    """
-    c = np.asarray(c, dtype=float)
-    a = math.exp(-h / alpha)
-    if len(c) < 2:
-        return np.full(len(c), float(y0))
-    rest, _ = lfilter([1.0 - a], [1.0, -a], c[:-1], zi=[a * y0])
-    return np.concatenate(([y0], rest))
-
-
-def _measure(model_t: np.ndarray, omega: np.ndarray, cogs: int, phase: float,
-             t_query: np.ndarray, h: float) -> np.ndarray:
-    """Cog measurement with a stationary pre-history before t = 0."""
-    pitch = 2.0 * math.pi / cogs
-    n_pre = int(math.ceil(max(1.0, 3.0 * pitch / omega[0]) / h))
-    t_ext = np.concatenate((model_t[0] - h * np.arange(n_pre, 0, -1), model_t))
-    w_ext = np.concatenate((np.full(n_pre, omega[0]), omega))
-    return cog_speed(t_ext, w_ext, cogs, t_query, phase)
-
-
-# --------------------------------------------------------------------------------------
-# accelerator profile
-# --------------------------------------------------------------------------------------
-@dataclass
-class _Rigid:
-    """Rigid truck: J ẇ = r (M_m - m0 - m1 w), w the wheel speed, r = omega_m / w."""
-
-    J: float        # kg m^2, all inertias referred to the wheel
-    r: float        # engine speed / wheel speed
-    m0: float       # Nm, stationary fuel torque at w = 0 (affine fit)
-    m1: float       # Nm s/rad, its slope in the wheel speed
-
-    @property
-    def rate(self) -> float:
-        return self.r * self.m1 / self.J
-
-    def speed_after(self, w: float, level: float, T: float) -> float:
-        w_ss = (level - self.m0) / self.m1
-        return w_ss + (w - w_ss) * math.exp(-self.rate * T)
-
-    def level_for(self, w: float, target: float, T: float) -> float:
-        e = math.exp(-self.rate * T)
-        w_ss = (target - w * e) / (1.0 - e)
-        return self.m0 + self.m1 * w_ss
-
-
-def _friction(coeffs: tuple[float, ...], omega_m):
-    return np.polynomial.polynomial.polyval(omega_m, np.asarray(coeffs, dtype=float))
-
-
-def _rigid_model(model: DrivelineModel, p: np.ndarray, w0: float, load: float,
-                 friction: tuple[float, ...]) -> tuple[_Rigid, np.ndarray, float]:
-    names = model.state_names
-    x0, u0 = model.stationary_point(p, w0, load)
-    x1, u1 = model.stationary_point(p, 1.05 * w0, load)
-    values = model.values_from_vector(p)
-    J = 0.0
-    for j in model.chain.inertias:
-        ratio = x0[names.index(j.speed_state)] / w0
-        J += values[j.J] * j.scale * ratio**2
-    r = x0[names.index("theta_m_dot")] / w0
-    M0 = u0 + float(_friction(friction, x0[names.index("theta_m_dot")]))
-    M1 = u1 + float(_friction(friction, x1[names.index("theta_m_dot")]))
-    m1 = (M1 - M0) / (0.05 * w0)
-    if not m1 > 0:
-        raise InputError(f"synthetic drive: the stationary torque of {model.name} does not "
-                         f"grow with the speed near {w0:.3g} rad/s; check the parameters")
-    return _Rigid(J=J, r=r, m0=M0 - m1 * w0, m1=m1), x0, M0
-
-
-def _off_clock(t: float) -> float:
-    """``t`` moved by half a millisecond if it falls on the 1 ms logging clock."""
-    return t + 5e-4 if abs(t * 1000.0 - round(t * 1000.0)) < 1e-6 else t
-
-
-def _profile(spec: DriveSpec, rigid: _Rigid, w0: float, M0: float, u_max: float,
-             duration: float, rng: np.random.Generator) -> dict[str, list[float]]:
-    """Step instants [s], new levels [Nm] and ramp times [s] of the accelerator."""
-    lo, hi = spec.speed_band[0] * w0, spec.speed_band[1] * w0
-    times, levels, ramps = [], [], []
-    t = float(rng.uniform(*spec.initial_hold))
-    w, level, press = w0, M0, True
-    while t < duration:
-        T = float(rng.uniform(*spec.step_interval))
-        if press:
-            target = float(rng.uniform(max(min(w, hi), w0), hi))
-        else:
-            target = float(rng.uniform(lo, min(max(w, lo), w0)))
-        new = rigid.level_for(w, target, T)
-        if press:
-            new = max(new, level + spec.min_step)
-        else:
-            new = min(new, level - spec.min_step)
-        new = min(max(new, 0.0), u_max)
-        # rounded as the truth file records them, so that the record is exact
-        new = round(new, 3)
-        times.append(_off_clock(round(t, 6)))
-        levels.append(new)
-        ramps.append(round(float(rng.uniform(*spec.ramp_time)), 6))
-        w = rigid.speed_after(w, new, T)
-        level, press = new, not press
-        t += T
-    return {"time": times, "level": levels, "ramp": ramps}
-
-
-def fuel_torque(profile: dict[str, list[float]], M0: float, t: np.ndarray) -> np.ndarray:
-    """Fuel torque M_m [Nm] at times ``t`` [s]: held levels joined by linear ramps."""
-    bt, bv = [0.0], [M0]
-    prev = M0
-    for ts, lv, rp in zip(profile["time"], profile["level"], profile["ramp"], strict=True):
-        bt += [ts, ts + rp]
-        bv += [prev, lv]
-        prev = lv
-    return np.interp(np.asarray(t, dtype=float), bt, bv)
 
 
 # --------------------------------------------------------------------------------------
@@ -501,22 +284,6 @@ def _check_spec(spec: DriveSpec) -> None:
         raise InputError("synthetic drive: friction needs at least one coefficient")
 
 
-def _log_times(spec: DriveSpec, rng: np.random.Generator) -> np.ndarray:
-    lo = math.ceil(round(1000 * spec.log_interval[0], 9))
-    hi = math.floor(round(1000 * spec.log_interval[1], 9))
-    n = int(spec.duration * 1000 / lo) + 2
-    ms = np.concatenate(([0], np.cumsum(rng.integers(lo, hi + 1, size=n))))
-    ms = ms[ms <= round(spec.duration * 1000)]
-    return ms / 1000.0
-
-
-def _logged(x: np.ndarray, sensor: SensorSpec, rng: np.random.Generator) -> np.ndarray:
-    y = x + rng.normal(0.0, 1.0, size=x.shape) * sensor.noise_std
-    if sensor.quantum > 0:
-        y = np.round(y / sensor.quantum) * sensor.quantum
-    return np.round(y, SPEED_DECIMALS)
-
-
 def simulate_drive(spec: DriveSpec, vehicle: Vehicle | str | None = None) -> _Run:
     """Simulate a drive on the fine grid (the sensors read it later, :class:`_Run`).
 
@@ -547,20 +314,7 @@ def simulate_drive(spec: DriveSpec, vehicle: Vehicle | str | None = None) -> _Ru
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
     gear = veh.check_gear(spec.gear)
     model = build_model(spec.model, gear=gear, vehicle=veh)
-    values = dict(spec.values or {})
-    p = model.parameter_vector(values)
-    for name, v in zip(model.param_names, p, strict=True):
-        if not math.isfinite(v):
-            raise InputError(f"synthetic drive: parameter {name} must be finite, got {v}")
-        if model.spec(name).positive and v <= 0 and name not in ("alpha_b",):
-            raise InputError(f"synthetic drive: parameter {name} must be > 0, got {v}")
-    if "l" in values:
-        load = float(values["l"])
-        slope = veh.slope_from_load(load)
-    else:
-        slope = float(spec.slope_percent)
-        load = veh.load_from_slope(slope)
-    p[-1] = load
+    p, load, slope = _true_parameters(spec, model, veh)
     ratio = model.i_t * model.i_f
     w0 = (float(spec.initial_wheel_speed) if spec.initial_wheel_speed is not None
           else DEFAULT_ENGINE_SPEED / ratio)
@@ -586,7 +340,54 @@ def simulate_drive(spec: DriveSpec, vehicle: Vehicle | str | None = None) -> _Ru
             f"(pedal released to the vehicle's limits.u_max); choose another initial speed, "
             f"gear or slope")
     profile = _profile(spec, rigid, w0, M0, u_max, duration, rng_profile)
+    t, h, shafts = _shaft_speeds(spec, model, p, x0, rigid, w0, M0, profile, duration)
 
+    sensors = {"engine_speed": spec.engine_sensor,
+               "transmission_speed": spec.transmission_sensor,
+               "wheel_speed": spec.wheel_sensor}
+    phases = {k: float(rng_phase.uniform(0.0, 2.0 * math.pi / s.cogs))
+              for k, s in sensors.items()}
+    ch = model.chain
+    lagged = any(f.output == "transmission_speed" for f in ch.sensors)
+    alpha = float(p[model.param_names.index(ch.sensors[0].alpha)]) if lagged else 0.0
+    truth = _truth(spec, veh, model, p, load, slope, x0, w0, M0, profile, lagged)
+    return _Run(spec, t, h, shafts, sensors, phases, alpha, profile, M0, rng_noise, t_log,
+                truth)
+
+
+def _true_parameters(spec: DriveSpec, model: DrivelineModel, veh: Vehicle
+                     ) -> tuple[np.ndarray, float, float]:
+    """The model's true parameter vector, its load l [Nm] and the road slope [%].
+
+    A load ``l`` in ``spec.values`` sets the slope; otherwise the slope sets the load.
+    """
+    values = dict(spec.values or {})
+    p = model.parameter_vector(values)
+    for name, v in zip(model.param_names, p, strict=True):
+        if not math.isfinite(v):
+            raise InputError(f"synthetic drive: parameter {name} must be finite, got {v}")
+        if model.spec(name).positive and v <= 0 and name not in ("alpha_b",):
+            raise InputError(f"synthetic drive: parameter {name} must be > 0, got {v}")
+    if "l" in values:
+        load = float(values["l"])
+        slope = veh.slope_from_load(load)
+    else:
+        slope = float(spec.slope_percent)
+        load = veh.load_from_slope(slope)
+    p[-1] = load
+    return p, load, slope
+
+
+def _shaft_speeds(spec: DriveSpec, model: DrivelineModel, p: np.ndarray, x0: np.ndarray,
+                  rigid: _Rigid, w0: float, M0: float, profile: dict, duration: float
+                  ) -> tuple[np.ndarray, float, dict[str, np.ndarray]]:
+    """Simulate the drive on the fine grid: (grid [s], step [s], measured shaft -> speed).
+
+    Raises
+    ------
+    InputError
+        A shaft speed reaches zero (a cog sensor sees no direction).
+    """
     h = 1.0 / spec.fine_rate
     n = int(math.ceil(duration / h - 1e-9))
     t = np.arange(n + 1) * h
@@ -605,17 +406,7 @@ def simulate_drive(spec: DriveSpec, vehicle: Vehicle | str | None = None) -> _Ru
             k = int(np.argmax(w <= 0))
             raise InputError(f"synthetic drive: the {name.replace('_', ' ')} reaches zero at "
                              f"t = {t[k]:.2f} s; raise the initial speed or narrow the speed band")
-
-    sensors = {"engine_speed": spec.engine_sensor,
-               "transmission_speed": spec.transmission_sensor,
-               "wheel_speed": spec.wheel_sensor}
-    phases = {k: float(rng_phase.uniform(0.0, 2.0 * math.pi / s.cogs))
-              for k, s in sensors.items()}
-    lagged = any(f.output == "transmission_speed" for f in ch.sensors)
-    alpha = float(p[model.param_names.index(ch.sensors[0].alpha)]) if lagged else 0.0
-    truth = _truth(spec, veh, model, p, load, slope, x0, w0, M0, profile, lagged)
-    return _Run(spec, t, h, shafts, sensors, phases, alpha, profile, M0, rng_noise, t_log,
-                truth)
+    return t, h, shafts
 
 
 @dataclass
