@@ -98,6 +98,7 @@ def _complete_columns(columns: dict[str, Any], source: str) -> dict[str, ColumnS
            for sig, v in columns.items()}
     return parse_columns(raw, source)
 
+
 def _duplicate_header(name: str, header: list[str], wanted: list[str]) -> None:
     """A column the log is read from must appear once in the header."""
     for col in dict.fromkeys(wanted):
@@ -113,6 +114,7 @@ def _duplicate_header(name: str, header: list[str], wanted: list[str]) -> None:
 
 def _missing_columns_error(name: str, missing: list[tuple[str, ColumnSpec]],
                            found: list[str], used: set[str]) -> InputError:
+    """The error for signals whose columns the header lacks, with the closest spare names."""
     parts = []
     # suggest only columns no other signal already reads
     spare = [c for c in found if c not in used]
@@ -131,6 +133,7 @@ def _missing_columns_error(name: str, missing: list[tuple[str, ColumnSpec]],
         f"uses other names or units, map them in a column map (--columns FILE, e.g. a YAML "
         f"line 'engine_speed: {{column: n_eng, unit: rpm}}')."
     )
+
 
 def _one_column_per_signal(cmap: dict[str, ColumnSpec], with_gear: bool, name: str,
                            source: str) -> None:

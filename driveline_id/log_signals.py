@@ -55,6 +55,7 @@ class _Where:
             extra.append(f"time {self.time[i]:.3f}-{self.time[j]:.3f} s")
         return f"rows {i + 1}-{j + 1}" + (f" ({', '.join(extra)})" if extra else "")
 
+
 def _numeric(series: pd.Series, name: str, column: str, where: _Where,
              hint: str = "Fix or delete that cell") -> np.ndarray:
     """Column as float64 with NaN for empty cells; non-numeric cells are an error."""
@@ -145,6 +146,8 @@ def _bridge(x: np.ndarray, t: np.ndarray, sig: str, column: str, name: str,
 
 
 def _check_time(t: np.ndarray, column: str, unit: str, name: str, where: _Where) -> None:
+    """Time stamps [s] must be present, strictly increasing and at most
+    :data:`MAX_TIME_GAP` apart (a median in the tens of seconds hints at ms)."""
     nan = np.flatnonzero(np.isnan(t))
     if nan.size:
         i = int(nan[0])
@@ -249,6 +252,7 @@ def _check_plausible(sig: str, x: np.ndarray, spec: ColumnSpec, name: str,
 
 def _gear(values: np.ndarray, column: str, name: str, where: _Where,
           vehicle: Vehicle) -> int:
+    """The one gear of a log's gear column: whole, constant and one the vehicle has."""
     nan = np.flatnonzero(np.isnan(values))
     if nan.size:
         i = int(nan[0])

@@ -39,6 +39,7 @@ LOG_SUFFIXES = (*TABLE_SUFFIXES, *MDF_SUFFIXES)
 
 
 def _sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -47,6 +48,7 @@ def _sha256(path: Path) -> str:
 
 
 def _is_parquet(path: Path, head: bytes) -> bool:
+    """Whether the file starts with the Parquet magic; a .parquet name without it is an error."""
     if head[:4] == _PARQUET_MAGIC:
         return True
     if path.suffix.lower() in _PARQUET_SUFFIXES:
@@ -88,6 +90,7 @@ def _csv_header(path: Path, name: str) -> tuple[list[str], str]:
     except csv.Error as exc:
         raise InputError(f"{name}: cannot parse the CSV header ({exc})") from None
     return [str(c).strip() for c in row], sep
+
 
 def _check_file(path: Path, name: str) -> os.stat_result:
     """A log must be an existing regular file of at most :data:`MAX_LOG_BYTES`.

@@ -217,12 +217,17 @@ def read_log(
         then not read. Without it the log must have a gear column.
     min_duration
         Shortest log accepted [s]; a log must also have at least 50 rows.
+    recording
+        How to decode a raw CAN recording (a DBC file, or J1939); None: by the file.
+    segment
+        ``(t0, t1)`` [s]: only this stretch of a whole drive (:mod:`driveline_id.drive`).
 
     Returns
     -------
     Log
         Signals in SI units (s, rad/s, Nm); short gaps of empty cells bridged
         by linear interpolation, each listed in ``Log.warnings``.
+
     Raises
     ------
     InputError

@@ -45,11 +45,14 @@ class _Rigid:
 
 
 def _friction(coeffs: tuple[float, ...], omega_m):
+    """Engine friction torque M_fr:m = f0 + f1 omega_m + ... [Nm] at engine speed omega_m."""
     return np.polynomial.polynomial.polyval(omega_m, np.asarray(coeffs, dtype=float))
 
 
 def _rigid_model(model: DrivelineModel, p: np.ndarray, w0: float, load: float,
                  friction: tuple[float, ...]) -> tuple[_Rigid, np.ndarray, float]:
+    """The rigid truck about wheel speed ``w0`` [rad/s], the model's stationary state there
+    and the fuel torque M_m [Nm] that holds it (friction included)."""
     names = model.state_names
     x0, u0 = model.stationary_point(p, w0, load)
     x1, u1 = model.stationary_point(p, 1.05 * w0, load)

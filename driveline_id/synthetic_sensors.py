@@ -163,6 +163,7 @@ def _measure(model_t: np.ndarray, omega: np.ndarray, cogs: int, phase: float,
 # logger
 # --------------------------------------------------------------------------------------
 def _log_times(spec: DriveSpec, rng: np.random.Generator) -> np.ndarray:
+    """Logging instants [s] from 0 to at most ``spec.duration``, whole-millisecond intervals."""
     lo = math.ceil(round(1000 * spec.log_interval[0], 9))
     hi = math.floor(round(1000 * spec.log_interval[1], 9))
     n = int(spec.duration * 1000 / lo) + 2
@@ -172,6 +173,7 @@ def _log_times(spec: DriveSpec, rng: np.random.Generator) -> np.ndarray:
 
 
 def _logged(x: np.ndarray, sensor: SensorSpec, rng: np.random.Generator) -> np.ndarray:
+    """A sensor's readings [rad/s] with its Gaussian noise and quantum, as written."""
     y = x + rng.normal(0.0, 1.0, size=x.shape) * sensor.noise_std
     if sensor.quantum > 0:
         y = np.round(y / sensor.quantum) * sensor.quantum
