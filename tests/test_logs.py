@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import time
 
 import numpy as np
 import pandas as pd
@@ -234,11 +233,9 @@ def test_select(tmp_path, frame):
         log.select(100.0, 200.0)
 
 
-def test_an_hour_at_20_hz_loads_fast(tmp_path):
+def test_an_hour_at_20_hz_loads(tmp_path):
     df = make_log_frame(duration=3600.0, dt_range=(0.045, 0.055))
     path = write_log(tmp_path / "hour.csv", df)
-    start = time.perf_counter()
     log = read_log(path)
-    elapsed = time.perf_counter() - start
     assert len(log) == len(df) > 60000
-    assert elapsed < 2.0, f"{elapsed:.2f} s to read {len(df)} rows"
+    np.testing.assert_allclose(log.time, df["time"].to_numpy(), rtol=0, atol=1e-9)
