@@ -15,7 +15,16 @@ they are called as ``driveline_id.api.validate`` and ``driveline_id.api.diagnose
 (or as methods of a model: ``fit.validate(...)``, ``fit.diagnose(...)``).
 """
 
+import os as _os
+
 __version__ = "0.1.0"
+
+# The driveline's matrices are small, so threaded BLAS gains nothing and contends with
+# the worker processes of fit-batch and diagnose: a 1200 x 22 least-squares solve took
+# 42 ms with two OpenBLAS threads on a busy 2-core machine and 0.8 ms with one. Set
+# before numpy is first imported; a value the user set is kept.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
 
 #: names of :mod:`driveline_id.api` available here, imported on first use
 _API = ("fit", "read_params", "synth_speed", "synth_gearshift", "plot_fit",
