@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# before any test module imports numpy: BLAS on one thread, as for the commands
+import driveline_id  # noqa: F401
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
