@@ -22,92 +22,108 @@ def _r(v: float, n: int = 6) -> float:
     return float(f"{v:.{n}g}")
 
 
+def _finding_doc(f) -> dict:
+    """One added effect: the evidence, the test and the gap before and after it."""
+    c = f.candidate
+    e = {
+        "effect": f.effect,
+        "alternatives": list(f.alternatives),
+        "evidence": f.evidence,
+        "test": _test_doc(c),
+        "gap_before": _r(f.gap_before),
+        "gap_after": _r(f.gap_after),
+        "reduction_percent": round(f.reduction_percent, 2),
+        "channel_reduction_percent": {k: round(v, 2) for k, v in
+                                      c.channel_reduction_percent.items()},
+        "parameters": f.parameters,
+        "model_before": f.before.model_name,
+        "model_after": f.after.model_name,
+    }
+    if f.alternatives_reason:
+        e["alternatives_reason"] = f.alternatives_reason
+    if f.alternatives_evidence:
+        e["alternatives_evidence"] = f.alternatives_evidence
+    return e
+
+
+def _rejected_doc(c) -> dict:
+    """A candidate of the last round not added: its reduction, p-value and why."""
+    return {"effect": c.effect, "reduction_percent": round(c.reduction_percent, 2)
+            if np.isfinite(c.reduction_percent) else None,
+            "p_value": _r(c.p_value, 4) if np.isfinite(c.p_value) else None,
+            "reason": c.reason}
+
+
+def _candidate_doc(c) -> dict:
+    """A candidate as tested in one step: gap, reductions and the test statistics."""
+    return {"effect": c.effect, "model": c.model_name, "gap": _r(c.gap),
+            "reduction_percent": round(c.reduction_percent, 2)
+            if np.isfinite(c.reduction_percent) else None,
+            "channel_reduction_percent": {
+                k: round(v, 2) for k, v in c.channel_reduction_percent.items()},
+            "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
+            "delta_bic": _r(c.delta_bic), "q": c.q, "windows": c.windows,
+            "significant": c.significant, "reason": c.reason,
+            "wall_s": round(c.wall_s, 2)}
+
+
+def _step_doc(s: Step) -> dict:
+    """One round: the model's gap, where it disagrees (first log) and every candidate."""
+    return {
+        "step": s.step, "model": s.stage.model_name, "gap": _r(s.stage.gap),
+        "fit_percent": {k: round(v, 2) for k, v in s.stage.fit_percent.items()},
+        "channel_gap": {k: _r(v) for k, v in s.stage.channel_cost.items()},
+        "flagged_windows_s": {ch: s.locations[0].channels[ch].flagged_windows
+                              for ch in OUTPUT_NAMES} if s.locations else {},
+        "conditions": {k: _cond_doc(c) for k, c in s.locations[0].conditions.items()}
+        if s.locations else {},
+        "candidates": [_candidate_doc(c) for c in s.candidates],
+        "added": s.chosen.effect if s.chosen is not None else None,
+    }
+
+
+def _decision_doc(o) -> dict:
+    """The significance test and the thresholds a finding had to pass."""
+    return {
+        "name": TEST_NAME,
+        "description": "one-step predictions of the readings at the logging instants of "
+                       "the validation parts (Kalman predictor of each model, noise "
+                       "model fitted by maximum likelihood); the log-likelihood gain of "
+                       "each reading summed per window, one-sided t-test of the window "
+                       "sums over every fold and log; significant if p < alpha_level "
+                       "and the validation gap (cost (3.2) per sample) shrinks by at "
+                       "least min_reduction_percent, or shrinks and one channel's part "
+                       "by at least min_channel_reduction_percent",
+        "alpha_level": o.alpha_level, "window_s": o.window_s,
+        "min_windows": MIN_WINDOWS,
+        "min_reduction_percent": o.min_reduction_percent,
+        "min_channel_reduction_percent": o.min_channel_reduction_percent,
+        "indistinct_ratio": o.indistinct_ratio,
+        "cross_validated": o.cross_validate,
+    }
+
+
 def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
     """The ``drvid.diagnosis/1`` YAML form (docs/file-formats.md) as a dict."""
-    findings = []
-    for f in diag.findings:
-        c = f.candidate
-        e = {
-            "effect": f.effect,
-            "alternatives": list(f.alternatives),
-            "evidence": f.evidence,
-            "test": _test_doc(c),
-            "gap_before": _r(f.gap_before),
-            "gap_after": _r(f.gap_after),
-            "reduction_percent": round(f.reduction_percent, 2),
-            "channel_reduction_percent": {k: round(v, 2) for k, v in
-                                          c.channel_reduction_percent.items()},
-            "parameters": f.parameters,
-            "model_before": f.before.model_name,
-            "model_after": f.after.model_name,
-        }
-        if f.alternatives_reason:
-            e["alternatives_reason"] = f.alternatives_reason
-        if f.alternatives_evidence:
-            e["alternatives_evidence"] = f.alternatives_evidence
-        findings.append(e)
-    rejected = []
-    for c in diag.rejected:
-        rejected.append({"effect": c.effect, "reduction_percent": round(c.reduction_percent, 2)
-                         if np.isfinite(c.reduction_percent) else None,
-                         "p_value": _r(c.p_value, 4) if np.isfinite(c.p_value) else None,
-                         "reason": c.reason})
-    steps = []
-    for s in diag.steps:
-        steps.append({
-            "step": s.step, "model": s.stage.model_name, "gap": _r(s.stage.gap),
-            "fit_percent": {k: round(v, 2) for k, v in s.stage.fit_percent.items()},
-            "channel_gap": {k: _r(v) for k, v in s.stage.channel_cost.items()},
-            "flagged_windows_s": {ch: s.locations[0].channels[ch].flagged_windows
-                                  for ch in OUTPUT_NAMES} if s.locations else {},
-            "conditions": {k: _cond_doc(c) for k, c in s.locations[0].conditions.items()}
-            if s.locations else {},
-            "candidates": [{"effect": c.effect, "model": c.model_name, "gap": _r(c.gap),
-                            "reduction_percent": round(c.reduction_percent, 2)
-                            if np.isfinite(c.reduction_percent) else None,
-                            "channel_reduction_percent": {
-                                k: round(v, 2) for k, v in c.channel_reduction_percent.items()},
-                            "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
-                            "delta_bic": _r(c.delta_bic), "q": c.q, "windows": c.windows,
-                            "significant": c.significant, "reason": c.reason,
-                            "wall_s": round(c.wall_s, 2)} for c in s.candidates],
-            "added": s.chosen.effect if s.chosen is not None else None,
-        })
     o = diag.options
     doc = {
         "schema": SCHEMA,
         "start_model": diag.start_model,
         "final_model": diag.final_model,
         "final_params_model": diag.final.model_name,
-        "findings": findings,
-        "rejected": rejected,
+        "findings": [_finding_doc(f) for f in diag.findings],
+        "rejected": [_rejected_doc(c) for c in diag.rejected],
         "complete": not diag.untested,
         "gap": {"start": _r(diag.start.gap), "final": _r(diag.final.gap),
                 "reduction_percent": round(100 * (1 - diag.final.gap / diag.start.gap), 2)
                 if diag.start.gap > 0 else 0.0,
                 "unit": "validation cost (3.2) per sample"},
-        "test": {
-            "name": TEST_NAME,
-            "description": "one-step predictions of the readings at the logging instants of "
-                           "the validation parts (Kalman predictor of each model, noise "
-                           "model fitted by maximum likelihood); the log-likelihood gain of "
-                           "each reading summed per window, one-sided t-test of the window "
-                           "sums over every fold and log; significant if p < alpha_level "
-                           "and the validation gap (cost (3.2) per sample) shrinks by at "
-                           "least min_reduction_percent, or shrinks and one channel's part "
-                           "by at least min_channel_reduction_percent",
-            "alpha_level": o.alpha_level, "window_s": o.window_s,
-            "min_windows": MIN_WINDOWS,
-            "min_reduction_percent": o.min_reduction_percent,
-            "min_channel_reduction_percent": o.min_channel_reduction_percent,
-            "indistinct_ratio": o.indistinct_ratio,
-            "cross_validated": o.cross_validate,
-        },
+        "test": _decision_doc(o),
         "sensors": diag.sensors,
         "held_parameters": diag.held,
         "folds": [_fold_doc(diag.start, k) for k in range(len(diag.start.folds))],
         "locate": {"window_s": o.window_s, "flag_factor": o.flag_factor},
-        "steps": steps,
+        "steps": [_step_doc(s) for s in diag.steps],
         "wall_s": round(diag.wall_s, 1),
     }
     if sources:

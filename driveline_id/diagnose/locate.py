@@ -160,6 +160,123 @@ def _condition_on(cond: dict, channel: str, r: np.ndarray, channels: dict) -> di
             "text": text}
 
 
+def _channel_windows(r: np.ndarray, idx: list[np.ndarray], edges: np.ndarray, dt: float,
+                     flag_factor: float) -> dict[str, ChannelWindows]:
+    """Residual energy per window of each channel, windows above ``flag_factor`` times
+    the channel's median energy flagged."""
+    channels = {}
+    for c, ch in enumerate(OUTPUT_NAMES):
+        en = np.array([float(np.sum(r[i, c] ** 2)) * dt for i in idx])
+        med = float(np.median(en)) if en.size else 0.0
+        channels[ch] = ChannelWindows(ch, edges, en, en > flag_factor * med)
+    return channels
+
+
+def _backlash_condition(ev: Evaluation, model: DrivelineModel, values: dict, widen: int,
+                        r: np.ndarray, idx: list[np.ndarray], channels: dict) -> dict:
+    """Drive-shaft torque k phi + c dphi/dt near zero or changing sign (backlash, (2.53))."""
+    Md = _drive_shaft_torque(ev, model, values)
+    scale = max(float(np.percentile(np.abs(Md), 95)), 1e-9)
+    near = np.abs(Md) < 0.1 * scale
+    cross = np.zeros_like(near)
+    cross[1:] = np.sign(Md[1:]) != np.sign(Md[:-1])
+    mask = _dilate(near | cross, widen)
+    return _condition(
+        "drive_shaft_torque_zero", mask, "wheel_speed",
+        f"drive-shaft torque near zero (< {0.1 * scale:.0f} Nm) or changing sign", r, idx,
+        channels)
+
+
+def _soft_clutch_condition(ev: Evaluation, vehicle: Vehicle, widen: int, r: np.ndarray,
+                           idx: list[np.ndarray], channels: dict) -> dict:
+    """Clutch torque in the soft stage k_c1 theta_c1 of the clutch spring (fig. 3.15)."""
+    Mc = _clutch_torque(ev, vehicle)
+    ph = vehicle.physical
+    m_soft = float(ph.get("k_c1", 1500.0) * ph.get("theta_c1", 0.04))
+    mask = _dilate(np.abs(Mc) < m_soft, widen)
+    return _condition(
+        "clutch_torque_low", mask, "engine_speed",
+        f"clutch torque below {m_soft:.0f} Nm, the soft stage k_c1 theta_c1 of the clutch "
+        f"spring", r, idx, channels)
+
+
+def _phase_lag_condition(y: np.ndarray, yh: np.ndarray, dt: float, r: np.ndarray,
+                         idx: list[np.ndarray], channels: dict) -> dict:
+    """Transmission residual following -d/dt of the transmission speed: a sensor lag
+    alpha gives e_t ~ -alpha dy_t/dt (fig. 3.12)."""
+    dyt = np.gradient(yh[:, 1], dt)
+    lag = _sensor_lag(y[:, 1], yh[:, 1], dt)
+    ok = np.std(r[:, 1]) > 0 and np.std(dyt) > 0
+    rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if ok else 0.0
+    level = float(np.mean(r[:, 1]) / max(np.std(r[:, 1]), 1e-12))
+    mask = np.abs(dyt) > float(np.percentile(np.abs(dyt), 67))
+    return _condition(
+        "phase_lag", mask, "transmission_speed",
+        f"transmission residual against -d/dt of the transmission speed: r = {rr:+.2f}, "
+        f"i.e. the measurement lags the model by {lag:.3f} s with levels matched (mean "
+        f"residual {level:+.2f} std); fast changes", r, idx, channels,
+        lag_s=lag, correlation=rr, level_offset=level)
+
+
+def _air_drag_condition(y: np.ndarray, r: np.ndarray, idx: list[np.ndarray],
+                        channels: dict) -> dict:
+    """Wheel residual correlated with the part of w^2 that a linear drag and the load
+    cannot take (quadratic air drag, (2.52))."""
+    ws = y[:, 2]
+    X = np.column_stack([np.ones_like(ws), ws])
+    q2 = ws**2 - X @ np.linalg.lstsq(X, ws**2, rcond=None)[0]
+    rw = r[:, 2]
+    rq = float(np.corrcoef(rw, q2)[0, 1]) if np.std(q2) > 0 and np.std(rw) > 0 else 0.0
+    hi = float(np.percentile(ws, 67))
+    return _condition(
+        "high_speed", ws > hi, "wheel_speed",
+        f"wheel residual against wheel speed squared beyond a linear drag: r = {rq:+.2f}; "
+        f"wheel speed above {hi:.1f} rad/s", r, idx, channels, correlation=rq)
+
+
+def _residual_peaks(r: np.ndarray, dt: float,
+                    top: float) -> tuple[dict[str, float], dict[str, float]]:
+    """Per channel the frequency [Hz] of the highest peak of the residual's Welch
+    spectrum between 0.3 Hz and ``top``, and its height over the band's median."""
+    peaks: dict[str, float] = {}
+    prominence: dict[str, float] = {}
+    fs = 1.0 / dt
+    for c, ch in enumerate(OUTPUT_NAMES):
+        nper = min(len(r), int(round(8.0 * fs)))
+        if nper < 16:
+            continue
+        f, P = sps.welch(r[:, c] - r[:, c].mean(), fs=fs, nperseg=nper)
+        band = (f > 0.3) & (f < top)
+        if np.any(band):
+            k = int(np.argmax(np.where(band, P, -1)))
+            peaks[ch] = float(f[k])
+            prominence[ch] = float(P[k] / max(np.median(P[band]), 1e-300))
+    return peaks, prominence
+
+
+def _resonance_condition(model: DrivelineModel, values: dict, r: np.ndarray, dt: float,
+                         filter_hz: float | None, n_windows: int) -> dict:
+    """A second resonance in the residual spectrum, away from the model's own
+    (another flexibility: propeller shaft or clutch)."""
+    res_hz = _model_resonances(model, values)
+    peaks, prominence = _residual_peaks(r, dt, filter_hz or 6.0)
+    peak = peaks.get("engine_speed", float("nan"))
+    # a peak stands out of the residual spectrum (not the top of a noise floor) and lies
+    # away from the model's own resonances
+    far = bool(res_hz) and bool(np.isfinite(peak)) and \
+        prominence.get("engine_speed", 0.0) > PEAK_PROMINENCE and \
+        min(abs(peak - f0) for f0 in res_hz) > 0.5
+    text = ("residual spectrum peaks at "
+            + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz" for n, v in peaks.items())
+            + " (model resonance " + ", ".join(f"{v:.2f}" for v in res_hz) + " Hz)"
+            + ("; a second resonance in the engine residual" if far else ""))
+    return {"name": "second_resonance", "channel": "engine_speed",
+            "window": np.zeros(n_windows, dtype=bool), "peaks_hz": peaks,
+            "prominence": prominence,
+            "model_resonances_hz": res_hz, "separate": far,
+            "text": text}
+
+
 def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle,
            window_s: float = 2.0, flag_factor: float = 2.0, name: str = "log",
            filter_hz: float | None = 6.0) -> Location:
@@ -175,96 +292,24 @@ def locate(ev: Evaluation, model: DrivelineModel, values: dict, vehicle: Vehicle
     t, y, yh = ev.t, ev.y, ev.y_hat
     r = np.nan_to_num(y - yh)              # a speed the log lacks: no share
     dt = ev_dt(ev)
+    # each channel's share of the cost (3.2), with its weights
     w = cost_weights(ev.i_t, ev.i_f)
     share_raw = np.sum(r * r, axis=0) * w
     share = dict(zip(OUTPUT_NAMES, (share_raw / max(share_raw.sum(), 1e-300)).tolist(),
                      strict=True))
     edges = _windows(t, window_s)
     idx = _window_index(t, edges)
-    channels = {}
-    for c, ch in enumerate(OUTPUT_NAMES):
-        en = np.array([float(np.sum(r[i, c] ** 2)) * dt for i in idx])
-        med = float(np.median(en)) if en.size else 0.0
-        channels[ch] = ChannelWindows(ch, edges, en, en > flag_factor * med)
+    channels = _channel_windows(r, idx, edges, dt, flag_factor)
     widen = int(round(0.25 / dt))
     conds: dict[str, dict] = {}
-
-    # drive-shaft torque near zero / changing sign (backlash)
     if "drive_shaft_torsion" in ev.state_names:
-        Md = _drive_shaft_torque(ev, model, values)
-        scale = max(float(np.percentile(np.abs(Md), 95)), 1e-9)
-        near = np.abs(Md) < 0.1 * scale
-        cross = np.zeros_like(near)
-        cross[1:] = np.sign(Md[1:]) != np.sign(Md[:-1])
-        mask = _dilate(near | cross, widen)
-        conds["drive_shaft_torque_zero"] = _condition(
-            "drive_shaft_torque_zero", mask, "wheel_speed",
-            f"drive-shaft torque near zero (< {0.1 * scale:.0f} Nm) or changing sign", r, idx,
-            channels)
-    # clutch torque in the soft stage of the clutch spring (clutch nonlinearity)
-    Mc = _clutch_torque(ev, vehicle)
-    ph = vehicle.physical
-    m_soft = float(ph.get("k_c1", 1500.0) * ph.get("theta_c1", 0.04))
-    mask = _dilate(np.abs(Mc) < m_soft, widen)
-    conds["clutch_torque_low"] = _condition(
-        "clutch_torque_low", mask, "engine_speed",
-        f"clutch torque below {m_soft:.0f} Nm, the soft stage k_c1 theta_c1 of the clutch "
-        f"spring", r, idx, channels)
-    # phase lag of the transmission channel: e_t ~ -alpha dy_t/dt (sensor lag)
-    dyt = np.gradient(yh[:, 1], dt)
-    lag = _sensor_lag(y[:, 1], yh[:, 1], dt)
-    ok = np.std(r[:, 1]) > 0 and np.std(dyt) > 0
-    rr = float(np.corrcoef(r[:, 1], -dyt)[0, 1]) if ok else 0.0
-    level = float(np.mean(r[:, 1]) / max(np.std(r[:, 1]), 1e-12))
-    mask = np.abs(dyt) > float(np.percentile(np.abs(dyt), 67))
-    conds["phase_lag"] = _condition(
-        "phase_lag", mask, "transmission_speed",
-        f"transmission residual against -d/dt of the transmission speed: r = {rr:+.2f}, "
-        f"i.e. the measurement lags the model by {lag:.3f} s with levels matched (mean "
-        f"residual {level:+.2f} std); fast changes", r, idx, channels,
-        lag_s=lag, correlation=rr, level_offset=level)
-    # wheel residual growing with wheel speed squared (quadratic air drag)
-    ws = y[:, 2]
-    X = np.column_stack([np.ones_like(ws), ws])
-    q2 = ws**2 - X @ np.linalg.lstsq(X, ws**2, rcond=None)[0]
-    rw = r[:, 2]
-    rq = float(np.corrcoef(rw, q2)[0, 1]) if np.std(q2) > 0 and np.std(rw) > 0 else 0.0
-    hi = float(np.percentile(ws, 67))
-    conds["high_speed"] = _condition(
-        "high_speed", ws > hi, "wheel_speed",
-        f"wheel residual against wheel speed squared beyond a linear drag: r = {rq:+.2f}; "
-        f"wheel speed above {hi:.1f} rad/s", r, idx, channels, correlation=rq)
-    # a second resonance in the residual spectrum (another flexibility)
-    res_hz = _model_resonances(model, values)
-    peaks: dict[str, float] = {}
-    prominence: dict[str, float] = {}
-    fs = 1.0 / dt
-    top = filter_hz or 6.0
-    for c, ch in enumerate(OUTPUT_NAMES):
-        nper = min(len(r), int(round(8.0 * fs)))
-        if nper < 16:
-            continue
-        f, P = sps.welch(r[:, c] - r[:, c].mean(), fs=fs, nperseg=nper)
-        band = (f > 0.3) & (f < top)
-        if np.any(band):
-            k = int(np.argmax(np.where(band, P, -1)))
-            peaks[ch] = float(f[k])
-            prominence[ch] = float(P[k] / max(np.median(P[band]), 1e-300))
-    peak = peaks.get("engine_speed", float("nan"))
-    # a peak stands out of the residual spectrum (not the top of a noise floor) and lies
-    # away from the model's own resonances
-    far = bool(res_hz) and bool(np.isfinite(peak)) and \
-        prominence.get("engine_speed", 0.0) > PEAK_PROMINENCE and \
-        min(abs(peak - f0) for f0 in res_hz) > 0.5
-    text = ("residual spectrum peaks at "
-            + ", ".join(f"{n.split('_')[0]} {v:.2f} Hz" for n, v in peaks.items())
-            + " (model resonance " + ", ".join(f"{v:.2f}" for v in res_hz) + " Hz)"
-            + ("; a second resonance in the engine residual" if far else ""))
-    conds["second_resonance"] = {"name": "second_resonance", "channel": "engine_speed",
-                                 "window": np.zeros(len(edges), dtype=bool), "peaks_hz": peaks,
-                                 "prominence": prominence,
-                                 "model_resonances_hz": res_hz, "separate": far,
-                                 "text": text}
+        conds["drive_shaft_torque_zero"] = _backlash_condition(ev, model, values, widen, r,
+                                                               idx, channels)
+    conds["clutch_torque_low"] = _soft_clutch_condition(ev, vehicle, widen, r, idx, channels)
+    conds["phase_lag"] = _phase_lag_condition(y, yh, dt, r, idx, channels)
+    conds["high_speed"] = _air_drag_condition(y, r, idx, channels)
+    conds["second_resonance"] = _resonance_condition(model, values, r, dt, filter_hz,
+                                                     len(edges))
     return Location(name, t, r, share, channels, conds)
 
 

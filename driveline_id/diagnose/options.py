@@ -182,3 +182,9 @@ class DiagnoseOptions:
     cross_validate: bool = True
     jobs: int = 2
     cog_passes: int = 3
+
+
+def say(opts: DiagnoseOptions, msg: str) -> None:
+    """Report ``msg`` through ``opts.progress``, if the caller gave one."""
+    if opts.progress is not None:
+        opts.progress(msg)

@@ -14,7 +14,6 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
     """Plots (PNG) and ``index.html`` in ``out_dir``: the gap per step, and per
     finding the measured signal with the model before and after, and the residual
     before and after with the flagged windows shaded. Returns the files written."""
-    import html
     from pathlib import Path
 
     from ..plotting import pyplot
@@ -22,9 +21,21 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
     plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files: list[str] = []
+    files: list[str] = [_plot_gap(plt, diag, out)]
+    figs = _plot_findings(plt, diag, out)
+    files += [str(out / name) for name, _ in figs]
+    page = _page(diag, out, figs, title)
+    f = out / "index.html"
+    tmp = out / ".index.html.tmp"
+    tmp.write_text(page, encoding="utf-8")
+    tmp.replace(f)
+    files.append(str(f))
+    _remove_stale(out, files)
+    return files
 
-    # the gap per step, split by channel
+
+def _plot_gap(plt, diag: Diagnosis, out) -> str:
+    """``gap.png``: the validation gap (cost (3.2) per sample) per step, split by channel."""
     fig, ax = plt.subplots(figsize=(7, 3.2))
     labels = [f"{s.step - 1}: " + _short(s.stage.model_name) for s in diag.steps]
     bottom = np.zeros(len(diag.steps))
@@ -41,8 +52,12 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
     f = out / "gap.png"
     fig.savefig(f, dpi=110)
     plt.close(fig)
-    files.append(str(f))
+    return str(f)
 
+
+def _plot_findings(plt, diag: Diagnosis, out) -> list[tuple[str, str]]:
+    """Per finding the channel it showed in before and after; without findings every
+    channel of the start model. Returns (file name, caption) of each plot."""
     figs = []
     if diag.findings:
         for fnd in diag.findings:
@@ -52,7 +67,6 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
             _plot_before_after(plt, step, fnd.before, fnd.after, ch, out / name,
                                f"step {fnd.step}: {fnd.effect} ({ch.replace('_', ' ')})",
                                fnd.evidence.get("windows_s", []))
-            files.append(str(out / name))
             figs.append((name, f"step {fnd.step}: {fnd.effect}"))
     else:
         step = diag.steps[0]
@@ -60,10 +74,14 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
             name = f"residual_{ch}.png"
             _plot_before_after(plt, step, step.stage, None, ch, out / name,
                                f"{step.stage.model_name}: {ch.replace('_', ' ')}", [])
-            files.append(str(out / name))
             figs.append((name, f"{ch.replace('_', ' ')}: no significant missing effect"))
+    return figs
 
-    doc = diagnosis_document(diag)
+
+def _table_rows(doc: dict) -> tuple[str, str]:
+    """HTML rows of the steps table and of the candidates table."""
+    import html
+
     rows = "".join(
         f"<tr><td>{s['step'] - 1}</td><td>{html.escape(s['model'])}</td><td>{s['gap']:.4g}</td>"
         f"<td>{s['fit_percent']['engine_speed']:.1f}</td>"
@@ -79,9 +97,17 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
             cands += (f"<tr><td>{s['step']}</td><td>{html.escape(c['effect'])}</td><td>{red}</td>"
                       f"<td>{pv}</td><td>{'yes' if c['significant'] else ''}</td>"
                       f"<td>{html.escape(c['reason'])}</td></tr>")
+    return rows, cands
+
+
+def _page(diag: Diagnosis, out, figs: list[tuple[str, str]], title: str) -> str:
+    """The report page: steps, candidates, plots and the account."""
+    import html
+
+    rows, cands = _table_rows(diagnosis_document(diag))
     # the page is self-contained: every plot embedded (the PNGs stay next to it)
     imgs = "".join(f"<h3>{html.escape(t)}</h3>{_embedded(out / n, t)}" for n, t in figs)
-    page = f"""<!DOCTYPE html>
+    return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
 table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;font-size:90%}}
@@ -99,13 +125,6 @@ pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}<
 <h2>Account</h2><pre>{html.escape(account(diag))}</pre>
 </body></html>
 """
-    f = out / "index.html"
-    tmp = out / ".index.html.tmp"
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(f)
-    files.append(str(f))
-    _remove_stale(out, files)
-    return files
 
 
 def _embedded(path, alt: str) -> str:

@@ -9,75 +9,41 @@ from concurrent.futures import wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult
-from ..models import OUTPUT_NAMES, build_model, parse_model_name
-from ..models.library import COG_PARAMETERS, SENSOR_EFFECTS, all_effects
-from ..sensors import sensor_lines
+from ..models import build_model, parse_model_name
+from ..models.library import all_effects
 from ..vehicle import Vehicle
 from .candidates import plant_options
-from .locate import Location, _condition_on, _window_index, ev_dt, locate
-from .options import (
-    EFFECT_CONDITION,
-    EFFECT_PARAMETERS,
-    PROPELLER_NOTE,
-    DiagnoseOptions,
-)
-from .sensors import estimate_sensor_timing, split_sensor_timing, start_model_for
+from .findings import SOFT_ZONE, Finding, Step, _choose, drop_added_alternatives
+from .locate import locate
+from .options import PROPELLER_NOTE, DiagnoseOptions
+from .options import say as _say
 from .stages import (
     _INTERRUPT,
     Fold,
     Stage,
     check_interrupt,
     fit_model,
-    fit_stage,
     interruptible,
     validate_fold,
 )
+from .start import (
+    FLAT_PARAMETER,
+    StartPoint,
+    _flat_parameter_held_if_needed,
+    estimate_timing,
+    fit_start,
+    search_fix,
+)
 from .statistics import Candidate, judge
-from .warmstart import extended_name, warm_start, warm_states
+from .warmstart import extended_name, physical_name, warm_start, warm_states
 
-
-@dataclass
-class Finding:
-    """An effect added in one step."""
-
-    step: int
-    effect: str
-    alternatives: list[str]
-    alternatives_reason: str
-    evidence: dict
-    candidate: Candidate
-    before: Stage
-    after: Stage
-    parameters: dict
-    #: what separates the effect from its alternatives, and the test that would
-    alternatives_evidence: dict = field(default_factory=dict)
-
-    @property
-    def gap_before(self) -> float:
-        return self.before.gap
-
-    @property
-    def gap_after(self) -> float:
-        return self.after.gap
-
-    @property
-    def reduction_percent(self) -> float:
-        return 100.0 * (1.0 - self.gap_after / self.gap_before) if self.gap_before > 0 else 0.0
-
-
-@dataclass
-class Step:
-    """One round of the loop: the model, where it disagrees, every candidate tested."""
-
-    step: int
-    stage: Stage
-    locations: list[Location]
-    candidates: list[Candidate]
-    chosen: Candidate | None = None
+# the findings and the start moved to their own modules; their names stay importable here
+__all__ = [
+    "FLAT_PARAMETER", "SOFT_ZONE", "Diagnosis", "Finding", "REFIT_COST", "Step",
+    "diagnose", "physical_name", "test_candidate", "_flat_parameter_held_if_needed",
+]
 
 
 @dataclass
@@ -121,17 +87,6 @@ class Diagnosis:
         last = tested[-1]
         have = all_effects(self.final.model_name)
         return [c for c in last.candidates if c is not last.chosen and c.effect not in have]
-
-
-def physical_name(model_name: str) -> str:
-    """``model_name`` without the sensor reading effects (``cog_wheel_averaging``)."""
-    mn = parse_model_name(model_name)
-    return "+".join([mn.base, *(e for e in mn.effects if e not in SENSOR_EFFECTS)])
-
-
-def _say(opts: DiagnoseOptions, msg: str) -> None:
-    if opts.progress is not None:
-        opts.progress(msg)
 
 
 def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: DiagnoseOptions,
@@ -255,125 +210,6 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
     if effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
     return cand
-
-
-def _effect_parameters(effect: str, st: Stage) -> dict:
-    m = st.model
-    out = {}
-    for n in EFFECT_PARAMETERS[effect]:
-        if n in m.param_names:
-            out[n] = {"value": float(st.values[n]), "std": float(st.fit.std[0].get(n, 0.0)),
-                      "unit": m.spec(n).unit}
-            if n in st.fit.fixed_names:
-                out[n]["fixed"] = True
-    return out
-
-
-def _evidence(cand: Candidate, before: Step, opts: DiagnoseOptions) -> dict:
-    """Where the added effect showed: channel with the largest cost drop (or, when the
-    total fell less than ``min_reduction_percent``, the channel whose part fell most),
-    the windows it cleared, the operating condition."""
-    effect, after = cand.effect, cand.stage
-    cb, ca_ = before.stage.channel_cost, after.channel_cost
-    if cand.reduction_percent >= opts.min_reduction_percent:
-        channel = max(OUTPUT_NAMES, key=lambda c: cb[c] - ca_[c])
-    else:
-        channel = max(OUTPUT_NAMES, key=lambda c: cand.channel_reduction_percent[c])
-    # the log where the gap shrank most
-    best_d, best_drop = 0, -np.inf
-    for d, (e0, e1) in enumerate(zip(before.stage.evaluations, after.evaluations, strict=True)):
-        drop = e0.cost - e1.cost
-        if drop > best_drop:
-            best_d, best_drop = d, drop
-    loc = before.locations[best_d]
-    ev1 = after.evaluations[best_d]
-    cw = loc.channels[channel]
-    c = OUTPUT_NAMES.index(channel)
-    r1 = ev1.y - ev1.y_hat
-    idx = _window_index(ev1.t, cw.edges)
-    e1 = np.array([float(np.sum(r1[i, c] ** 2)) * ev_dt(ev1) for i in idx])
-    drop = cw.energy - e1
-    cleared = cw.flagged & (e1 < 0.5 * cw.energy)
-    if not np.any(cleared):
-        order = np.argsort(-drop)[:3]
-        cleared = np.zeros_like(cw.flagged)
-        cleared[order[drop[order] > 0]] = True
-    windows = [[round(float(a), 2), round(float(b), 2)]
-               for (a, b), f in zip(cw.edges, cleared, strict=True) if f]
-    cond = loc.conditions.get(EFFECT_CONDITION.get(effect, ""), {})
-    if "mask" in cond:
-        text = _condition_on(cond, channel, loc.residual, loc.channels)["text"]
-    else:
-        text = cond.get("text", "")
-    if effect == "transmission_sensor_lag":
-        text = "phase lag vs engine speed: " + text
-    ev = {"channel": channel, "windows_s": windows, "condition": text}
-    if len(before.stage.evaluations) > 1:
-        ev["log"] = loc.log
-    ev["channel_gap_before"] = round(cb[channel], 6)
-    ev["channel_gap_after"] = round(ca_[channel], 6)
-    return ev
-
-
-#: candidates that make a soft zone near zero torque, in the drive shaft or in the clutch
-SOFT_ZONE = ("drive_shaft_backlash", "clutch_nonlinearity", "clutch_flexibility")
-
-
-def _separating_evidence(best: Candidate, others: Sequence[Candidate], step: Step) -> dict:
-    """What tells a drive-shaft backlash from a soft clutch stage when both explain about
-    the same: where the misfit sits (drive-shaft torque near zero vs clutch torque in
-    the soft stage), which channel each candidate improves, and the manoeuvre that
-    separates them."""
-    names = {best.effect, *(c.effect for c in others)}
-    if "drive_shaft_backlash" not in names or not names & {"clutch_nonlinearity",
-                                                          "clutch_flexibility"}:
-        return {}
-    loc = step.locations[0] if step.locations else None
-    out: dict = {"channel_reduction_percent": {
-        c.effect: {k: round(v, 1) for k, v in c.channel_reduction_percent.items()}
-        for c in (best, *others) if c.effect in SOFT_ZONE}}
-    if loc is not None:
-        for key, where in (("drive_shaft_torque_zero", "drive shaft"),
-                           ("clutch_torque_low", "clutch")):
-            cond = loc.conditions.get(key)
-            if cond is not None:
-                out[f"misfit_at_low_{where.replace(' ', '_')}_torque"] = cond.get("text", "")
-    out["manoeuvre"] = (
-        "a slow torque reversal (pedal from drive to coast over 2-3 s) at constant speed in "
-        "two gears: a drive-shaft play shows as a jump of the wheel speed against the "
-        "transmission speed when the drive-shaft torque crosses zero, at the same wheel "
-        "torque in both gears; a soft clutch stage as engine-transmission slip when the "
-        "clutch torque is small, at the same engine torque in both gears (the drive-shaft "
-        "torque for a given clutch torque grows with the ratio)")
-    return out
-
-
-def _choose(step: Step, current: Stage, opts: DiagnoseOptions) -> Finding | None:
-    """The best significant candidate of a step as a finding, with the alternatives the
-    data cannot tell from it; None if no candidate is significant."""
-    sig = sorted((c for c in step.candidates if c.significant),
-                 key=lambda c: -c.reduction_percent)
-    if not sig:
-        return None
-    best = sig[0]
-    step.chosen = best
-    close = [c for c in sig[1:]
-             if c.reduction_percent > opts.indistinct_ratio * best.reduction_percent]
-    alts = [c.effect for c in close]
-    reason = ""
-    if alts:
-        reason = ("the data cannot tell these apart: gap reductions "
-                  + ", ".join(f"{c.effect} {c.reduction_percent:.1f} %"
-                              for c in sig if c.effect in [best.effect, *alts])
-                  + f" (within {100 * (1 - opts.indistinct_ratio):.0f} % of each other)")
-    if best.effect == "propeller_shaft_flexibility":
-        reason = (reason + "; " if reason else "") + PROPELLER_NOTE.replace(
-            "the drive-shaft k and c of the current model absorb it",
-            "a different drive-shaft k, c may explain the same data")
-    assert best.stage is not None
-    return Finding(step.step, best.effect, alts, reason, _evidence(best, step, opts), best,
-                   current, best.stage, _effect_parameters(best.effect, best.stage),
-                   _separating_evidence(best, close, step))
 
 
 def _report(opts: DiagnoseOptions, c: Candidate) -> None:
@@ -534,6 +370,7 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
               vehicle: Vehicle, *, init: dict[str, float] | None,
               options: DiagnoseOptions | None, ratios: Sequence[dict] | None,
               fix: dict[str, float] | None) -> Diagnosis:
+    """:func:`diagnose` inside the Ctrl-C handling: the start, then the search."""
     opts = options or DiagnoseOptions()
     t_all = time.perf_counter()
     start_model = parse_model_name(start_model).canonical
@@ -541,110 +378,16 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
     m0 = build_model(start_model, gear=est[0].gear, vehicle=vehicle,
                      i_t=ratios[0]["i_t"] if ratios else None,
                      i_f=ratios[0]["i_f"] if ratios else None)
-    default_fixed = {sp.name for sp in m0.parameters if sp.fixed_by_default}
-    fix = {k: float(v) for k, v in (fix or {}).items() if k in m0.param_names
-           and k not in default_fixed and k != "l"}
-    sensors: dict = {}
-    sensor_values: dict[str, float] = {}
-    held_flat: dict = {}
+    sp = StartPoint(start_model, est, val, search_fix(fix, m0), opts)
     if opts.sensors == "estimate" and not m0.has_cog_sensors and \
             all(d.can_reshift for d in (*est, *val)):
-        _say(opts, f"estimating the speed sensors' timing with "
-                   f"{start_model_for(start_model, 'estimate')} ...")
-        try:
-            (cogs, sensors, sensor_values), held_flat = _flat_parameter_held_if_needed(
-                lambda fx: estimate_sensor_timing(est, start_model, vehicle, fit_model, init,
-                                                  opts, ratios, fx), m0, fix, init, opts)
-            fix = {**fix, **{k: v["value"] for k, v in held_flat.items()}}
-        except DrvidError as exc:
-            # the search can still run with the config's timing; the account says so
-            sensors = {"error": f"the sensors' timing could not be estimated ({exc}); the "
-                                f"vehicle config's cogs are used"}
-            _say(opts, "  " + sensors["error"])
-        else:
-            for line in sensor_lines(sensors):
-                _say(opts, "  " + line)
-            held, free = split_sensor_timing(sensors, cogs, vehicle)
-            opts = replace(opts, candidates=tuple(e for e in opts.candidates
-                                                  if e not in SENSOR_EFFECTS))
-            if free:
-                # every model reads through cog-wheel sensors: the cogs the data determine
-                # free (from the config's counts, each fit moving the data's timing with
-                # them), the others held
-                start_model = parse_model_name(start_model + "+cog_wheel_averaging").canonical
-                fix = {**fix, **{COG_PARAMETERS[o]: n for o, n in held.items()}}
-    _say(opts, f"fitting the start model {start_model} ...")
-    try:
-        current, more = _flat_parameter_held_if_needed(
-            lambda fx: fit_stage(start_model, est, val, vehicle, init, opts, ratios, fx,
-                                 max_iter=opts.max_iter_start), m0, fix, init, opts)
-        held_flat = {**held_flat, **more}
-        fix = {**fix, **{k: v["value"] for k, v in more.items()}}
-    except DrvidError as exc:
-        if "cog_wheel_averaging" not in parse_model_name(start_model).effects:
-            raise
-        check_interrupt()
-        # the cogs free made the start model's fit fail: the data prepared with the
-        # estimated timing, which the search then holds
-        plain = physical_name(start_model)
-        _say(opts, f"  {start_model} did not converge ({exc}); the sensors' estimated "
-                   f"timing is held")
-        sensors = {**sensors, "note": f"the cogs were held at the estimate: {start_model} "
-                                      f"did not converge with them free"}
-        est = [d.reshifted(cogs) for d in est]
-        val = [d.reshifted(cogs) for d in val]
-        start_model = plain
-        current = fit_stage(start_model, est, val, vehicle, init, opts, ratios, fix,
-                            max_iter=opts.max_iter_start)
-    _say(opts, f"  {start_model}: validation gap {current.gap:.4g} per sample "
-               f"({current.wall_s:.1f} s)")
-    if sensor_values:
-        # the sensor-timing fit is a fit of the start model with the sensor lag
-        current.starts["transmission_sensor_lag"] = sensor_values
-    start = current
+        estimate_timing(sp, m0, vehicle, init, ratios)
+    start = fit_start(sp, m0, vehicle, init, ratios)
+    opts = sp.opts
     t_search = time.perf_counter()
-    findings: list[Finding] = []
-    steps: list[Step] = []
     with _process_pool(opts.jobs) as pool:
-        findings, steps, current = _search(current, val, vehicle, opts, ratios, t_search, pool)
-    # an alternative that a later step added was a separate effect
-    added = {f.effect for f in findings}
-    for f in findings:
-        if any(a in added for a in f.alternatives):
-            f.alternatives = [a for a in f.alternatives if a not in added]
-            if not f.alternatives:
-                f.alternatives_reason = ""
-                f.alternatives_evidence = {}
-    return Diagnosis(physical_name(start_model), start, current, findings, steps, opts,
-                     wall_s=time.perf_counter() - t_all, sensors=sensors, held=held_flat)
-
-
-#: held when the start model does not converge with it free: in the top gears the
-#: engine-side inertia seen at the wheel, J1 i^2, is a percent of J2; the data barely
-#: determine it, and a model that misses an effect wanders along it (with b1 and k)
-#: without meeting the continuity constraints
-FLAT_PARAMETER = "J1"
-
-
-def _flat_parameter_held_if_needed(run, m0, fix: dict, init: dict | None,
-                             opts: DiagnoseOptions) -> tuple[object, dict]:
-    """``run(fix)``; if it does not converge, again with :data:`FLAT_PARAMETER` held at its
-    start value. Returns the result and what was held (name -> value and reason)."""
-    try:
-        return run(fix), {}
-    except DrvidError as exc:
-        check_interrupt()
-        name = FLAT_PARAMETER
-        if m0.base != "model1" or name in fix or "time limit" in str(exc):
-            raise
-        value = float((init or {}).get(name, m0.default_values()[name]))
-        ratio = m0.i_t * m0.i_f
-        share = value * ratio ** 2 / max(float(m0.default_values().get("J2", 0.0)), 1e-12)
-        reason = (f"{name} is held at {value:g} {m0.spec(name).unit} through the search: "
-                  f"seen at the wheel it is {100 * share:.2g} % of the vehicle's inertia J2 "
-                  f"(J1 i^2, i = {ratio:.3g}), too little for these data to determine")
-        cause = f"the fit did not converge with {name} free ({exc})"
-        _say(opts, f"  {cause}; {reason}")
-        out = run({**fix, name: value})
-        return out, {name: {"value": value, "unit": m0.spec(name).unit, "reason": reason,
-                            "cause": cause}}
+        findings, steps, current = _search(start, sp.val, vehicle, opts, ratios, t_search,
+                                           pool)
+    drop_added_alternatives(findings)
+    return Diagnosis(physical_name(sp.model_name), start, current, findings, steps, opts,
+                     wall_s=time.perf_counter() - t_all, sensors=sp.sensors, held=sp.held)

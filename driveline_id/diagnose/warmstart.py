@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..models import DrivelineModel, parse_model_name
-from ..models.library import all_effects
+from ..models.library import SENSOR_EFFECTS, all_effects
 from ..vehicle import Vehicle
 
 
@@ -137,3 +137,9 @@ def _clutch_angle(M: np.ndarray, p: dict) -> np.ndarray:
     a = np.abs(M)
     x = np.where(a <= m1, a / k1, t1 + (a - m1) / k2)
     return np.sign(M) * x
+
+
+def physical_name(model_name: str) -> str:
+    """``model_name`` without the sensor reading effects (``cog_wheel_averaging``)."""
+    mn = parse_model_name(model_name)
+    return "+".join([mn.base, *(e for e in mn.effects if e not in SENSOR_EFFECTS)])
