@@ -6,22 +6,11 @@ from pathlib import Path
 
 import click
 
-from driveline_id.diagnose import (
-    DiagnoseOptions,
-    account,
-    diagnosis_document,
-    write_report,
-)
-from driveline_id.diagnose import diagnose as run_diagnose
-from driveline_id.diagnose.setup import data_settings, logs_of
-from driveline_id.errors import InputError
+from driveline_id.diagnose import DiagnoseOptions, account, write_report
+from driveline_id.diagnose.run import diagnose_logs, final_params
+from driveline_id.diagnose.setup import data_settings, default_sensors, logs_of, prepare_parts
 from driveline_id.models import EFFECTS, describe_models
-from driveline_id.params import read_params, write_yaml_atomic
-from driveline_id.pipeline import (
-    dataset,
-    params_document,
-    prepare_logs,
-)
+from driveline_id.params import ParamsFile, read_params, write_yaml_atomic
 
 from .common import (
     columns_option,
@@ -147,68 +136,32 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     protect_outputs([("--out", out), ("--out-params", out_params)],
                     [*inputs, DEFAULT_PARAMS if not inputs and model is None else None,
                      columns_file, vehicle_file(vehicle), dbc])
-    pf = None
-    if model is not None:
-        if not inputs:
-            raise click.UsageError("--model needs at least one LOG to fit")
-        if any(_is_params(p) for p in inputs):
-            raise click.UsageError("with --model all INPUTS are logs; drop the params file "
-                                   "or --model")
-        logs, start_model = inputs, model
-    elif inputs and not _is_params(inputs[0]):
-        logs, start_model = inputs, "model1"
-        if not quiet:
-            click.echo("no params file given: starting from model1", err=True)
-    else:
-        pf = read_params(inputs[0] if inputs else DEFAULT_PARAMS)
-        logs, start_model = logs_of(pf, inputs[1:]), pf.model_name
+    logs, start_model, pf = _start(inputs, model, quiet)
     settings, veh = data_settings(
         start_model, pf, gear=gear, vehicle=vehicle, split=split, split_time=split_time,
         rate_hz=rate_hz, filter_hz=filter_hz, discretisation=discretisation,
         columns=columns_file, dbc=dbc, j1939=j1939, cog_correction=False if no_cog else None)
-    source = pf.path if pf is not None else None
-    init = {k: v for k, v in pf.values.items() if k != "l"} if pf else {}
-    fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values} if pf else {}
-    ratios = pf.ratios if pf else None
-    if sensors is None:
-        sensors = "estimate" if veh.is_truck else "config"
-    prepared = prepare_logs(list(logs), settings, veh)
-    if any(lg.validation is None for lg in prepared):
-        raise InputError("diagnose needs a validation part: use --split below 1 or --split-time")
-    cands = None
-    if effects:
-        cands = tuple(e.strip() for e in effects.split(",") if e.strip())
-        bad = [e for e in cands if e not in EFFECTS]
-        if bad:
-            raise click.UsageError(f"unknown effect {bad[0]!r} in --effects; known: "
-                                   f"{', '.join(EFFECTS)}")
+    prepared = prepare_parts(logs, settings, veh, "use --split below 1 or --split-time")
     progress = None if quiet else (lambda msg: click.echo(msg, err=True))
-    opts = DiagnoseOptions(max_steps=max_steps, candidates=cands, discretisation=discretisation,
+    opts = DiagnoseOptions(max_steps=max_steps, candidates=_effects(effects),
+                           discretisation=discretisation,
                            min_reduction_percent=min_reduction,
                            min_channel_reduction_percent=min_channel_reduction,
                            alpha_level=alpha_level,
                            time_budget_s=480.0 if time_limit is None else time_limit,
                            scale_time=time_limit is None,
-                           filter_hz=settings.filter_hz, progress=progress, sensors=sensors,
+                           filter_hz=settings.filter_hz, progress=progress,
+                           sensors=sensors or default_sensors(veh),
                            cross_validate=not one_way)
     if not quiet:
         for lg in prepared:
             for w in lg.warnings:
                 click.echo(f"warning: {w}", err=True)
-    est = [dataset(lg.estimation) for lg in prepared]
-    val = [dataset(lg.validation) for lg in prepared]
-    diag = run_diagnose(est, val, start_model, veh, init=init, options=opts,
-                        ratios=[ratios] * len(est) if ratios else None, fix=fixed)
-    sources = {"params_file": source, "files": [lg.path for lg in prepared],
-               "sha256": [lg.sha256 for lg in prepared], "split": settings.split,
-               "split_time": settings.split_time, "resample_hz": settings.rate_hz,
-               "filter_hz": settings.filter_hz}
-    doc = diagnosis_document(diag, sources)
+    diag, doc = diagnose_logs(start_model, pf, prepared, settings, veh, opts)
     doc["params_file"] = out_params
     write_yaml_atomic(out, doc, header=f"drvid diagnose: {diag.start_model} -> "
                                        f"{diag.final_model}")
-    settings.model = diag.final.model_name
-    pdoc = params_document(diag.final.fit, prepared, diag.final.evaluations, veh, settings)
+    pdoc = final_params(diag, prepared, veh, settings)
     write_yaml_atomic(out_params, pdoc, header=f"drvid diagnose: final model "
                                                f"{diag.final_model}")
     files = [] if no_report else write_report(diag, report_dir)
@@ -216,3 +169,34 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
         click.echo(account(diag))
         click.echo(f"wrote {out}, {out_params}"
                    + (f", {Path(report_dir) / 'index.html'}" if files else ""))
+
+
+def _start(inputs: list[str], model: str | None,
+           quiet: bool) -> tuple[list[str], str, ParamsFile | None]:
+    """The logs, the start model and the params file (None with --model or logs alone)
+    that INPUTS and --model name."""
+    if model is not None:
+        if not inputs:
+            raise click.UsageError("--model needs at least one LOG to fit")
+        if any(_is_params(p) for p in inputs):
+            raise click.UsageError("with --model all INPUTS are logs; drop the params file "
+                                   "or --model")
+        return inputs, model, None
+    if inputs and not _is_params(inputs[0]):
+        if not quiet:
+            click.echo("no params file given: starting from model1", err=True)
+        return inputs, "model1", None
+    pf = read_params(inputs[0] if inputs else DEFAULT_PARAMS)
+    return logs_of(pf, inputs[1:]), pf.model_name, pf
+
+
+def _effects(effects: str | None) -> tuple[str, ...] | None:
+    """The effects --effects names (None: the plant's rule, diagnose.candidates)."""
+    if not effects:
+        return None
+    cands = tuple(e.strip() for e in effects.split(",") if e.strip())
+    bad = [e for e in cands if e not in EFFECTS]
+    if bad:
+        raise click.UsageError(f"unknown effect {bad[0]!r} in --effects; known: "
+                               f"{', '.join(EFFECTS)}")
+    return cands

@@ -11,7 +11,7 @@ import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from ..errors import InputError, UsageError
+from ..errors import UsageError
 from ..params import ParamsFile
 from .model import Model
 
@@ -40,10 +40,8 @@ def run_diagnosis(start: str, pf: ParamsFile | None, logs: Sequence[str], *,
                   progress: Callable[[str], None] | None, options: Mapping[str, Any]):
     """Prepare the logs, run the search, build the documents (see
     :func:`driveline_id.api.diagnose`)."""
-    from ..diagnose import diagnose as search
-    from ..diagnose import diagnosis_document
-    from ..diagnose.setup import data_settings
-    from ..pipeline import dataset, params_document, prepare_logs
+    from ..diagnose.run import diagnose_logs, final_params
+    from ..diagnose.setup import data_settings, prepare_parts
     from .checks import Diagnosis
 
     opts = dict(options)
@@ -52,23 +50,10 @@ def run_diagnosis(start: str, pf: ParamsFile | None, logs: Sequence[str], *,
                                   split_time=opts.pop("split_time", None),
                                   discretisation=disc,
                                   cog_correction=opts.pop("cog_correction", None))
-    prepared = prepare_logs(list(logs), settings, veh)
-    if any(lg.validation is None for lg in prepared):
-        raise InputError("diagnose needs a validation part: use a split below 1 or split_time")
+    prepared = prepare_parts(logs, settings, veh, "use a split below 1 or split_time")
     dopts = _options(opts, effects=effects, max_steps=max_steps, discretisation=disc,
                      time_budget_s=time_limit, filter_hz=settings.filter_hz, progress=progress)
-    init = {k: v for k, v in pf.values.items() if k != "l"} if pf else {}
-    fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values} if pf else {}
-    est = [dataset(lg.estimation) for lg in prepared]
-    val = [dataset(lg.validation) for lg in prepared]
-    run = search(est, val, start, veh, init=init, options=dopts,
-                 ratios=[pf.ratios] * len(est) if pf else None, fix=fixed)
-    sources = {"params_file": pf.path if pf else None, "files": [lg.path for lg in prepared],
-               "sha256": [lg.sha256 for lg in prepared], "split": settings.split,
-               "split_time": settings.split_time, "resample_hz": settings.rate_hz,
-               "filter_hz": settings.filter_hz}
-    doc = diagnosis_document(run, sources)
-    settings.model = run.final.model_name
-    pdoc = params_document(run.final.fit, prepared, run.final.evaluations, veh, settings)
+    run, doc = diagnose_logs(start, pf, prepared, settings, veh, dopts)
+    pdoc = final_params(run, prepared, veh, settings)
     final = Model(pdoc, vehicle=veh, header=f"drvid diagnose: final model {run.final_model}")
     return Diagnosis(run, doc, final)

@@ -3,7 +3,8 @@
 One home for ``drvid diagnose`` and :func:`driveline_id.api.diagnose`: the data are
 prepared as the start model's params file records (its split, grid, filter, column
 map, recording decoder and cog correction) unless given otherwise; without a params
-file as ``drvid fit`` prepares them.
+file as ``drvid fit`` prepares them. The params file also gives the start model's
+values and those it holds (:func:`start_values`).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from collections.abc import Sequence
 
 from ..errors import InputError
 from ..params import ParamsFile, log_beside
-from ..pipeline import Settings, command_line_rates
+from ..pipeline import PreparedLog, Settings, command_line_rates, prepare_logs
 from ..vehicle import Vehicle, load_vehicle
 
 #: estimation share of each log when neither the params file nor the caller gives one
@@ -89,3 +90,45 @@ def data_settings(start_model: str, pf: ParamsFile | None, *, gear: int | None =
         veh, rate_hz if rate_hz is not None else data.get("resample_hz"),
         filter_hz if filter_hz is not None else data.get("filter_hz"))
     return settings, veh
+
+
+def start_values(pf: ParamsFile | None) -> tuple[dict[str, float], dict[str, float]]:
+    """The start model's starting values and the values it holds: a params file's values
+    but the load l (fitted again on each log) and those it marks fixed; none without one."""
+    if pf is None:
+        return {}, {}
+    init = {k: v for k, v in pf.values.items() if k != "l"}
+    fixed = {k: pf.values[k] for k, f in pf.fixed.items() if f and k in pf.values}
+    return init, fixed
+
+
+def default_sensors(vehicle: Vehicle) -> str:
+    """How the speed sensors' timing is found when not given: estimated for a truck's
+    cog-wheel sensors, the config's for a bench."""
+    return "estimate" if vehicle.is_truck else "config"
+
+
+def prepare_parts(logs: Sequence[str], settings: Settings, vehicle: Vehicle,
+                  split_hint: str) -> list[PreparedLog]:
+    """The logs prepared and split.
+
+    Raises
+    ------
+    InputError
+        A log without a validation part (``split_hint`` says how to get one).
+    """
+    prepared = prepare_logs(list(logs), settings, vehicle)
+    if any(lg.validation is None for lg in prepared):
+        raise InputError(f"diagnose needs a validation part: {split_hint}")
+    return prepared
+
+
+def data_sources(pf: ParamsFile | None, prepared: Sequence[PreparedLog],
+                 settings: Settings) -> dict:
+    """The ``data:`` section of the diagnosis: the params file, the logs with their
+    SHA-256, the split, the grid rate [Hz] and the filter cutoff [Hz]."""
+    return {"params_file": pf.path if pf is not None else None,
+            "files": [lg.path for lg in prepared],
+            "sha256": [lg.sha256 for lg in prepared], "split": settings.split,
+            "split_time": settings.split_time, "resample_hz": settings.rate_hz,
+            "filter_hz": settings.filter_hz}
