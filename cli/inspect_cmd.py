@@ -21,20 +21,20 @@ from cli.common import (
     vehicle_option,
     verbosity_options,
 )
-from driveline_id import rates
 from driveline_id.atomic import atomic_write
-from driveline_id.logs import SPEEDS, TORQUES, Log, RecordingOptions, read_column_map, read_log
-from driveline_id.plausibility import check_grid
-from driveline_id.preprocess import Prepared, preprocess, resample
-from driveline_id.sensors import check_sensor_timing, is_determined, sensor_lines
-from driveline_id.vehicle import ColumnSpec, Vehicle, load_vehicle
-
-#: sampling intervals of the thesis logs [s] (section 3.2)
-THESIS_DT = (0.05, 0.11)
-#: tolerated mismatch between logged speed ratios and the vehicle's gear ratios
-RATIO_TOLERANCE = 0.05
-#: length of the zoomed panels of the plot [s]
-ZOOM_SECONDS = 3.0
+from driveline_id.inspection import (  # noqa: F401  (names this module has always offered)
+    RATIO_TOLERANCE,
+    THESIS_DT,
+    ZOOM_SECONDS,
+    inspect_log,
+    summarize,
+)
+from driveline_id.inspection import median_ratio as _median_ratio  # noqa: F401
+from driveline_id.inspection import zoom_window as _zoom_window
+from driveline_id.logs import SPEEDS, Log, RecordingOptions, read_column_map, read_log
+from driveline_id.preprocess import Prepared, resample
+from driveline_id.sensors import sensor_lines
+from driveline_id.vehicle import load_vehicle
 
 _LABELS = {
     "engine_speed": "engine speed",
@@ -54,134 +54,8 @@ _BENCH_LABELS = {
 
 
 # --------------------------------------------------------------------------------------
-# summary
+# summary (computed in driveline_id.inspection)
 # --------------------------------------------------------------------------------------
-def _median_ratio(num: np.ndarray, den: np.ndarray, min_den: float) -> float | None:
-    """Median of num/den where den is clearly moving; None if it never is."""
-    moving = (den > min_den) & np.isfinite(num)
-    if moving.sum() < 10:
-        return None                    # never moving, or a channel the log lacks
-    return float(np.median(num[moving] / den[moving]))
-
-
-def summarize(log: Log, prep: Prepared, vehicle: Vehicle, columns: dict[str, ColumnSpec],
-              gear_source: str) -> dict[str, Any]:
-    """What a user checks before fitting, as plain data (also written by ``--out``).
-
-    Parameters
-    ----------
-    log, prep
-        The log as read and as preprocessed.
-    vehicle
-        The vehicle the log was read for.
-    columns
-        The column map used.
-    gear_source
-        Where the gear came from ("--gear" or the gear column).
-    """
-    # a recording with its own clocks: the intervals of the engine speed's own readings
-    t_s = log.time[np.isfinite(log.engine_speed)] if log.own_clocks else log.time
-    dt = np.diff(t_s)
-    outside = float(np.mean((dt < THESIS_DT[0] - 1e-9) | (dt > THESIS_DT[1] + 1e-9)))
-    if log.own_clocks:
-        outside = 0.0          # a CAN recording's rates are its messages', not a logger's
-    notes: list[str] = list(log.warnings)
-
-    signals: dict[str, Any] = {}
-    for sig in (*SPEEDS, *TORQUES):
-        x = getattr(log, sig)
-        spec = columns[sig]
-        if sig in vehicle.optional_signals and spec.column not in log.sources \
-                and not np.isfinite(x).any() or (sig == "friction_torque" and sig in
-                                                 vehicle.optional_signals and not x.any()):
-            continue                   # an optional channel the log lacks
-        signals[sig] = {"min": float(np.nanmin(x)), "max": float(np.nanmax(x)),
-                        "mean": float(np.nanmean(x)),
-                        "unit": "rad/s" if sig in SPEEDS else "Nm",
-                        "column": spec.column, "logged_unit": spec.unit}
-        if sig in log.sources:
-            signals[sig].update(column=log.sources[sig], logged_unit="")
-    u = log.u
-    signals["u"] = {"min": float(u.min()), "max": float(u.max()), "mean": float(u.mean()),
-                    "unit": "Nm", "column": "engine_torque - friction_torque",
-                    "logged_unit": "Nm"}
-    if u.min() < vehicle.limits["u_min"] or u.max() > vehicle.limits["u_max"]:
-        notes.append(
-            f"u leaves the vehicle's control range {vehicle.limits['u_min']:g} to "
-            f"{vehicle.limits['u_max']:g} Nm ({u.min():.0f} to {u.max():.0f} Nm)"
-        )
-
-    i_t, i_f = vehicle.transmission_ratio(log.gear), vehicle.i_f
-    # the logged speeds should be in the ratio of the engaged gear (stiff driveline)
-    # (on the grid for a recording whose channels have their own instants)
-    speeds = prep.y.T if log.own_clocks else (log.engine_speed, log.transmission_speed,
-                                              log.wheel_speed)
-    r_t = _median_ratio(speeds[0], speeds[1], 1.0)
-    r_f = _median_ratio(speeds[1], speeds[2], 0.5)
-    if r_t is not None and abs(r_t / i_t - 1) > RATIO_TOLERANCE:
-        near = int(np.argmin(np.abs(np.log(np.asarray(vehicle.i_t) / r_t)))) + 1
-        notes.append(
-            f"engine/transmission speed ratio {r_t:.2f} does not match gear {log.gear} "
-            f"(i_t = {i_t:g}); the nearest gear is {near} (i_t = {vehicle.i_t[near - 1]:g}): "
-            f"check the gear and the speed columns"
-        )
-    if r_f is not None and abs(r_f / i_f - 1) > RATIO_TOLERANCE:
-        notes.append(
-            f"transmission/wheel speed ratio {r_f:.2f} does not match the final drive "
-            f"i_f = {i_f:g}: check the vehicle config and the speed columns"
-        )
-
-    median_dt = float(np.median(dt))
-    # half the highest sampling rate that is common in the log (5 % of the intervals)
-    top_nyquist = 0.5 / float(np.percentile(dt, 5))
-    if prep.filter_hz is None:
-        notes.append("no low-pass filter: the interpolation's kinks stay in the data")
-    elif prep.filter_hz > top_nyquist:
-        notes.append(
-            f"the filter cutoff {prep.filter_hz:g} Hz is above half the log's sampling rate "
-            f"({top_nyquist:.1f} Hz), so interpolation artefacts pass the filter; the thesis "
-            f"filters at about half the sampling rate (6 Hz for 9-20 Hz logs)"
-        )
-    note = rates.downsampling_warning(t_s, prep.rate_hz)
-    if note:
-        notes.append(note)
-    if outside > 0 and vehicle.is_truck:
-        notes.append(
-            f"{100 * outside:.1f} % of the sampling intervals are outside "
-            f"{THESIS_DT[0]:g}-{THESIS_DT[1]:g} s"
-        )
-
-    return {
-        "schema": "drvid.inspect/1",
-        "file": log.path,
-        "sha256": log.sha256,
-        "rows": len(log),
-        "time": {"start": float(log.time[0]), "end": float(log.time[-1]),
-                 "duration": log.duration},
-        "sampling_interval_s": {
-            "min": float(dt.min()), "median": median_dt, "max": float(dt.max()),
-            "fraction_outside": outside,
-            **({"thesis_range": list(THESIS_DT)} if vehicle.is_truck else {}),
-        },
-        "plant": vehicle.kind,
-        "gear": {"value": log.gear, "source": gear_source, "vehicle": vehicle.name,
-                 "i_t": i_t, "i_f": i_f, "lumped_ratio": vehicle.lumped_ratio(log.gear),
-                 "logged_ratio_engine_transmission": r_t,
-                 "logged_ratio_transmission_wheel": r_f},
-        "signals": signals,
-        "warnings": notes,
-        "recording": list(log.notes),
-        "preprocessing": {
-            "rate_hz": prep.rate_hz, "dt_s": prep.dt, "samples": len(prep),
-            "grid_start": float(prep.t[0]), "grid_end": float(prep.t[-1]),
-            "filter_hz": prep.filter_hz,
-            "filter": (None if prep.filter_hz is None else
-                       "zero-phase Butterworth low-pass, order 4 run forwards and backwards "
-                       "(scipy.signal.sosfiltfilt), on the speeds and on u"),
-        },
-    }
-
-
 def _interval(seconds: float) -> str:
     """A logging interval with the digits it needs (ms below 10 ms: a bench's 0.4 ms)."""
     if seconds < 0.01:
@@ -284,18 +158,6 @@ def write_yaml(path: str | os.PathLike[str], data: dict[str, Any]) -> None:
 
     text = yaml.safe_dump(data, sort_keys=False)
     atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-
-
-def _zoom_window(prep: Prepared) -> tuple[float, float]:
-    """A few seconds around the fastest change of the filtered engine speed."""
-    t = prep.t
-    if t[-1] - t[0] <= ZOOM_SECONDS:
-        return float(t[0]), float(t[-1])
-    rate = np.abs(np.gradient(prep.y[:, 0], t))
-    edge = min(len(t) // 4, int(prep.rate_hz))  # filter edge effects are not interesting
-    centre = t[edge + int(np.argmax(rate[edge:len(t) - edge]))] if len(t) > 2 * edge else t[0]
-    t0 = min(max(t[0], centre - ZOOM_SECONDS / 2), t[-1] - ZOOM_SECONDS)
-    return float(t0), float(t0 + ZOOM_SECONDS)
 
 
 def write_plot(path: str | os.PathLike[str], log: Log, prep: Prepared) -> None:
@@ -412,38 +274,11 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
                if columns_file else veh.columns)
     log = read_log(log_file, vehicle=veh, columns=columns, gear=gear,
                    recording=RecordingOptions(dbc, j1939))
-    rate = rate or rates.grid_rate(veh, log.time)
-    filter_hz = rates.filter_cutoff(veh, rate) if filter_hz is None else filter_hz
-    if not veh.is_truck and not veh.sensor_cogs:
-        no_sensor_check = True         # encoders: no cog delay to estimate
-    check_grid(log.path, log.duration, rate)
-    # the data as fit prepares them: each speed sample moved back by its sensor's cog
-    # interval (the config's counts; below, the counts the data imply where they tell)
-    cogs = None if no_cog else ({k: float(v) for k, v in veh.sensor_cogs.items()} or None)
-    prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None, cogs=cogs)
     gear_source = ("--gear" if gear is not None else log.sources.get("gear")
                    or f"column {columns['gear'].column!r}")
-    summary = summarize(log, prep, veh, columns, gear_source)
-    if not no_sensor_check:
-        say("estimating the speed sensors' cogs from the log (a few seconds; "
-                   "--no-sensor-check skips it) ...", err=True)
-        summary["sensor_timing"] = check_sensor_timing(log, veh, rate, filter_hz or None)
-        summary["warnings"] += [
-            f"the data imply {e['estimated_cogs']:.4g} cogs per revolution for the "
-            f"{sig.replace('_', ' ')} sensor, the vehicle config says {e['config_cogs']}: "
-            f"fit with cog_wheel_averaging (the default model) or state the sensor in the "
-            f"config" for sig, e in summary["sensor_timing"].items()
-            if isinstance(e, dict) and e.get("disagrees_with_config")]
-        implied = {sig: float(e["estimated_cogs"]) for sig, e in summary["sensor_timing"].items()
-                   if isinstance(e, dict) and is_determined(e)}
-        if cogs is not None and implied:
-            cogs = {**cogs, **implied}
-            prep = preprocess(log, rate_hz=rate, filter_hz=filter_hz or None, cogs=cogs)
-    summary["preprocessing"]["cog_timing"] = (
-        "none (the config states no cog-wheel sensors)" if cogs is None and not veh.sensor_cogs
-        else "none (--no-cog-correction)" if cogs is None else
-        "each speed sample moved back by its sensor's cog interval: " + ", ".join(
-            f"{k.replace('_speed', '')} {v:.4g} cogs" for k, v in cogs.items()))
+    summary, prep = inspect_log(log, veh, columns, gear_source, rate, filter_hz,
+                                cog_correction=not no_cog, sensor_check=not no_sensor_check,
+                                progress=lambda msg: say(msg, err=True))
     say(format_summary(summary))
     # every check has passed: only now write files
     if write_file:
