@@ -1,4 +1,9 @@
-"""The search: test every candidate effect, add the best significant one, repeat."""
+"""The search: test every candidate effect, add the best significant one, repeat.
+
+The start (the sensors' timing, then the start model's fit) is :mod:`.start`; how a
+step's best candidate becomes a finding, with its evidence and alternatives, is
+:mod:`.findings`.
+"""
 
 from __future__ import annotations
 
