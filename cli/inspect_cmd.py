@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ from driveline_id.logs import SPEEDS, Log, RecordingOptions, read_column_map, re
 from driveline_id.preprocess import Prepared, resample
 from driveline_id.sensors import sensor_lines
 from driveline_id.vehicle import load_vehicle
+from driveline_id.yamlio import yaml_ready
 
 _LABELS = {
     "engine_speed": "engine speed",
@@ -288,16 +288,5 @@ def inspect(log_file: str, gear: int | None, vehicle: str | None, columns_file: 
         write_plot(plot_file, log, prep)
         say(f"wrote {plot_file}")
     if out_file:
-        write_yaml(out_file, _plain(summary))
+        write_yaml(out_file, yaml_ready(summary, digits=10))
         say(f"wrote {out_file}")
-
-
-def _plain(obj: Any) -> Any:
-    """Round floats to 10 significant digits so the YAML stays readable."""
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, float) and math.isfinite(obj):
-        return float(f"{obj:.10g}")
-    return obj

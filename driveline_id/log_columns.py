@@ -18,6 +18,7 @@ import yaml
 from .atomic import note_input
 from .errors import ConfigError, InputError, shorten
 from .vehicle import ColumnSpec, parse_columns
+from .yamlio import load_yaml
 
 #: signals that must be present in every log (``gear`` may come from ``--gear``)
 REQUIRED = ("time", "engine_speed", "transmission_speed", "wheel_speed",
@@ -76,7 +77,7 @@ def read_column_map(path: str | os.PathLike[str],
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{source}: cannot read ({exc})") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{source}: not valid YAML ({exc})") from None
     if doc is None:

@@ -29,8 +29,10 @@ from typing import Any
 
 import yaml
 
-from .atomic import atomic_write_text, note_input
+from .atomic import note_input
 from .errors import ConfigError, DrvidError, ModelError, plain, shorten
+from .yamlio import load_yaml
+from .yamlio import write_yaml_atomic as write_yaml_atomic  # callers import it from here
 
 #: parameters that must be > 0: inertias, stiffnesses, dampings, clutch angles, sensor lag
 STRICTLY_POSITIVE = ("J1", "J2", "J3", "J_f", "k", "c", "k_d", "c_d", "k_c", "c_c", "k_c1",
@@ -105,7 +107,7 @@ def read_params(path: str | Path) -> ParamsFile:
                           f"a params file is a YAML file")
     note_input(p)
     try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        doc = load_yaml(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise ConfigError(f"params file {p}: not valid YAML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -349,32 +351,3 @@ def _vehicle_exists(v: str | None) -> bool:
     except ConfigError:
         return False
     return True
-
-
-def _clean(obj: Any) -> Any:
-    """Plain Python types for YAML (numpy scalars, tuples, inf/nan)."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _clean(obj.tolist())
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else (float("inf") if obj > 0 else
-                                                float("-inf") if obj < 0 else float("nan"))
-    if isinstance(obj, (bool, int, str)) or obj is None:
-        return obj
-    if isinstance(obj, (complex,)):
-        return [obj.real, obj.imag]
-    try:
-        return float(obj)
-    except (TypeError, ValueError):
-        return str(obj)
-
-
-def write_yaml_atomic(path: str | Path, doc: dict, header: str | None = None) -> None:
-    """Write ``doc`` as YAML via a temporary file in the same folder, then rename."""
-    text = yaml.safe_dump(_clean(doc), sort_keys=False, default_flow_style=None, width=100)
-    if header:
-        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
-    atomic_write_text(path, text, make_dirs=True)

@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from .errors import InputError
+from .yamlio import load_yaml
 
 FORMATS = ("text", "csv", "json", "markdown")
 
@@ -119,7 +120,7 @@ def table(path: str) -> tuple[str, list[str], list[list[Any]]]:
     """
     try:
         with open(path, encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh)
+            doc = load_yaml(fh.read())
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:

@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
+from .yamlio import load_yaml
 
 DEFAULT_VEHICLE = "scania_144l530"
 
@@ -330,7 +331,7 @@ def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     """
     text, source = _resolve(name_or_path)
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"vehicle config {source}: not valid YAML ({exc})") from None
     if not isinstance(doc, dict):

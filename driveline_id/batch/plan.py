@@ -14,6 +14,7 @@ import yaml
 
 from ..errors import DrvidError
 from ..pipeline import Settings
+from ..yamlio import load_yaml
 from .inputs import GroupBy, _unique_names, file_sha256
 from .summary import SUMMARY_PARQUET, _isna
 from .tasks import Task, failed_row, rows_from_doc
@@ -164,7 +165,7 @@ def _up_to_date(task: Task, sh: str) -> list[dict] | None:
         return None
     try:
         with open(task.params_file, encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh)
+            doc = load_yaml(fh.read())
     except (OSError, yaml.YAMLError):
         return None
     if not isinstance(doc, dict):

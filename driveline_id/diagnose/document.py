@@ -6,6 +6,7 @@ import numpy as np
 
 from ..models import OUTPUT_NAMES
 from ..sensors import sensor_lines
+from ..yamlio import yaml_ready
 from .options import SCHEMA
 from .search import Diagnosis, Step
 from .stages import Stage
@@ -128,24 +129,7 @@ def diagnosis_document(diag: Diagnosis, sources: dict | None = None) -> dict:
     }
     if sources:
         doc["data"] = sources
-    return _plain(doc)
-
-
-def _plain(obj):
-    """Plain Python types (numpy scalars and arrays, tuples) for YAML."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    return obj
+    return yaml_ready(doc)
 
 
 def _cond_doc(c: dict) -> dict:
