@@ -460,3 +460,39 @@ class LoopDesign:
 
     def operating_point(self) -> tuple[np.ndarray, float]:
         return self.dm.stationary.point(self.wheel_speed, self.load)
+
+
+@dataclass
+class LoopAnalysis:
+    """The observer and the robustness figures of a state feedback ``Kx`` (sections 5.4,
+    6.6): what the speed and gear-shift designs analyse alike."""
+
+    observer: Observer
+    loop_observer: Observer
+    loop: control.StateSpace
+    margins: Margins
+    state_feedback_margins: Margins
+    closed_loop_poles: np.ndarray
+    open_loop_poles: np.ndarray
+    zeros_um: np.ndarray
+
+
+def analyse_loop(dm, Kx: np.ndarray, sensor: str, rho: float, *, load_estimator: bool,
+                 load_noise: float) -> LoopAnalysis:
+    """LTR observer (5.28)-(5.31) and the loop of ``Kx`` on the design model ``dm``.
+
+    The margins and closed-loop poles are those of the loop ``F_y G`` (5.39) with the
+    plain observer (the load estimator (5.48)-(5.53), if asked for, is only the
+    ``observer`` the controller runs); the state-feedback margins are of
+    ``K_c (sI - A)^-1 B`` (5.38); the zeros are those of ``G_um`` (engine speed).
+    """
+    loop_obs = ltr_observer(dm.A, dm.B, dm.H, dm.C, sensor, rho)
+    obs = loop_obs if not load_estimator else ltr_observer(
+        dm.A, dm.B, dm.H, dm.C, sensor, rho, with_load=True, load_noise=load_noise)
+    L = loop_transfer(dm.A, dm.B, loop_obs.C, Kx, loop_obs.Kf)
+    return LoopAnalysis(
+        observer=obs, loop_observer=loop_obs, loop=L, margins=margins(L),
+        state_feedback_margins=margins(state_feedback_loop(dm.A, dm.B, Kx)),
+        closed_loop_poles=closed_loop_poles(dm.A, dm.B, loop_obs.C, Kx, loop_obs.Kf),
+        open_loop_poles=sort_poles(np.linalg.eigvals(dm.A)),
+        zeros_um=transmission_zeros(dm.A, dm.B, dm.C_m))

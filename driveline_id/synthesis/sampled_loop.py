@@ -171,7 +171,7 @@ def _grid(loops: dict) -> np.ndarray:
 
 def plot_sensitivity(path, title: str, loops: dict, margins: dict) -> str:
     """|S| = |1/(1 + L)| and |T| = |L/(1 + L)| of the loops (input broken), figure 5.9."""
-    from .closedloop import _pyplot
+    from .plots import _pyplot
 
     plt = _pyplot()
     w = _grid(loops)
@@ -198,7 +198,7 @@ def plot_sensitivity(path, title: str, loops: dict, margins: dict) -> str:
 
 def plot_nyquist(path, title: str, loops: dict, margins: dict) -> str:
     """Nyquist curves of the loops near -1, with the unit circle."""
-    from .closedloop import _pyplot
+    from .plots import _pyplot
 
     plt = _pyplot()
     w = _grid(loops)

@@ -145,7 +145,7 @@ def gain_schedule(kind: str, pf, vehicle, gears: list[int], *, design_kw: dict,
 
 def plot_schedule(path, doc: dict) -> str:
     """Gains, margins and closed-loop poles against the gear (one PNG)."""
-    from .closedloop import _pyplot
+    from .plots import _pyplot
 
     plt = _pyplot()
     rows = doc["gears"]
