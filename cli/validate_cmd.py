@@ -32,38 +32,8 @@ from .common import (
     verbosity_options,
 )
 
-
-@click.command("validate")
-@click.argument("paths", nargs=-1, type=click.Path(dir_okay=False))
-@click.option("--log", "extra_logs", multiple=True, type=click.Path(dir_okay=False),
-              metavar="LOG", help="A log to validate on (repeatable); same as a positional LOG.")
-@click.option("--out", "out", type=click.Path(dir_okay=False), default="validation.yaml",
-              show_default=True, help="Validation document to write (drvid.validation/1).")
-@plot_options("validation_plots")
-@click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
-              help="Also write one self-contained HTML page (figures table and plots).")
-@click.option("--lags", type=click.IntRange(1, 1000), default=None,
-              help=f"Largest lag L of the residual tests, in readings [default: "
-                   f"{DEFAULT_LAGS} for a truck; for a bench 10 periods of the shaft "
-                   f"resonance, 25-1000].")
-@click.option("--level", type=click.FloatRange(1e-6, 0.5), default=DEFAULT_LEVEL,
-              show_default=True, help="Significance level of each residual test.")
-@click.option("--horizon", type=click.IntRange(1, 100000), default=None, metavar="K",
-              help="Also predict K samples of the data grid ahead (like compare(data, sys, "
-                   "K)): from the model's Kalman filter of the measured speeds, K steps "
-                   "with the logged input only; fit % and plots next to the simulation's.")
-@click.option("--zoom", type=click.FloatRange(0.5, 1000.0), default=ZOOM_SECONDS,
-              show_default=True, help="Length [s] of the transmission-speed enlargement.")
-@gear_option
-@vehicle_option
-@columns_option
-@click.option("--no-cog-correction", "no_cog", is_flag=True,
-              help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
-@verbosity_options
-@handle_errors
-def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, horizon,
-             zoom, gear, vehicle, columns_file, no_cog, quiet):
-    """Validate fitted models: simulate each on held-out data (output error: the
+#: the help text of ``drvid validate`` (``\b`` keeps click from rewrapping a paragraph)
+VALIDATE_HELP = """Validate fitted models: simulate each on held-out data (output error: the
     parameters fixed, the initial state estimated there), print fit %, RMS error,
     cost (3.2) per sample and residual tests per speed, write plots.
 
@@ -120,7 +90,40 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
       drvid validate m1.yaml m1_lag.yaml m2.yaml  # compare models side by side
       drvid validate m1.yaml m2.yaml --log trial2.csv --html report.html
       drvid validate m1.yaml m1_lag.yaml --horizon 10   # 0.1 s ahead at 100 Hz
-    """
+
+"""
+
+
+@click.command("validate", help=VALIDATE_HELP)
+@click.argument("paths", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--log", "extra_logs", multiple=True, type=click.Path(dir_okay=False),
+              metavar="LOG", help="A log to validate on (repeatable); same as a positional LOG.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default="validation.yaml",
+              show_default=True, help="Validation document to write (drvid.validation/1).")
+@plot_options("validation_plots")
+@click.option("--html", "html_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write one self-contained HTML page (figures table and plots).")
+@click.option("--lags", type=click.IntRange(1, 1000), default=None,
+              help=f"Largest lag L of the residual tests, in readings [default: "
+                   f"{DEFAULT_LAGS} for a truck; for a bench 10 periods of the shaft "
+                   f"resonance, 25-1000].")
+@click.option("--level", type=click.FloatRange(1e-6, 0.5), default=DEFAULT_LEVEL,
+              show_default=True, help="Significance level of each residual test.")
+@click.option("--horizon", type=click.IntRange(1, 100000), default=None, metavar="K",
+              help="Also predict K samples of the data grid ahead (like compare(data, sys, "
+                   "K)): from the model's Kalman filter of the measured speeds, K steps "
+                   "with the logged input only; fit % and plots next to the simulation's.")
+@click.option("--zoom", type=click.FloatRange(0.5, 1000.0), default=ZOOM_SECONDS,
+              show_default=True, help="Length [s] of the transmission-speed enlargement.")
+@gear_option
+@vehicle_option
+@columns_option
+@click.option("--no-cog-correction", "no_cog", is_flag=True,
+              help="Take speed time stamps as logged (as drvid fit --no-cog-correction).")
+@verbosity_options
+@handle_errors
+def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level, horizon,
+             zoom, gear, vehicle, columns_file, no_cog, quiet):
     params_paths, logs = classify_paths(list(paths))
     logs = logs + list(extra_logs)
     if not params_paths:
@@ -131,6 +134,15 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
     result = run_validation(params, logs, vehicle=vehicle, gear=gear, columns=columns_file,
                             cog_correction=False if no_cog else None, lags=lags,
                             level=level, horizon=horizon)
+    written = _write_outputs(result, params_paths, out, plot_dir=plot_dir, no_plots=no_plots,
+                             html_file=html_file, zoom=zoom)
+    if not quiet:
+        _echo_summary(result, written, out, plot_dir, html_file)
+
+
+def _write_outputs(result, params_paths: list[str], out: str, *, plot_dir: str,
+                   no_plots: bool, html_file: str | None, zoom: float) -> list:
+    """Plots, HTML page and validation document of ``result``; the plots written."""
     figures = render_figures(result, zoom) if (html_file or not no_plots) else {}
     per_model, comparison = plot_files(result, plot_dir) if not no_plots else ({}, {})
     doc = validation_document(result, per_model, comparison)
@@ -139,13 +151,18 @@ def validate(paths, extra_logs, out, plot_dir, no_plots, html_file, lags, level,
         write_html(html_file, result, figures)
     write_yaml_atomic(out, doc, header="drvid validate: " + ", ".join(params_paths)
                       + " on " + ", ".join(d.path for d in result.data))
-    if not quiet:
-        for w in result.warnings:
-            click.echo(f"warning: {w}", err=True)
-        click.echo(format_table(result))
-        click.echo("")
-        if written:
-            click.echo(f"wrote {len(written)} plots in {plot_dir}/")
-        if html_file:
-            click.echo(f"wrote {html_file}")
-        click.echo(f"wrote {out}")
+    return written
+
+
+def _echo_summary(result, written: list, out: str, plot_dir: str,
+                  html_file: str | None) -> None:
+    """Warnings on stderr; the figures table and the files written on stdout."""
+    for w in result.warnings:
+        click.echo(f"warning: {w}", err=True)
+    click.echo(format_table(result))
+    click.echo("")
+    if written:
+        click.echo(f"wrote {len(written)} plots in {plot_dir}/")
+    if html_file:
+        click.echo(f"wrote {html_file}")
+    click.echo(f"wrote {out}")
