@@ -1,8 +1,10 @@
-"""Printed summaries of the sampled controller, its verification and the gain schedule."""
+"""What ``drvid synth`` prints: the design, the sampled controller, its verification and the
+gain schedule."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 
 def _g(v, fmt: str = ".3g") -> str:
@@ -130,3 +132,149 @@ def schedule_lines(doc: dict, path: str) -> list[str]:
         lines.append(f"  plot: {p}")
     lines.append(f"  wrote {path}")
     return lines
+
+
+def _num(v, fmt: str = ".4g") -> str:
+    if isinstance(v, (list, tuple)) and len(v) == 2:
+        re, im = v
+        return f"{re:{fmt}}" if im == 0 else f"{re:{fmt}} {'+-'} {abs(im):{fmt}}i"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf"
+    return f"{v:{fmt}}"
+
+
+def _poles(values, fmt: str = ".4g") -> str:
+    out, seen = [], set()
+    for v in values:
+        if isinstance(v, list):
+            key = (v[0], abs(v[1]))
+            if key in seen:
+                continue
+            seen.add(key)
+        out.append(_num(v, fmt))
+    return ", ".join(out)
+
+
+def _vec(v, fmt: str = ".5g") -> str:
+    return "(" + ", ".join(f"{x:{fmt}}" for x in v) + ")"
+
+
+def _margins(m: dict) -> str:
+    gm = m["gain_margin"]
+    gms = "inf" if math.isinf(gm) else f"{gm:.3g}"
+    at0 = " (at omega = 0)" if m.get("gain_margin_frequency_rad_s") == 0.0 else ""
+    return f"phase {m['phase_margin_deg']:.1f} deg, gain {gms}{at0}"
+
+
+def _header(doc: dict, title: str) -> list[str]:
+    op = doc["operating_point"]
+    r = doc["ratios"]
+    return [
+        f"{title}, gear {doc['gear']}, from {doc['params_file']} ({doc['model']}; design on "
+        f"Model 1, i = i_t i_f = {r['i_t']:g} * {r['i_f']:g} = {r['i']:.5g})",
+        f"  operating point: wheel speed {op['wheel_speed']:g} rad/s, load {op['load']:g} Nm "
+        f"-> x0 = {_vec(op['x0'], '.4g')}, u0 = {op['u0']:.4g} Nm",
+    ]
+
+
+def _common_tail(doc: dict, out: str) -> list[str]:
+    obs = doc["observer"]
+    mo = doc["margins_other_sensor"]
+    lines = [
+        f"  observer (LTR, {obs['sensor']} speed sensor, rho = {obs['rho']:g}"
+        f"{', with load estimator' if obs['load_estimator'] else ''}): "
+        f"poles {_poles(obs['poles'])}",
+        f"  margins of F_y G: {_margins(doc['margins'])}   "
+        f"[{mo['sensor']} sensor, rho = {mo['rho']:g}: {_margins(mo)}]",
+        f"  closed-loop poles: {_poles(doc['closed_loop_poles'])}",
+        f"  open-loop poles: {_poles(doc['open_loop_poles'])};  zeros of G_um: "
+        f"{_poles(doc['open_loop_zeros']['G_um'])}",
+    ]
+    return lines
+
+
+def _footer(doc: dict, out: str) -> list[str]:
+    lines = discrete_lines(doc)
+    lines += [f"  warning: {w}" for w in doc.get("warnings") or []]
+    m3 = doc["figures"].get("model3_plant")
+    if doc["figures"]["simulations"] and m3 is None:
+        lines.append("  (no Model 3 simulation: the params are not Model 3 and the vehicle's "
+                     "physical set has no clutch data)")
+    plots = doc["figures"]["plots"]
+    if plots:
+        lines.append(f"  plots: {len(plots)} PNG in {Path(plots[0]).parent}")
+    lines.append(f"  wrote {out}")
+    return lines
+
+
+def speed_summary(doc: dict, out: str) -> str:
+    g = doc["gains"]
+    d = doc["design"]
+    lines = _header(doc, "Speed controller (chapter 5)")
+    lines += [
+        f"  design: eta = {d['eta']:g}, alpha = {d['alpha']:g}, beta_l = {d['beta_l']:g}",
+        "  control law: u = K0 x30 + Kr r + Kl beta_l l - Kx x_hat",
+        f"    Kx = {_vec(g['Kx'])}   K0 = {g['K0']:.5g}   Kr = {g['Kr']:.5g}   "
+        f"Kl = {g['Kl']:.5g}",
+    ]
+    lines += _common_tail(doc, out)
+    for k, v in doc["output_ratio"].items():
+        lines.append(f"  G_w/m {k.replace('_', ' ')}: static {v['static_gain']:.4g} (= 1/i), "
+                     f"peak x{v['peak_over_static']:.3g} at {v['peak_frequency_rad_s']:.3g} rad/s")
+    sims = doc["figures"]["simulations"]
+    if sims:
+        sc = doc["figures"]["scenario"]
+        lines.append(
+            f"  Example 5.1: {sc['w0']:g} -> {sc['r']:g} rad/s at t = {sc['t_step']:g} s, "
+            f"l = {sc['load']:g} Nm, load impulse {sc['impulse_height']:g} Nm for "
+            f"{sc['impulse_width']:g} s at t = {sc['t_impulse']:g} s, u in "
+            f"[{doc['limits']['u_min']:g}, {doc['limits']['u_max']:g}] Nm")
+        lines.append(f"    {'plant':7} {'run':22} {'rise s':>7} {'overshoot %':>11} "
+                     f"{'stat.err':>9} {'oscill.':>8} {'impulse':>8}")
+        for pl, rr in sims.items():
+            for n, f in rr.items():
+                lines.append(
+                    f"    {pl:7} {n:22} {f['rise_time_s']:7.3f} {f['overshoot_percent']:11.1f} "
+                    f"{f['stationary_error_rad_s']:9.4f} {f['oscillation_amplitude_rad_s']:8.4f} "
+                    f"{f.get('impulse_peak_deviation_rad_s', math.nan):8.4f}")
+        lines.append("    (speeds in rad/s: stationary error r - w, wheel-speed oscillation "
+                     "amplitude after the step, peak deviation after the impulse)")
+    lines += _footer(doc, out)
+    return "\n".join(lines)
+
+
+def shift_summary(doc: dict, out: str) -> str:
+    g = doc["gains"]
+    d = doc["design"]
+    tz = doc["transmission_torque"]
+    sc_ = doc["shift_condition"]
+    lines = _header(doc, "Gear-shift controller (chapter 6)")
+    lines += [
+        f"  design: eta = {d['eta']:g}, alpha = {d['alpha']:g}, transmission split "
+        f"{d['transmission_split']} (J_m + J_t1 = {tz['J_m_plus_J_t1']:.5g} kg m^2, "
+        f"b_t1 = {tz['b_t1']:.4g} Nm s/rad)",
+        f"  transmission torque z = M x + D u (6.8): M = {_vec(tz['M'])}, D = {tz['D']:.5g}",
+        f"  undamped condition (6.39): u_shift = {sc_['mu_x']:.5g} theta_w' + "
+        f"({sc_['mu_l']:.5g}) l",
+        "  control law: u = K0 x30 + Kl l - Kx x_hat",
+        f"    Kx = {_vec(g['Kx'])}   K0 = {g['K0']:.5g}   Kl = {g['Kl']:.5g}",
+    ]
+    lines += _common_tail(doc, out)
+    sims = doc["figures"]["simulations"]
+    if sims:
+        sc = doc["figures"]["scenario"]
+        th = doc["figures"]["threshold_Nm"]
+        lines.append(
+            f"  Example 6.1: {sc['w0']:g} rad/s, l = {sc['load']:g} Nm, shift commanded at "
+            f"t = {sc['t_shift']:g} s; time until |z| stays below {th:g} Nm and wheel speed "
+            f"lost meanwhile")
+        lines.append(f"    {'plant':7} {'run':28} {'shift s':>8} {'lost rad/s':>10} "
+                     f"{'z(cmd) Nm':>9} {'u range Nm':>16}")
+        for pl, rr in sims.items():
+            for n, f in rr.items():
+                lines.append(
+                    f"    {pl:7} {n:28} {f['shift_time_s']:8.3f} {f['speed_lost_rad_s']:10.4f} "
+                    f"{f['z_at_command_Nm']:9.1f} "
+                    f"{f['min_torque_Nm']:7.0f}..{f['max_torque_Nm']:<7.0f}")
+    lines += _footer(doc, out)
+    return "\n".join(lines)

@@ -201,3 +201,18 @@ def plot_schedule(path, doc: dict) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
+
+
+def schedule_with_plot(kind: str, pf, vehicle, gears: list[int], *, design_kw: dict,
+                       Ts: float, resolution: float, split_method: str = "assumption",
+                       plot_dir=None) -> dict:
+    """The gain schedule over ``gears`` (:func:`gain_schedule`) and, with ``plot_dir``, its
+    plot ``KIND_schedule.png`` there (named in the document's ``plots``)."""
+    from pathlib import Path
+
+    doc, _ = gain_schedule(kind, pf, vehicle, gears, design_kw=design_kw, Ts=Ts,
+                           resolution=resolution, split_method=split_method)
+    if plot_dir is not None:
+        Path(plot_dir).mkdir(parents=True, exist_ok=True)
+        doc["plots"] = [plot_schedule(Path(plot_dir) / f"{kind}_schedule.png", doc)]
+    return doc
