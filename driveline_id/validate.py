@@ -111,6 +111,7 @@ from .validation_document import (  # noqa: F401
     verdict_rule,
 )
 from .vehicle import Vehicle, load_vehicle
+from .yamlio import load_yaml
 
 _log = logging.getLogger(__name__)
 
@@ -475,7 +476,7 @@ def classify_paths(paths: Sequence[str]) -> tuple[list[str], list[str]]:
         is_params = False
         if not head.startswith(b"PAR1"):
             try:
-                doc = yaml.safe_load(head.decode("utf-8"))
+                doc = load_yaml(head.decode("utf-8"))
                 is_params = isinstance(doc, dict) and "schema" in doc
             except (UnicodeDecodeError, yaml.YAMLError):
                 is_params = False
