@@ -31,7 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# as `import driveline_id` does for the commands (numpy is imported later, in main)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 
 def make_logs(folder: Path, n: int, duration: float) -> list[str]:
@@ -53,6 +55,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--model", default="model1")
     args = ap.parse_args()
+
+    import numpy as np
 
     from driveline_id.batch import fit_task, make_client, plan_batch, run_batch
     from driveline_id.pipeline import Settings

@@ -89,11 +89,11 @@ def main() -> None:
     rows.append(("  process start, imports, exit", whole - inproc, None))
 
     print()
-    print(f"{'what':<52} {'median s':>9} {'/ python':>9} {'target s':>9}")
-    print("-" * 82)
+    print(f"{'what':<58} {'median s':>9} {'/ python':>9} {'target s':>9}")
+    print("-" * 88)
     for what, t, target in rows:
         tgt = f"{target:9.2f}" if target is not None else f"{'':>9}"
-        print(f"{what:<52} {t:9.3f} {t / base:9.1f} {tgt}")
+        print(f"{what:<58} {t:9.3f} {t / base:9.1f} {tgt}")
     print(f"\nIPOPT's solve in the in-process fit: {solve:.3f} s")
     print(f"load average now {os.getloadavg()[0]:.1f}")
 
