@@ -51,12 +51,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import InputError, ModelError, SolverError
-from .models import DrivelineModel, build_model
-from .models.gears import GEAR_SPLITS, SPLIT_INFO, gear_scale
-from .models.gears import family as gear_family
-from .simulate import discrete_step, stable_substeps
-from .vehicle import Vehicle, load_vehicle
+from ..errors import InputError, ModelError, SolverError
+from ..models import DrivelineModel, build_model
+from ..models.gears import GEAR_SPLITS, SPLIT_INFO, gear_scale
+from ..models.gears import family as gear_family
+from ..simulate import discrete_step, stable_substeps
+from ..vehicle import Vehicle, load_vehicle
 
 #: relative standard deviation above which a parameter is flagged
 POORLY_DETERMINED = 0.2
@@ -68,7 +68,7 @@ ALPHA_MIN_STEPS_RK4 = 0.5
 MAP_PARALLELIZATION = "serial"
 MAP_THREADS = 2
 
-_log = logging.getLogger(__name__)
+_log = logging.getLogger(__package__)  # the name the estimator logged under as one module
 
 
 @dataclass
@@ -359,7 +359,7 @@ def initial_states_from_data(model: DrivelineModel, ds: Dataset, p: np.ndarray) 
 
 def _invert_spring(shaft, torque: np.ndarray, vals: dict) -> np.ndarray:
     """Torsion [rad] at which ``shaft`` carries ``torque`` [Nm] statically."""
-    from .models.components import clutch_spring_torque
+    from ..models.components import clutch_spring_torque
     if shaft.clutch_spring is not None:
         k1, k2, t1, t2 = (vals[n] for n in shaft.clutch_spring)
         x = np.linspace(-1.2 * t2, 1.2 * t2, 4001)
