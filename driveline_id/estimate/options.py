@@ -1,0 +1,32 @@
+"""Settings of a fit."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class FitOptions:
+    """Settings of a fit."""
+
+    discretisation: str = "rk4"
+    substeps: int | None = None          # None: enough for stability
+    fix: dict[str, float] = field(default_factory=dict)   # NAME=VALUE, fixed
+    free: Sequence[str] = ()             # names freed although fixed by default
+    init: dict[str, float] = field(default_factory=dict)  # starting values
+    max_iter: int = 200
+    tol: float = 1e-8
+    progress: Callable[[int, float, float], None] | None = None
+    estimate_load: bool = True
+    fixed_loads: Sequence[float] | None = None
+    initial_states: Sequence[np.ndarray] | None = None
+    samples_per_node: int | None = None  # grid steps per shooting interval; None: 0.05 s
+    state_curvature: bool | None = None  # exact constraint curvature in the states; None:
+    #                                      for nonlinear models only
+    ipopt: dict = field(default_factory=dict)  # extra IPOPT options
+    derivatives: str = "blocks"          # "blocks": assembled from per-interval SX
+    #                                      derivatives; "ad": CasADi AD of the whole NLP
+    cog_passes: int = 4                  # most fits of the sensor-timing alternation

@@ -1,0 +1,96 @@
+"""Reports of a fit's progress, and the stop at its cost floor."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+import casadi as ca
+import numpy as np
+
+#: iterations of met constraints and a cost constant to FLAT_COST_CHANGE (relative) after
+#: which the fit has reached its cost floor along a direction the data leave flat (a
+#: cost difference that matters statistically is of the order 1/N, N ~ 10^3-10^4)
+FLAT_COST_ITERATIONS = 30
+FLAT_COST_CHANGE = 1e-6
+FLAT_COST_FEASIBLE = 1e-6
+
+
+class _FlatCost:
+    """Per-iteration check that stops a fit at its cost floor.
+
+    Where the data leave a direction of the parameters flat (b1 i^2 + b2 in the top
+    gears), IPOPT's dual infeasibility stays near 1e-5 while it walks along that
+    direction and the cost no longer changes: the point reached is a least-squares
+    optimum whose undetermined combination the covariance shows; the walk is not.
+    """
+
+    def __init__(self, report: Callable[[int, float, float], bool | None] | None) -> None:
+        self.report = report
+        self.history: list[tuple[float, float]] = []
+        self.reached = False
+
+    def __call__(self, it: int, cost: float, viol: float) -> bool:
+        stop = bool(self.report(it, cost, viol)) if self.report is not None else False
+        if it == 0:
+            self.history = []
+        self.history.append((float(cost), float(viol)))
+        window = self.history[-FLAT_COST_ITERATIONS - 1:]
+        if not stop and len(window) > FLAT_COST_ITERATIONS:
+            costs = [c for c, _ in window]
+            if (max(v for _, v in window) < FLAT_COST_FEASIBLE and np.all(np.isfinite(costs))
+                    and max(costs) - min(costs) <= FLAT_COST_CHANGE * max(abs(cost), 1e-300)):
+                self.reached = True
+                return True
+        return stop
+
+
+class _Progress(ca.Callback):
+    """IPOPT iteration callback: reports (iteration, objective, constraint violation)."""
+
+    def __init__(self, nx: int, ng: int, report: Callable[[int, float, float], None]):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.report, self.it = nx, ng, report, 0
+        self.construct("progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n in ("f",):
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel() if self.ng else np.zeros(1)
+        f = float(arg[ca.nlpsol_out().index("f")])
+        stop = self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0)
+        self.it += 1
+        return [1 if stop else 0]   # a true report stops IPOPT (a watchdog)
+
+
+def stderr_progress(after_s: float = 2.0) -> Callable[[int, float, float], None]:
+    """A progress reporter that prints to stderr once a fit has run ``after_s`` seconds."""
+    t0 = time.perf_counter()
+
+    def report(it: int, cost: float, viol: float) -> None:
+        if time.perf_counter() - t0 >= after_s:
+            print(f"  iter {it:3d}  cost/sample {cost:11.5g}  constraint violation "
+                  f"{viol:9.2e}", file=sys.stderr, flush=True)
+
+    return report

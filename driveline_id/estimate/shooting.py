@@ -1,0 +1,184 @@
+"""One log's multiple-shooting problem: its grid of shooting intervals, integrator, start
+values and scaling, and the decision vector's symbols."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..errors import InputError
+from ..models import DrivelineModel
+from ..simulate import discrete_step
+from .dataset import Dataset
+from .metrics import channel_weights
+from .options import FitOptions
+from .parameters import FreeParameters
+from .start import default_substeps, initial_states_from_data, load_guess, state_scales
+
+#: how the shooting intervals are evaluated (CasADi map): threads use both cores
+MAP_PARALLELIZATION = "serial"
+MAP_THREADS = 2
+#: length of a shooting interval unless FitOptions.samples_per_node says [s]
+NODE_SPACING_S = 0.05
+
+
+@dataclass(frozen=True)
+class ShootingLog:
+    """One log's multiple-shooting problem.
+
+    Attributes
+    ----------
+    model
+        The log's model (its gear's ratios).
+    data
+        The samples used: K M + 1 (the fewer than M after the last node dropped).
+    step
+        F, one grid step of the model (x_k, u_k, u_{k+1}, p) -> x_{k+1} (Euler (3.1) or
+        RK4, with sub-steps).
+    interval
+        M grid steps: (x, u[0..M], p) -> (x_end, readings at the M start-of-step states,
+        those states) (:func:`interval_function`).
+    reading
+        h, the speed readings [rad/s] of a state (x, u, p), after sensor dynamics.
+    samples_per_node, n_intervals, substeps
+        M grid steps per shooting interval, K intervals, integrator sub-steps per step.
+    state_scale
+        Typical size of each state (its unit): the node states enter w divided by it.
+    load_guess, load_scale
+        Start value and scale of the load l_d [Nm].
+    p_start
+        The model's parameter vector at the start values, the load guess last.
+    node_start
+        (K + 1, n) guess of the node states (each state's unit).
+    inputs
+        (M + 1, K) input u = M_m - M_fr:m over each interval [Nm].
+    output_weight
+        (3, 1) square roots of the weights of (3.2), 0 on a speed the log lacks.
+    """
+
+    model: DrivelineModel
+    data: Dataset
+    step: ca.Function
+    interval: ca.Function
+    reading: ca.Function
+    samples_per_node: int
+    n_intervals: int
+    substeps: int
+    state_scale: np.ndarray
+    load_guess: float
+    load_scale: float
+    p_start: np.ndarray
+    node_start: np.ndarray
+    inputs: np.ndarray
+    output_weight: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return self.model.n_states
+
+
+def shooting_log(model: DrivelineModel, ds: Dataset, params: FreeParameters,
+                 opts: FitOptions, d: int) -> ShootingLog:
+    """The multiple-shooting problem of log ``d`` (``ds``, ``model``) with ``opts``.
+
+    Raises
+    ------
+    InputError
+        The log is too short for two shooting intervals.
+    """
+    N = len(ds.t)
+    if N < 10:
+        raise InputError(f"{ds.name}: only {N} samples to fit")
+    p_start = params.start_vector(model)
+    if opts.fixed_loads is not None:
+        l_guess = float(opts.fixed_loads[d])
+    else:
+        l_guess = load_guess(model, ds, p_start)
+    p_start[-1] = l_guess
+    if opts.initial_states is not None and opts.initial_states[d] is not None:
+        X0 = np.asarray(opts.initial_states[d], dtype=float)
+    else:
+        X0 = initial_states_from_data(model, ds, p_start)
+    sub = opts.substeps or default_substeps(model, p_start, ds.dt, opts.discretisation, X0[0])
+    M = opts.samples_per_node or max(1, int(round(NODE_SPACING_S / ds.dt)))
+    K = (N - 1) // M                     # shooting intervals of M grid steps
+    if K < 2:
+        raise InputError(f"{ds.name}: too short for {M} samples per shooting interval")
+    n_used = K * M + 1                   # samples used (drops < M at the end)
+    step = discrete_step(model, opts.discretisation, ds.dt, sub)
+    reading = model.reading_function(ds.cog_shift) if model.has_cog_sensors else model.h
+    weight = np.sqrt(channel_weights(model.i_t, model.i_f, ds.present)).reshape(3, 1)
+    return ShootingLog(
+        model=model, data=ds.head(n_used), step=step,
+        interval=interval_function(model, step, M, reading), reading=reading,
+        samples_per_node=M, n_intervals=K, substeps=sub, state_scale=state_scales(X0),
+        load_guess=l_guess, load_scale=max(1000.0, abs(l_guess)), p_start=p_start,
+        node_start=X0[:n_used:M],
+        inputs=np.stack([ds.u[j * M: j * M + M + 1] for j in range(K)], axis=1),
+        output_weight=weight)
+
+
+def interval_function(model: DrivelineModel, F: ca.Function, M: int,
+                      h: ca.Function | None = None) -> ca.Function:
+    """M grid steps of ``F`` as one shooting interval: (x, u[0..M], p) ->
+    (x_end, readings ``h`` (default the model's) at the M start-of-step states, those
+    states)."""
+    h = h if h is not None else model.h
+    x = ca.SX.sym("x", model.n_states)
+    useg = ca.SX.sym("u", M + 1)
+    p = ca.SX.sym("p", len(model.param_names))
+    xk, ys, xs = x, [], []
+    for s in range(M):
+        xs.append(xk)
+        ys.append(h(xk, useg[s], p))
+        xk = F(xk, useg[s], useg[s + 1], p)
+    return ca.Function("interval", [x, useg, p], [xk, ca.horzcat(*ys), ca.horzcat(*xs)])
+
+
+@dataclass(frozen=True)
+class Unknowns:
+    """The decision vector w as CasADi symbols (its layout: :class:`~.layout.NlpLayout`).
+
+    ``theta`` the scaled free parameters; per log, ``nodes`` its scaled node states
+    (n, K + 1) and ``loads`` its scaled load (None when the load is fixed).
+    """
+
+    w: ca.MX
+    theta: ca.MX
+    nodes: tuple[ca.MX, ...]
+    loads: tuple[ca.MX | None, ...]
+
+
+def unknowns(theta: ca.MX, logs: Sequence[ShootingLog], with_load: bool) -> Unknowns:
+    """The symbols of w: theta, then per log its nodes and (``with_load``) its load."""
+    parts, nodes, loads = [theta], [], []
+    for d, log in enumerate(logs):
+        X = ca.MX.sym(f"X{d}", log.n_states, log.n_intervals + 1)
+        nodes.append(X)
+        parts.append(ca.vec(X))
+        loads.append(ca.MX.sym(f"l{d}") if with_load else None)
+        if with_load:
+            parts.append(loads[-1])
+    return Unknowns(ca.vertcat(*parts), theta, tuple(nodes), tuple(loads))
+
+
+def start_and_bounds(theta_start: np.ndarray, theta_lower: np.ndarray,
+                     theta_upper: np.ndarray, logs: Sequence[ShootingLog],
+                     with_load: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start, lower and upper bounds of w (node states and loads unbounded)."""
+    w0, lbw, ubw = [theta_start], [theta_lower], [theta_upper]
+    for log in logs:
+        nodes = (log.node_start / log.state_scale).ravel()
+        w0.append(nodes)
+        lbw.append(np.full(nodes.size, -np.inf))
+        ubw.append(np.full(nodes.size, np.inf))
+        if with_load:
+            w0.append([log.load_guess / log.load_scale])
+            lbw.append([-np.inf])
+            ubw.append([np.inf])
+    return (np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in w0]),
+            np.concatenate([np.ravel(a) for a in lbw]),
+            np.concatenate([np.ravel(a) for a in ubw]))
