@@ -137,15 +137,15 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Y = ca.DM(np.nan_to_num(log.data.y[:K * M]).T)
     args = (nodes[:, :-1], U, Y, theta, load_arg)
     Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    rK2, gK = fns.final(nodes[:, -1], theta, load_arg)
-    HK = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    JG = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    GR = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
+    final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
+    jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    HL = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
-                                                              ca.repmat(lam_f, 1, K))
-    return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + rK2) / n_total,
-                         JG, GR, HL, gK, HK, lam_d)
+    hess = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
+                                                                ca.repmat(lam_f, 1, K))
+    return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
+                         jac, grad, hess, final_grad, final_hess, lam_d)
 
 
 def _local_index(slots: LogSlots, n_theta: int, V: int) -> np.ndarray:
@@ -197,10 +197,12 @@ class _Derivatives:
     def add_gradient(self, blocks: _MappedBlocks, slots: LogSlots, V: int) -> None:
         """Node entries are unique; parameter and load entries are summed."""
         n, n_theta = slots.n_states, self.n_theta
-        GR, gK = blocks.gradient, blocks.final_gradient
-        self.grad_theta = self.grad_theta + ca.sum2(GR[n:n + n_theta, :]) + gK[n:n + n_theta]
-        gl = [ca.sum2(GR[V - 1, :]) + gK[V - 1]] if slots.load is not None else []
-        self.grad_parts.append((slots.nodes.start, ca.vertcat(ca.vec(GR[:n, :]), gK[:n], *gl)))
+        grad, grad_final = blocks.gradient, blocks.final_gradient
+        self.grad_theta = (self.grad_theta + ca.sum2(grad[n:n + n_theta, :])
+                           + grad_final[n:n + n_theta])
+        grad_load = [ca.sum2(grad[V - 1, :]) + grad_final[V - 1]] if slots.load is not None else []
+        nodes = ca.vertcat(ca.vec(grad[:n, :]), grad_final[:n], *grad_load)
+        self.grad_parts.append((slots.nodes.start, nodes))
 
     def add_hessian(self, blocks: _MappedBlocks, slots: LogSlots, loc: np.ndarray,
                     V: int) -> None:
@@ -283,8 +285,8 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
         deriv.add_gradient(blocks, slots, fns.n_local)
         deriv.add_hessian(blocks, slots, loc, fns.n_local)
         lam_g_all.append(blocks.multipliers)
-    w = unknowns.w
-    n_w = w.shape[0]
+    decision = unknowns.decision
+    n_w = decision.shape[0]
     g = ca.vertcat(*g_parts)
     f = sum(f_terms[1:], f_terms[0])
     pp = ca.MX.sym("pp", 0)
@@ -292,13 +294,15 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     grad = deriv.gradient()
     lam_g = ca.vertcat(*[ca.vec(lg) for lg in lam_g_all])
     H = deriv.hessian(n_w)
-    jac_fn = ca.Function("nlp_jac_g", [w, pp], [ca.densify(g), J], ["x", "p"], ["g", "jac_g_x"])
+    jac_fn = ca.Function("nlp_jac_g", [decision, pp], [ca.densify(g), J], ["x", "p"],
+                         ["g", "jac_g_x"])
     # dense: the solver interface copies the output's nonzeros into an nx-long buffer
-    grad_fn = ca.Function("nlp_grad_f", [w, pp], [f, ca.densify(grad)], ["x", "p"],
+    grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f, ca.densify(grad)], ["x", "p"],
                           ["f", "grad_f_x"])
-    hess_fn = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [H],
+    hess_fn = ca.Function("nlp_hess_l", [decision, pp, lam_f, lam_g], [H],
                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    return {"x": w, "f": f, "g": g}, {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
+    derivatives = {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
+    return {"x": decision, "f": f, "g": g}, derivatives
 
 
 def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX:

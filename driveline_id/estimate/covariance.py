@@ -37,8 +37,8 @@ def autocorrelation_time(e: np.ndarray, max_lag: int = 400) -> float:
 def weighted_autocorrelation(kappas: Sequence[tuple[float, float]]) -> float:
     """The autocorrelation times of the residual channels, each weighted by its sum of
     squares ((time, weight) pairs)."""
-    total = sum(w for _, w in kappas) or 1.0
-    return sum(k * w for k, w in kappas) / total
+    total = sum(weight for _, weight in kappas) or 1.0
+    return sum(tau * weight for tau, weight in kappas) / total
 
 
 def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,

@@ -153,11 +153,11 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
         nlp, deriv_opts = ad_nlp(syms, params, logs, n_total, curvature)
     assert (nlp["x"].shape[0], nlp["g"].shape[0]) == (layout.n_w, layout.n_g)
     sol = _solve(nlp, deriv_opts, opts, (w0, lbw, ubw), t_build, models[0].name)
-    theta_s = sol.w[:params.n_theta]
-    traj = _trajectories(params, logs, layout, sol.w, theta_s)
+    theta_s = sol.decision[:params.n_theta]
+    traj = _trajectories(params, logs, layout, sol.decision, theta_s)
     # uncertainty (Gauss-Newton at the optimum)
     if opts.derivatives == "blocks":
-        cov, kappa = kkt_covariance(deriv_opts, sol.w, layout, logs, traj.y_hat)
+        cov, kappa = kkt_covariance(deriv_opts, sol.decision, layout, logs, traj.y_hat)
     else:
         cov, kappa = ad_covariance(params, logs, theta_s, traj.states, traj.loads, opts,
                                    n_sub)
@@ -177,10 +177,10 @@ def _models(model_name: str, datasets: Sequence[Dataset], veh: Vehicle,
 
 @dataclass(frozen=True)
 class _Solution:
-    """IPOPT's optimum w of a fit, its status and iterations, and the build and solve
+    """IPOPT's optimum of a fit, its status and iterations, and the build and solve
     times [s]."""
 
-    w: np.ndarray
+    decision: np.ndarray                 # w at the optimum
     status: str
     iterations: int
     build_s: float
@@ -253,15 +253,15 @@ def _trajectories(params: FreeParameters, logs: Sequence[ShootingLog], layout: N
             l_d = float(wopt[slots.load] * log.load_scale)
         else:
             l_d = log.load_guess
-        pf = ca.Function("pvec", [params.symbol], [params.lumped_vector(m, ca.MX(l_d))])
-        pv = np.asarray(pf(theta_s)).ravel()
-        _, _, Xint = log.interval.map(K)(nodes[:-1].T, log.inputs, pv)
+        p_of_theta = ca.Function("pvec", [params.symbol], [params.lumped_vector(m, ca.MX(l_d))])
+        p = np.asarray(p_of_theta(theta_s)).ravel()
+        _, _, Xint = log.interval.map(K)(nodes[:-1].T, log.inputs, p)
         states = np.vstack([np.asarray(Xint).T, nodes[-1:]])
-        yhat = m.readings(states, ds.u[:len(ds.t)], pv,
+        yhat = m.readings(states, ds.u[:len(ds.t)], p,
                           ds.cog_shift if m.has_cog_sensors else None)
         out.states.append(states)
         out.loads.append(l_d)
-        out.values.append(m.values_from_vector(pv))
+        out.values.append(m.values_from_vector(p))
         out.y_hat.append(yhat)
         out.costs.append(cost_32(ds.y, yhat, m.i_t, m.i_f))
     return out

@@ -29,4 +29,5 @@ class FitOptions:
     ipopt: dict = field(default_factory=dict)  # extra IPOPT options
     derivatives: str = "blocks"          # "blocks": assembled from per-interval SX
     #                                      derivatives; "ad": CasADi AD of the whole NLP
+    #                                      (the reference the blocks are tested against)
     cog_passes: int = 4                  # most fits of the sensor-timing alternation

@@ -28,11 +28,11 @@ def _residuals_and_continuity(unknowns: Unknowns, params: FreeParameters,
         K, M, ds = log.n_intervals, log.samples_per_node, log.data
         load = ls * log.load_scale if ls is not None else ca.MX(log.load_guess)
         p_d = params.lumped_vector(log.model, load)
-        D = ca.DM(log.state_scale)
-        X = Xs * ca.repmat(D, 1, K + 1)
+        state_scale = ca.DM(log.state_scale)
+        X = Xs * ca.repmat(state_scale, 1, K + 1)
         Xn, Yint, _ = log.interval.map(K, MAP_PARALLELIZATION, MAP_THREADS)(
             X[:, :-1], ca.DM(log.inputs), p_d)
-        g_parts.append(ca.vec(Xs[:, 1:] - Xn / ca.repmat(D, 1, K)))
+        g_parts.append(ca.vec(Xs[:, 1:] - Xn / ca.repmat(state_scale, 1, K)))
         Yhat = ca.horzcat(Yint, log.reading(X[:, -1], float(ds.u[K * M]), p_d))
         N = len(ds.t)
         R = (ca.DM(np.nan_to_num(ds.y[:N]).T) - Yhat) * ca.repmat(ca.DM(log.output_weight),
@@ -44,10 +44,10 @@ def _residuals_and_continuity(unknowns: Unknowns, params: FreeParameters,
 def ad_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[ShootingLog],
            n_total: int, curvature: bool) -> tuple[dict, dict]:
     """The NLP (x, f, g) and its Gauss-Newton Lagrangian Hessian by CasADi AD."""
-    w = unknowns.w
+    decision = unknowns.decision
     r, g = _residuals_and_continuity(unknowns, params, logs)
     obj = 0.5 * ca.dot(r, r) / n_total
-    Jr = ca.jacobian(r, w)
+    Jr = ca.jacobian(r, decision)
     H = ca.mtimes(Jr.T, Jr) / n_total
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.shape[0])
@@ -59,11 +59,11 @@ def ad_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[ShootingLo
         frozen = [unknowns.theta, *(ls for ls in unknowns.loads if ls is not None)]
         bars = [ca.MX.sym(f"frozen{k}", v.shape[0]) for k, v in enumerate(frozen)]
         g_bar = ca.substitute([g], frozen, bars)[0]
-        H_x = ca.hessian(ca.dot(lam_g, g_bar), w)[0]
+        H_x = ca.hessian(ca.dot(lam_g, g_bar), decision)[0]
         H_lag = H_lag + ca.substitute([H_x], bars, frozen)[0]
-    hess = ca.Function("nlp_hess_l", [w, pp, lam_f, lam_g], [ca.triu(H_lag)],
+    hess = ca.Function("nlp_hess_l", [decision, pp, lam_f, lam_g], [ca.triu(H_lag)],
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    return {"x": w, "f": obj, "g": g}, {"hess_lag": hess}
+    return {"x": decision, "f": obj, "g": g}, {"hess_lag": hess}
 
 
 def ad_covariance(params: FreeParameters, logs: Sequence[ShootingLog], theta_s: np.ndarray,
@@ -76,21 +76,21 @@ def ad_covariance(params: FreeParameters, logs: Sequence[ShootingLog], theta_s: 
     n_cols = n_theta + sum(log.n_states + (1 if opts.estimate_load else 0) for log in logs)
     col = n_theta
     for d, log in enumerate(logs):
-        rv, Jv = _single_shooting_jacobian(params, log, theta_s, states[d][0], loads[d],
+        residuals, jac = _single_shooting_jacobian(params, log, theta_s, states[d][0], loads[d],
                                            opts, n_sub)
         n = log.n_states
-        J_full = np.zeros((len(rv), n_cols))
-        J_full[:, :n_theta] = Jv[:, :n_theta]
-        J_full[:, col:col + n] = Jv[:, n_theta:n_theta + n]
+        J_full = np.zeros((len(residuals), n_cols))
+        J_full[:, :n_theta] = jac[:, :n_theta]
+        J_full[:, col:col + n] = jac[:, n_theta:n_theta + n]
         col += n
         if opts.estimate_load:
-            J_full[:, col] = Jv[:, -1]
+            J_full[:, col] = jac[:, -1]
             col += 1
         blocks.append(J_full)
-        resid.append(rv)
-        Rm = rv.reshape(len(log.data.t), 3)
-        for c in range(3):
-            kappas.append((autocorrelation_time(Rm[:, c]), float(np.sum(Rm[:, c] ** 2))))
+        resid.append(residuals)
+        per_channel = residuals.reshape(len(log.data.t), 3)
+        for e in per_channel.T:
+            kappas.append((autocorrelation_time(e), float(np.sum(e ** 2))))
     J = np.vstack(blocks)
     r = np.concatenate(resid)
     dof = max(1, len(r) - n_cols)
@@ -115,14 +115,14 @@ def _single_shooting_jacobian(params: FreeParameters, log: ShootingLog, theta_s:
     lsym = ca.MX.sym("l")
     p_d = params.lumped_vector(m, lsym)
     F = discrete_step(m, opts.discretisation, ds.dt, n_sub)
-    Fa = F.mapaccum("acc", N - 1)
-    Xt = Fa(x0, ca.DM(ds.u[:-1]).T, ca.DM(ds.u[1:]).T, p_d)
+    simulate = F.mapaccum("acc", N - 1)
+    Xt = simulate(x0, ca.DM(ds.u[:-1]).T, ca.DM(ds.u[1:]).T, p_d)
     X = ca.horzcat(x0, Xt)
     h = m.reading_function(ds.cog_shift) if m.has_cog_sensors else m.h
     Y = h.map(N)(X, ca.DM(ds.u).T, p_d)
-    sw = np.sqrt(channel_weights(m.i_t, m.i_f, ds.present)).reshape(3, 1)
-    R = ca.vec((ca.DM(np.nan_to_num(ds.y).T) - Y) * ca.repmat(ca.DM(sw), 1, N))
+    weight = np.sqrt(channel_weights(m.i_t, m.i_f, ds.present)).reshape(3, 1)
+    R = ca.vec((ca.DM(np.nan_to_num(ds.y).T) - Y) * ca.repmat(ca.DM(weight), 1, N))
     args = [params.symbol, x0, lsym]
-    Jf = ca.Function("jr", args, [R, ca.jacobian(R, ca.vertcat(*args))])
-    rv, Jv = Jf(theta_s, x0v, load)
-    return np.asarray(rv).ravel(), np.asarray(Jv)
+    residual_jacobian = ca.Function("jr", args, [R, ca.jacobian(R, ca.vertcat(*args))])
+    residuals, jac = residual_jacobian(theta_s, x0v, load)
+    return np.asarray(residuals).ravel(), np.asarray(jac)

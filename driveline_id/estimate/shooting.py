@@ -146,7 +146,7 @@ class Unknowns:
     (n, K + 1) and ``loads`` its scaled load (None when the load is fixed).
     """
 
-    w: ca.MX
+    decision: ca.MX                    # w
     theta: ca.MX
     nodes: tuple[ca.MX, ...]
     loads: tuple[ca.MX | None, ...]
