@@ -153,7 +153,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
         nlp, deriv_opts = ad_nlp(syms, params, logs, n_total, curvature)
     assert (nlp["x"].shape[0], nlp["g"].shape[0]) == (layout.n_w, layout.n_g)
     sol = _solve(nlp, deriv_opts, opts, (w0, lbw, ubw), t_build, models[0].name)
-    theta_s = sol.decision[:params.n_theta]
+    theta_s = sol.decision[layout.theta]
     traj = _trajectories(params, logs, layout, sol.decision, theta_s)
     # uncertainty (Gauss-Newton at the optimum)
     if opts.derivatives == "blocks":
