@@ -629,19 +629,8 @@ def _interrupt_at(iteration: int | None) -> Iterator[None]:
         fit_cmd.stderr_progress = original
 
 
-def run_case(case: Case, folder: Path) -> Outcome:
-    """Run ``case`` in the new folder ``folder`` and check everything it must satisfy."""
-    from click.testing import CliRunner
-
-    from cli.main import main
-
-    folder.mkdir(parents=True, exist_ok=False)
-    case.setup(folder)
-    before = snapshot(folder)
-    with _chdir(folder), _interrupt_at(case.interrupt_at):
-        t0 = time.perf_counter()
-        result = CliRunner().invoke(main, case.args)
-        seconds = time.perf_counter() - t0
+def _output_problems(case: Case, result) -> list[str]:
+    """What is wrong with the exit code and the printed output of ``case``."""
     out = result.output
     problems = []
     if result.exit_code != case.exit_code:
@@ -658,7 +647,13 @@ def run_case(case: Case, folder: Path) -> Outcome:
     text = "\n".join(ln for ln in out.splitlines() if not ln.startswith("  iter "))
     if len(text) > 4000:
         problems.append(f"output of {len(text)} characters")
-    after = snapshot(folder)
+    return problems
+
+
+def _file_problems(case: Case, before: dict, after: dict) -> list[str]:
+    """What is wrong with the files after ``case``: inputs changed, files left or missing."""
+    problems = []
+    before = dict(before)
     for rel in case.removes:
         if rel in after:
             problems.append(f"{rel} not removed")
@@ -669,15 +664,30 @@ def run_case(case: Case, folder: Path) -> Outcome:
     for rel in sorted(set(after) - set(before)):
         if case.exit_code != 0 or rel not in case.creates:
             problems.append(f"new file {rel}")
-    for rel in after:
-        if rel.endswith(".tmp"):
-            problems.append(f"temporary file {rel} left")
+    problems += [f"temporary file {rel} left" for rel in after if rel.endswith(".tmp")]
     for rel in case.creates if case.exit_code == 0 else ():
         if rel not in after:
             problems.append(f"{rel} not written")
+    return problems
+
+
+def run_case(case: Case, folder: Path) -> Outcome:
+    """Run ``case`` in the new folder ``folder`` and check everything it must satisfy."""
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    folder.mkdir(parents=True, exist_ok=False)
+    case.setup(folder)
+    before = snapshot(folder)
+    with _chdir(folder), _interrupt_at(case.interrupt_at):
+        t0 = time.perf_counter()
+        result = CliRunner().invoke(main, case.args)
+        seconds = time.perf_counter() - t0
+    problems = _output_problems(case, result) + _file_problems(case, before, snapshot(folder))
     if seconds > MAX_SECONDS:
         problems.append(f"took {seconds:.1f} s (limit {MAX_SECONDS:g} s)")
-    return Outcome(case, result.exit_code, out, seconds, problems)
+    return Outcome(case, result.exit_code, result.output, seconds, problems)
 
 
 _RUNNER = ("import sys\nfrom cli.main import main\n"
