@@ -38,13 +38,18 @@ MDF_SUFFIXES = (".mf4", ".mdf")
 LOG_SUFFIXES = (*TABLE_SUFFIXES, *MDF_SUFFIXES)
 
 
-def _sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks (``data.sha256`` of a params
+    file; fit-batch compares it to skip unchanged logs)."""
     h = hashlib.sha256()
-    with path.open("rb") as fh:
+    with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+#: the name the readers use
+_sha256 = file_sha256
 
 
 def _is_parquet(path: Path, head: bytes) -> bool:

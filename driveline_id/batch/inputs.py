@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from ..log_table import file_sha256 as file_sha256  # the batch's hashes are the logs'
 from ..logs import TABLE_SUFFIXES
 
 #: log files picked up from a folder: the tables (an MDF4 recording may need a decoder,
@@ -173,12 +174,3 @@ def _unique_names(keys: Sequence[str], sources: Sequence[str]) -> list[str]:
             b = f"{b}-{hashlib.sha1(src.encode()).hexdigest()[:8]}"
         out.append(b)
     return out
-
-
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 of a file's bytes (as ingestion records it in ``data.sha256``)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
