@@ -32,7 +32,6 @@ then write the files atomically.
 
 from __future__ import annotations
 
-import base64
 import html
 import io
 import os
@@ -45,6 +44,7 @@ import numpy as np
 from .atomic import atomic_write
 from .errors import InputError
 from .models import OUTPUT_NAMES
+from .plotting import embedded_png, html_document
 from .validate import (
     CHANNEL_LABELS,
     RESIDUALS_USED,
@@ -371,16 +371,7 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
     """One self-contained page: the figures table and every plot, embedded as base64 PNG."""
     esc = html.escape
     ms = result.models
-    parts = ["<!DOCTYPE html>", "<html><head><meta charset='utf-8'>",
-             "<title>drvid validation</title><style>",
-             "body{font-family:sans-serif;margin:2em;max-width:1100px}"
-             "table{border-collapse:collapse;margin:1em 0}"
-             "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
-             "th:first-child,td:first-child{text-align:left}"
-             ".pass{background:#dfd}.fail{background:#fdd}img{max-width:100%}"
-             "pre{background:#f4f4f4;padding:1em;overflow-x:auto}",
-             "</style></head><body>", "<h1>drvid validation</h1>"]
-    parts.append("<ul>")
+    parts = ["<ul>"]
     for d in result.data:
         p = d.prepared
         what = "validation part" if d.part == "validation" else "whole log"
@@ -414,11 +405,7 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
 
     def img(name: str) -> str:
         data = figures.get(name)
-        if data is None:
-            return ""
-        b64 = base64.b64encode(data).decode("ascii")
-        return (f"<figure><img alt='{esc(name)}' src='data:image/png;base64,{b64}'>"
-                f"<figcaption>{esc(name)}</figcaption></figure>")
+        return "" if data is None else embedded_png(data, name, caption=name)
 
     comps = sorted(n for n in figures if n.startswith("comparison") and n != f"{COMPARISON}.png")
     if comps or f"{COMPARISON}.png" in figures:
@@ -429,8 +416,7 @@ def html_page(result: ValidationResult, figures: dict[str, bytes]) -> str:
                      f"{esc(Path(lv.data.path).name)}</h2>")
         for kind in (*KINDS, "prediction"):
             parts.append(img(f"{tag}_{kind}.png"))
-    parts.append("</body></html>")
-    return "\n".join(parts)
+    return html_document("drvid validation", "\n".join(parts))
 
 
 def write_html(path: str | os.PathLike[str], result: ValidationResult,

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..atomic import atomic_write_text
 from ..models import OUTPUT_NAMES
+from ..plotting import embedded_png, html_document
 from .document import account, diagnosis_document
 from .search import Diagnosis, Step
 from .stages import Stage
@@ -26,9 +28,7 @@ def write_report(diag: Diagnosis, out_dir: str, title: str = "drvid diagnose") -
     files += [str(out / name) for name, _ in figs]
     page = _page(diag, out, figs, title)
     f = out / "index.html"
-    tmp = out / ".index.html.tmp"
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(f)
+    atomic_write_text(f, page)
     files.append(str(f))
     _remove_stale(out, files)
     return files
@@ -107,13 +107,7 @@ def _page(diag: Diagnosis, out, figs: list[tuple[str, str]], title: str) -> str:
     rows, cands = _table_rows(diagnosis_document(diag))
     # the page is self-contained: every plot embedded (the PNGs stay next to it)
     imgs = "".join(f"<h3>{html.escape(t)}</h3>{_embedded(out / n, t)}" for n, t in figs)
-    return f"""<!DOCTYPE html>
-<html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
-table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;font-size:90%}}
-pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}</style>
-</head><body><h1>{html.escape(title)}</h1>
-<p>start model <b>{html.escape(diag.start_model)}</b>, final model
+    body = f"""<p>start model <b>{html.escape(diag.start_model)}</b>, final model
 <b>{html.escape(diag.final_model)}</b>; validation gap {diag.start.gap:.4g} &rarr;
 {diag.final.gap:.4g} per sample (cost (3.2)).</p>
 <h2>Steps</h2><table><tr><th>step</th><th>model</th><th>gap</th><th>fit % engine</th>
@@ -122,17 +116,12 @@ pre{{background:#f6f6f6;padding:8px;white-space:pre-wrap}}img{{max-width:100%}}<
 <h2>Candidates</h2><table><tr><th>step</th><th>effect</th><th>gap reduction %</th>
 <th>p</th><th>significant</th><th>reason</th></tr>{cands}</table>
 <h2>Plots</h2>{imgs}
-<h2>Account</h2><pre>{html.escape(account(diag))}</pre>
-</body></html>
-"""
+<h2>Account</h2><pre>{html.escape(account(diag))}</pre>"""
+    return html_document(title, body)
 
 
 def _embedded(path, alt: str) -> str:
-    import base64
-    import html
-
-    b64 = base64.b64encode(path.read_bytes()).decode("ascii")
-    return f"<img src='data:image/png;base64,{b64}' alt='{html.escape(alt)}'>"
+    return embedded_png(path.read_bytes(), alt)
 
 
 def _remove_stale(out, written: list[str]) -> None:
