@@ -14,7 +14,8 @@ from driveline_id.errors import ConfigError
 from driveline_id.models import build_model
 from driveline_id.vehicle import load_vehicle
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis_example_params.yaml"
+#: the parameter set that reproduces the thesis's printed examples (gear 1)
+REF = Path(__file__).resolve().parents[1] / "configs" / "thesis_example.params.yaml"
 
 
 def test_default_vehicle_is_the_thesis_truck():
@@ -38,7 +39,6 @@ def test_load_and_slope_are_inverse():
         0.52 * 24000 * (v.truck["c_r1"] + 9.81 * math.sin(alpha)))
 
 
-@pytest.mark.skipif(not REF.exists(), reason="reference parameter set not available")
 def test_gear1_lumped_values_match_the_thesis_example_set():
     ref = yaml.safe_load(REF.read_text())["parameters"]
     d = build_model("model1", gear=1).default_values()
