@@ -30,9 +30,12 @@ class _IntervalFunctions:
 
     The interval's local variables v are (node state x_k, theta[, scaled load]), V of
     them; each function takes (x_k, u[0..M], y (3, M), theta, load) and:
-    ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> -dx_{k+1}/dv
-    (dense, column-major; ``jac_mask`` its structural nonzeros); ``gradient`` ->
-    d(cost)/dv; ``hessian`` (also lambda_k, lambda_f) -> the Lagrangian's block (V, V).
+    ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> (x_{k+1},
+    -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros);
+    ``gradient`` -> (weighted residuals, d(cost)/dv); ``hessian`` (also lambda_k,
+    lambda_f) -> the Lagrangian's block (V, V). The Jacobian and the gradient carry the
+    values they are derivatives of, which their sweeps compute anyway, so that the
+    solver's Jacobian and gradient calls do not simulate the intervals a second time.
     ``final`` (x_K, theta, load) -> (squared residual, gradient) of the last node,
     ``final_hessian`` (also lambda_f) its Gauss-Newton block.
     """
@@ -87,9 +90,9 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
                                                  n_total)
     return _IntervalFunctions(
         evaluate=ca.Function("interval_eval", args, [xnext, r]),
-        jacobian=ca.Function("interval_jac", args, [ca.vec(ca.densify(-Jg))]),
+        jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg))]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
-        gradient=ca.Function("interval_grad", args, [ca.densify(grad)]),
+        gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
         hessian=ca.Function("interval_hess", [*args, lam, lam_f], [ca.vec(Hl)]),
         final=final, final_hessian=final_hessian, n_local=V)
 
@@ -119,6 +122,8 @@ class _MappedBlocks:
 
     continuity: ca.MX        # g of the log
     cost: ca.MX              # its term of the objective (cost (3.2) per sample / 2)
+    jac_continuity: ca.MX    # the same g, from the Jacobian's mapped call
+    grad_cost: ca.MX         # the same term, from the gradient's mapped call
     jacobian: ca.MX          # (n V, K)
     gradient: ca.MX          # (V, K)
     hessian: ca.MX           # (V V, K)
@@ -139,12 +144,14 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    Xn_jac, jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    R_grad, grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
     hess = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
                                                                 ca.repmat(lam_f, 1, K))
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
+                         ca.vec(nodes[:, 1:] - Xn_jac),
+                         0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,
                          jac, grad, hess, final_grad, final_hess, lam_d)
 
 
@@ -273,13 +280,15 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     ``hess_lag``), the objective cost (3.2) over ``n_total`` samples (module docstring)."""
     lam_f = ca.MX.sym("lam_f")
     deriv = _Derivatives(params.n_theta)
-    g_parts, f_terms, lam_g_all = [], [], []
+    g_parts, f_terms, lam_g_all, g_jac_parts, f_grad_terms = [], [], [], [], []
     for d, (log, slots) in enumerate(zip(logs, layout.logs, strict=True)):
         fns = _interval_functions(log, params, slots.load is not None, n_total, curvature)
         blocks = _mapped_blocks(fns, log, unknowns.nodes[d], unknowns.loads[d],
                                 unknowns.theta, lam_f, d, n_total)
         g_parts.append(blocks.continuity)
         f_terms.append(blocks.cost)
+        g_jac_parts.append(blocks.jac_continuity)
+        f_grad_terms.append(blocks.grad_cost)
         loc = _local_index(slots, params.n_theta, fns.n_local)
         deriv.add_jacobian(blocks, slots, loc, fns.jac_mask, fns.n_local)
         deriv.add_gradient(blocks, slots, fns.n_local)
@@ -294,11 +303,13 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     grad = deriv.gradient()
     lam_g = ca.vertcat(*[ca.vec(lg) for lg in lam_g_all])
     H = deriv.hessian(n_w)
-    jac_fn = ca.Function("nlp_jac_g", [decision, pp], [ca.densify(g), J], ["x", "p"],
+    g_jac = ca.vertcat(*g_jac_parts)
+    f_grad = sum(f_grad_terms[1:], f_grad_terms[0])
+    jac_fn = ca.Function("nlp_jac_g", [decision, pp], [ca.densify(g_jac), J], ["x", "p"],
                          ["g", "jac_g_x"])
     # dense: the solver interface copies the output's nonzeros into an nx-long buffer
-    grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f, ca.densify(grad)], ["x", "p"],
-                          ["f", "grad_f_x"])
+    grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f_grad, ca.densify(grad)],
+                          ["x", "p"], ["f", "grad_f_x"])
     hess_fn = ca.Function("nlp_hess_l", [decision, pp, lam_f, lam_g], [H],
                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
     derivatives = {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
