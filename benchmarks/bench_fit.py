@@ -11,14 +11,16 @@ and from the same start, it fits with
   (scipy.linalg.expm), which exists only for linear models;
 
 and prints wall time, iterations (Jacobian evaluations), parameter errors and the
-ratios; then the 10x-samples case (600 s at 100 Hz) with its peak memory, and
+ratios; then the 10x-samples case (600 s at 100 Hz), both lengths as whole `drvid fit`
+processes with their peak memory, and
 model3 on a 60 s log.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -28,7 +30,8 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import least_squares
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from driveline_id.estimate import FitOptions, cost_weights, fit  # noqa: E402
 from driveline_id.models import build_model  # noqa: E402
@@ -121,8 +124,26 @@ def drvid_fit(ds, truth, start, model=MODEL):
     return wall, r
 
 
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def whole_process_fit(duration: float, seed: int) -> tuple[float, float]:
+    """``drvid fit`` of a simulated log in a fresh process: wall time [s], peak RSS [MB]
+    (the log's simulation at 1 kHz, done here, is not counted)."""
+    df, _ = synthesize(DriveSpec(model=MODEL, gear=1, duration=duration, seed=seed))
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "long.csv"
+        write_log(path, df)
+        # VmHWM, the peak of this process's own memory: ru_maxrss would also count the
+        # benchmark's memory, which the child inherits at fork
+        code = ("import sys\nfrom cli.main import main\n"
+                "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+                "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+                "print(hwm[0].split()[1], file=sys.stderr)")
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code, "fit", str(path), "--model", MODEL,
+                              "-q", "--out", str(Path(d) / "p.yaml")], cwd=d, check=True,
+                             capture_output=True, text=True,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+        wall = time.perf_counter() - t0
+    return wall, int(out.stderr.strip().splitlines()[-1]) / 1024.0
 
 
 def main() -> None:
@@ -149,11 +170,12 @@ def main() -> None:
     if args.quick:
         return
     ds10, truth10 = make_dataset(600.0, seed=43)
-    m0 = peak_mb()
     w10, r10 = drvid_fit(ds10, truth10, start_values(truth10))
     print(f"600 s at 100 Hz ({len(ds10.t)} samples): {w10:.2f} s "
-          f"({w10 / w_d:.1f}x the 60 s fit), {r10.iterations} iterations, "
-          f"peak RSS {max(peak_mb(), m0):.0f} MB")
+          f"({w10 / w_d:.1f}x the 60 s fit), {r10.iterations} iterations")
+    for duration in (60.0, 600.0):
+        wall, mb = whole_process_fit(duration, seed=43)
+        print(f"  drvid fit as a process on {duration:g} s: {wall:.2f} s, peak RSS {mb:.0f} MB")
     w3, r3 = drvid_fit(ds, truth, {}, model="model3+transmission_sensor_lag")
     print(f"model3 (clutch nonlinearity fixed), 60 s: {w3:.2f} s, {r3.status}")
 
