@@ -16,16 +16,8 @@ logging instants (:mod:`driveline_id.innovations`: each reading compared with
 the model at the instant it describes, its time stamp minus its cog delay, the
 model driven by the logged input; a torque disturbance, a load disturbance and
 the measurement noise fitted by maximum likelihood), each divided by its
-predicted standard deviation:
-
-* **whiteness**: the Ljung-Box test of the normalised autocorrelation
-  ``r_ee(k) = sum e(t) e(t-k) / sum e(t)^2`` at lags k = 1..L,
-  ``Q = N (N + 2) sum r(k)^2 / (N - k)``, chi-square with L degrees of freedom;
-* **independence**: the cross-correlation with the input prewhitened by an
-  autoregressive model (Box and Jenkins), ``r_eu(k)`` for k = -L..L (positive
-  k: the residual after the input, i.e. input effects the model missed;
-  negative k: before it, e.g. feedback), ``Q = N sum r(k)^2``, chi-square with
-  2L + 1 degrees of freedom.
+predicted standard deviation: the whiteness (Ljung-Box) and independence (input
+cross-correlation) tests of :mod:`driveline_id.resid`.
 
 A test fails when its p-value is below ``level`` (5 %): a model that explains
 the data passes each at that rate. The residual of the fitted 100 Hz grid is
