@@ -91,10 +91,3 @@ def drvid():
             os.chdir(old)
 
     return run
-
-
-def pytest_collection_modifyitems(config, items) -> None:
-    """The slow cases first (a stable sort keeps the order otherwise): with ``-n 2`` each
-    worker then begins with a long case, instead of one worker running the last long
-    cases while the other waits."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
