@@ -12,6 +12,7 @@ every function with scipy's.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -85,6 +86,7 @@ def sosfilt_initial(sos: np.ndarray) -> np.ndarray:
 BLOCK = 128
 
 
+@functools.lru_cache(maxsize=64)  # the same sections filter forwards, backwards, every log
 def _section_blocks(b0: float, b1: float, b2: float, a1: float, a2: float, length: int
                     ) -> tuple[np.ndarray, ...]:
     """Block form of one transposed direct form II section over ``length`` samples.
