@@ -251,6 +251,14 @@ def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settle
     for i in range(FLAT_COST_ITERATIONS - 5):
         check(i, 0.0255, 1e-8)
     assert not any(check(i, 0.0255, 1e-8) for i in range(FLAT_COST_ITERATIONS - 5))
+    # a cycle of 3e-5 (relative) with violations of 2e-6, as IPOPT ran on a 30 s fit:
+    # settled for 3000 samples (0.05 log-likelihood units), not for 100 000 (1.5 units)
+    cycle = [0.2057 * (1 + 3e-5 * (i % 18 == 0)) for i in range(n)]
+    viols = [2e-6 if i % 18 == 5 else 1e-10 for i in range(n)]
+    for n_samples, settled in ((3000, True), (100_000, False)):
+        check = _FlatCost(None, n_samples)
+        stops = [check(i, c, v) for i, (c, v) in enumerate(zip(cycle, viols, strict=True))]
+        assert any(stops) == settled
     # the user's report still runs and its stop request wins
     seen = []
     check = _FlatCost(lambda it, c, v: seen.append(it) or it == 3)

@@ -152,7 +152,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     else:
         nlp, deriv_opts = ad_nlp(syms, params, logs, n_total, curvature)
     assert (nlp["x"].shape[0], nlp["g"].shape[0]) == (layout.n_w, layout.n_g)
-    sol = _solve(nlp, deriv_opts, opts, (w0, lbw, ubw), t_build, models[0].name)
+    sol = _solve(nlp, deriv_opts, opts, (w0, lbw, ubw), t_build, models[0].name, n_total)
     theta_s = sol.decision[layout.theta]
     traj = _trajectories(params, logs, layout, sol.decision, theta_s)
     # uncertainty (Gauss-Newton at the optimum)
@@ -189,7 +189,7 @@ class _Solution:
 
 def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
            start_bounds: tuple[np.ndarray, np.ndarray, np.ndarray], t_build: float,
-           model_name: str) -> _Solution:
+           model_name: str, n_samples: int | None = None) -> _Solution:
     """Solve the NLP from w0 within bounds (lbw, ubw) with IPOPT.
 
     Raises
@@ -208,7 +208,7 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
     w0, lbw, ubw = start_bounds
-    flat = _FlatCost(opts.progress)
+    flat = _FlatCost(opts.progress, n_samples)
     # the callback must outlive the solve: IPOPT calls it through CasADi
     progress = _Progress(nlp["x"].shape[0], nlp["g"].shape[0], flat)
     solver_opts["iteration_callback"] = progress

@@ -9,12 +9,27 @@ from collections.abc import Callable
 import casadi as ca
 import numpy as np
 
-#: iterations of met constraints and a cost constant to FLAT_COST_CHANGE (relative) after
-#: which the fit has reached its cost floor along a direction the data leave flat (a
-#: cost difference that matters statistically is of the order 1/N, N ~ 10^3-10^4)
+#: iterations of met constraints and a cost constant to within the tolerance below after
+#: which the fit has reached its cost floor along a direction the data leave flat
 FLAT_COST_ITERATIONS = 30
+#: the smallest relative tolerance of that cost
 FLAT_COST_CHANGE = 1e-6
-FLAT_COST_FEASIBLE = 1e-6
+#: log-likelihood units within which the cost counts as constant: for Gaussian
+#: residuals a relative change dV/V of the cost per sample moves the log-likelihood of
+#: N samples by (N/2) dV/V, and a tenth of a unit decides no test (N counts the grid's
+#: samples, more than the independent ones, so the tolerance is on the strict side)
+FLAT_COST_LOGLIK = 0.1
+#: largest continuity-constraint violation of a settled iterate (IPOPT can cycle there
+#: with violations of 1e-6, a millionth of the states' scale)
+FLAT_COST_FEASIBLE = 1e-5
+
+
+def flat_cost_tolerance(n_samples: int | None) -> float:
+    """Relative cost change below which a fit of ``n_samples`` samples (None: unknown)
+    has settled: ``max(FLAT_COST_CHANGE, 2 FLAT_COST_LOGLIK / n_samples)``."""
+    if not n_samples:
+        return FLAT_COST_CHANGE
+    return max(FLAT_COST_CHANGE, 2.0 * FLAT_COST_LOGLIK / n_samples)
 
 
 class _FlatCost:
@@ -26,8 +41,10 @@ class _FlatCost:
     optimum whose undetermined combination the covariance shows; the walk is not.
     """
 
-    def __init__(self, report: Callable[[int, float, float], bool | None] | None) -> None:
+    def __init__(self, report: Callable[[int, float, float], bool | None] | None,
+                 n_samples: int | None = None) -> None:
         self.report = report
+        self.tolerance = flat_cost_tolerance(n_samples)
         self.history: list[tuple[float, float]] = []
         self.reached = False
 
@@ -40,7 +57,7 @@ class _FlatCost:
         if not stop and len(window) > FLAT_COST_ITERATIONS:
             costs = [c for c, _ in window]
             if (max(v for _, v in window) < FLAT_COST_FEASIBLE and np.all(np.isfinite(costs))
-                    and max(costs) - min(costs) <= FLAT_COST_CHANGE * max(abs(cost), 1e-300)):
+                    and max(costs) - min(costs) <= self.tolerance * max(abs(cost), 1e-300)):
                 self.reached = True
                 return True
         return stop
