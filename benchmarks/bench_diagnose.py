@@ -141,7 +141,8 @@ def confusion(results: list[dict]) -> str:
     cols = ["none", *PHYSICAL, "error"]
     short = {"none": "none", "transmission_sensor_lag": "lag", "propeller_shaft_flexibility":
              "propeller", "clutch_flexibility": "clutch", "clutch_nonlinearity": "clutch_nl",
-             "drive_shaft_backlash": "backlash", "quadratic_air_drag": "drag", "error": "error"}
+             "drive_shaft_backlash": "backlash", "quadratic_air_drag": "drag",
+             "coulomb_friction": "coulomb", "error": "error"}
     rows = ["none", "transmission_sensor_lag", "drive_shaft_backlash", "clutch_nonlinearity",
             "quadratic_air_drag", "propeller_shaft_flexibility"]
     corner = "hidden \\ named"
@@ -204,13 +205,14 @@ def main() -> None:
             print(f"  {r['hidden']:<28} gear {r['gear']:>2} x{r['size']:<4g} {r['sensors']:<6} "
                   f"-> {r['named']:<28} {r['wall_s']:6.1f} s", flush=True)
     results.sort(key=lambda r: r["seed"])
+    # the cases' results first: they took long to compute
+    with open(args.out, "w", encoding="utf-8") as fh:
+        yaml.safe_dump({"cases": results}, fh, sort_keys=False)
     print()
     print(confusion(results))
     print()
     print(rates(results))
     print(f"\n{len(results)} logs in {time.perf_counter() - t0:.0f} s")
-    with open(args.out, "w", encoding="utf-8") as fh:
-        yaml.safe_dump({"cases": results}, fh, sort_keys=False)
 
 
 if __name__ == "__main__":
