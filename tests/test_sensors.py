@@ -180,15 +180,22 @@ def _diagnose_effects(path, vehicle) -> list[str]:
 
 
 @pytest.mark.slow
-def test_diagnose_with_the_default_config_names_what_the_right_config_names(tmp_path):
+@pytest.mark.parametrize(("log", "config", "named"), [
+    ("lag", "default", ["transmission_sensor_lag"]),
+    ("lag", "right", ["transmission_sensor_lag"]),
+    ("clean", "default", []),
+], ids=["lag-default-config", "lag-right-config", "clean-default-config"])
+def test_diagnose_with_the_default_config_names_what_the_right_config_names(
+        tmp_path, log, config, named):
     """Logs recorded with half the config's cogs: a hidden sensor lag is named with the
     default config as with a config that states the sensors, and a clean log gives no
-    finding (a timing error taken for a lag was the failure this guards against)."""
+    finding (a timing error taken for a lag was the failure this guards against). One
+    diagnosis per case, so that the three run on separate test workers."""
     half = SETS["half"]
-    right = load_vehicle(_config_with_sensors(tmp_path, half))
-    default = load_vehicle()
-    lag, _ = _log(tmp_path, "lag_half", half, seed=51, duration=60.0)
-    clean, _ = _log(tmp_path, "clean_half", half, seed=52, duration=60.0, model="model1")
-    assert _diagnose_effects(lag, default) == _diagnose_effects(lag, right) == \
-        ["transmission_sensor_lag"]
-    assert _diagnose_effects(clean, default) == []
+    vehicle = load_vehicle(_config_with_sensors(tmp_path, half)) if config == "right" \
+        else load_vehicle()
+    if log == "lag":
+        path, _ = _log(tmp_path, "lag_half", half, seed=51, duration=60.0)
+    else:
+        path, _ = _log(tmp_path, "clean_half", half, seed=52, duration=60.0, model="model1")
+    assert _diagnose_effects(path, vehicle) == named
