@@ -107,7 +107,10 @@ def _section_blocks(b0: float, b1: float, b2: float, a1: float, a2: float, lengt
     lag = idx[:, None] - idx[None, :]
     toeplitz = np.where(lag >= 0, impulse[np.clip(lag, 0, None)], 0.0)
     gather = (powers[:length][::-1] @ b).T              # columns A^(L-1-i) B, (2, L)
-    return observe, toeplitz, powers[length], gather
+    blocks = (observe, toeplitz, powers[length], gather)
+    for arr in blocks:
+        arr.setflags(write=False)       # cached and shared: no caller may change them
+    return blocks
 
 
 def sosfilt_columns(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
