@@ -452,7 +452,7 @@ def test_a_start_fit_that_wanders_is_retried_with_j1_held():
         _flat_parameter_held_if_needed(run, m2, {}, {}, DiagnoseOptions())
 
     def late(fix):
-        raise SolverError("estimation stopped at the time limit (...)")
+        raise SolverError("estimation stopped: time limit of 120 s reached (...)")
     with pytest.raises(SolverError):
         _flat_parameter_held_if_needed(late, m14, {}, {}, DiagnoseOptions())
 
@@ -486,3 +486,44 @@ def test_data_settings_come_from_the_params_file_unless_given(tmp_path):
     with pytest.raises(InputError, match="stretches of a whole drive"):
         logs_of(params_from_document({**doc, "data": {**doc["data"], "segments": [[1, 20]]}},
                                      "q.yaml"), [])
+
+
+def test_a_candidates_refits_share_a_counted_iteration_limit_fold_by_fold():
+    """The limit counts IPOPT iterations (the same on any machine); each fold gets an
+    equal share of what is left when it starts, so a first fold that runs to its share
+    leaves the second its part, and one that converges early passes the rest on."""
+    from driveline_id.diagnose.stages import RefitLimit
+
+    lim = RefitLimit(iterations=600)
+    lim.begin_fold(2)
+    lim.used = 299
+    assert not lim.spent()
+    lim.used = 300
+    assert lim.spent() and "fold's share" in lim.reason()
+    lim.begin_fold(1)
+    assert not lim.spent()
+    lim.used = 600
+    assert lim.spent() and lim.reason() == "iteration limit of 600 reached"
+    early = RefitLimit(iterations=600)
+    early.begin_fold(2)
+    early.used = 40
+    early.begin_fold(1)
+    early.used = 599
+    assert not early.spent()
+    # no iteration limit: only a deadline, if one is set
+    assert not RefitLimit().spent()
+    assert RefitLimit(deadline=0.0, seconds=120.0).spent()
+    assert RefitLimit(deadline=0.0, seconds=120.0).reason() == "time limit of 120 s reached"
+
+
+def test_curvature_settings_that_the_estimator_applies_alike_are_tried_once():
+    from driveline_id.diagnose.search import distinct_curvatures
+    from driveline_id.vehicle import load_vehicle
+
+    veh = load_vehicle()
+    linear = build_model("model1+transmission_sensor_lag", gear=5, vehicle=veh)
+    nonlinear = build_model("model1+drive_shaft_backlash", gear=5, vehicle=veh)
+    assert linear.is_linear and not nonlinear.is_linear
+    assert distinct_curvatures((False, None), linear) == [False]
+    assert distinct_curvatures((False, None), nonlinear) == [False, True]
+    assert distinct_curvatures((None, False), nonlinear) == [True, False]

@@ -259,6 +259,34 @@ def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settle
         check = _FlatCost(None, n_samples)
         stops = [check(i, c, v) for i, (c, v) in enumerate(zip(cycle, viols, strict=True))]
         assert any(stops) == settled
+    # settle_on_best: IPOPT's cycle with cost spikes of 40x between visits to a floor
+    # that it approaches by less than the tolerance stops, at the best feasible iterate
+    # (not the last), after FLAT_COST_ITERATIONS iterations without a real improvement
+    spiky = [0.0568 * (1 - 1e-7 * i) * (40.0 if i % 9 == 4 else 1.0) for i in range(3 * n)]
+    viols = [3e-5 if i % 7 == 3 else 1e-8 for i in range(3 * n)]
+    xs = [np.full(2, float(i)) for i in range(3 * n)]
+    for n_samples, settled in ((3000, True), (100_000, False)):
+        check = _FlatCost(None, n_samples, settle_on_best=True)
+        # IPOPT ends at the first stop request
+        at = next((i for i, (c, v, x) in enumerate(zip(spiky, viols, xs, strict=True))
+                   if check(i, c, v, x)), None)
+        assert (at is not None) == settled and check.stalled_at_best == settled
+        if settled:
+            best = min((c, i) for i, (c, v) in enumerate(zip(spiky[:at + 1], viols[:at + 1],
+                                                                 strict=True))
+                       if v < 1e-5)[1]
+            assert check.best_x[0] == best and at >= FLAT_COST_ITERATIONS
+            # without the option the same cycle runs on to the iteration limit
+            plain = _FlatCost(None, n_samples)
+            assert not any(plain(i, c, v, x) for i, (c, v, x) in
+                           enumerate(zip(spiky, viols, xs, strict=True)))
+    # still improving by 1e-4 per iteration between the spikes: no stall
+    check = _FlatCost(None, 3000, settle_on_best=True)
+    assert not any(check(i, (0.06 - 1e-4 * i) * (40.0 if i % 9 == 4 else 1.0), 1e-8,
+                         np.zeros(2)) for i in range(3 * n))
+    # iterates that miss the constraints never count as a floor
+    check = _FlatCost(None, 3000, settle_on_best=True)
+    assert not any(check(i, 0.0568, 1e-3, np.zeros(2)) for i in range(3 * n))
     # the user's report still runs and its stop request wins
     seen = []
     check = _FlatCost(lambda it, c, v: seen.append(it) or it == 3)

@@ -44,12 +44,15 @@ then the clutch because the misfit sits where the clutch torque is near zero
    (:func:`test_candidate`): refit the extended model on the estimation part,
    warm-started from the current fit (values: :func:`warm_start`; state
    trajectory: :func:`warm_states`), and measure its gap on the validation
-   part. Refits are made robust and bounded in time: the backlash width is
+   part. Refits are made robust and bounded: the backlash width is
    started narrow and wide (the dead zone makes the cost multimodal in it),
    Gauss-Newton in the states is tried before the estimator's exact state
-   curvature, a fit that does not converge is repeated with the drive-shaft
-   damping held first, and a candidate's refits stop after
-   ``candidate_time_s``; the whole search stops after ``time_budget_s``, and
+   curvature (once where they are the same), a fit that does not converge is
+   repeated with the drive-shaft damping held first, a refit whose best feasible
+   cost has stalled ends at that iterate (a fit at least as good as the one it
+   extends, so the test stays conservative), and a candidate's refits stop after
+   ``candidate_iterations`` IPOPT iterations (or ``candidate_time_s``, if set);
+   the whole search stops after ``time_budget_s``, and
    the candidates it did not reach are listed as not tested. The propeller
    shaft is tested with k_p, c_p at the vehicle's values (J_f, b_f are fixed
    anyway): below 6 Hz only its series connection with the drive shaft is

@@ -65,7 +65,7 @@ def _candidate_doc(c) -> dict:
             "statistic": _r(c.statistic), "p_value": _r(c.p_value, 4),
             "delta_bic": _r(c.delta_bic), "q": c.q, "windows": c.windows,
             "significant": c.significant, "reason": c.reason,
-            "wall_s": round(c.wall_s, 2)}
+            "iterations": c.iterations, "wall_s": round(c.wall_s, 2)}
 
 
 def _step_doc(s: Step) -> dict:

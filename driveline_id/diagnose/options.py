@@ -107,9 +107,18 @@ class DiagnoseOptions:
         and a wide start, since a dead zone makes the cost multimodal in it.
     max_iter_start
         IPOPT iteration limit of the start model's fit.
+    candidate_iterations
+        IPOPT iterations one candidate's refits may take in all (both folds, every
+        start, curvature setting, staged retry and cog pass; each fold an equal
+        share of what is left when it starts; 0: no limit). A candidate stopped by
+        it is rejected with that reason. Counted in iterations rather than seconds so
+        that a log gives the same findings on a slower or busier machine (a
+        wall-clock limit of 120 s decided a gear-14 sensor-lag case on a machine that
+        ran at half the speed of another).
     candidate_time_s
-        Time limit of one candidate's refits [s] (0: none), checked at every
-        IPOPT iteration; a candidate stopped by it is rejected with that reason.
+        Wall-clock limit of one candidate's refits [s] (0: none, the default),
+        checked at every IPOPT iteration; a candidate stopped by it is rejected with
+        that reason.
     time_budget_s
         Time limit of the whole diagnosis after the start model's fit [s] (0:
         none): each candidate gets at most what is left, and candidates not
@@ -168,7 +177,8 @@ class DiagnoseOptions:
         default_factory=lambda: {"drive_shaft_backlash": ({"alpha_b": 0.005},
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
-    candidate_time_s: float = 120.0
+    candidate_iterations: int = 600
+    candidate_time_s: float = 0.0
     time_budget_s: float = 480.0
     #: scale the two limits with the log's grid samples for a plant that is no truck
     scale_time: bool = True

@@ -27,6 +27,7 @@ from .options import say as _say
 from .stages import (
     _INTERRUPT,
     Fold,
+    RefitLimit,
     Stage,
     check_interrupt,
     fit_model,
@@ -95,7 +96,7 @@ class Diagnosis:
 
 
 def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: DiagnoseOptions,
-                init: dict, fix: dict, after_m, ratios, deadline: float | None, limit: float,
+                init: dict, fix: dict, after_m, ratios, limit: RefitLimit,
                 errors: list[str], extra_start: dict | None = None) -> FitResult | None:
     """The best refit of the extended model on one fold's fitted parts, warm-started from
     the current model's fit there (values and state trajectories), over the effect's
@@ -111,8 +112,8 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
     other = {k: v for k, v in extra_start.items() if k in after_m.param_names
              and k not in fix} if extra_start else {}
     for start in [*starts, other] if other else starts:
-        if deadline is not None and time.perf_counter() > deadline:
-            errors.append(f"time limit of {limit:.3g} s reached")
+        if limit.spent():
+            errors.append(limit.reason())
             break
         if best is not None and start is not other and \
                 _on_the_way(start, ini_best, best.values[0]):
@@ -124,12 +125,14 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]
-        for curv in opts.candidate_curvature.get(effect, opts.state_curvature_tries):
-            if deadline is not None and time.perf_counter() > deadline:
+        for curv in distinct_curvatures(
+                opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m):
+            if limit.spent():
                 break
             try:
                 res = fit_model(name, fitted, vehicle, ini, opts, ratios, fix, X0,
-                                deadline=deadline, state_curvature=curv)
+                                limit=limit, state_curvature=curv,
+                                settle_on_best=True)
             except (DrvidError, RuntimeError) as exc:
                 check_interrupt()
                 errors.append(str(exc))
@@ -137,18 +140,32 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             if best is None or res.cost < best.cost:
                 best, ini_best = res, ini
             break
-    if best is None and not (deadline is not None and time.perf_counter() > deadline):
+    if best is None and not limit.spent():
         # the warm starts failed: an effect the current model lacks can have pulled its
         # fit far from the extended model's optimum (a 0.2 s sensor lag in gear 14: the
         # warm refit did not converge in 400 iterations, this cold start in 29), so the
         # extended model is started as the start model was, from the vehicle's values
         try:
             best = fit_model(name, fitted, vehicle, {}, opts, ratios, fix, None,
-                             deadline=deadline, max_iter=opts.max_iter_start)
+                             limit=limit, max_iter=opts.max_iter_start,
+                             settle_on_best=True)
         except (DrvidError, RuntimeError) as exc:
             check_interrupt()
             errors.append(f"{exc} (also from the vehicle's starting values)")
     return best
+
+
+def distinct_curvatures(tries: Sequence[bool | None], model) -> list[bool]:
+    """The constraint-curvature settings of ``tries`` as the estimator applies them to
+    ``model`` (None: exact for a nonlinear model, Gauss-Newton for a linear one), each
+    once: a linear model's (False, None) is one setting, and a second identical refit
+    only repeats the first's iterations."""
+    out: list[bool] = []
+    for c in tries:
+        c = (not model.is_linear) if c is None else bool(c)
+        if c not in out:
+            out.append(c)
+    return out
 
 
 def _on_the_way(start: dict, last_start: dict, last_end: dict) -> bool:
@@ -163,7 +180,8 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
                    ratios: Sequence[dict] | None = None,
                    time_limit_s: float | None = None) -> Candidate:
     """Refit ``current`` plus ``effect`` on every fold, validate it and judge the gain
-    (refits stopped after ``time_limit_s``, default ``opts.candidate_time_s``)."""
+    (refits stopped after ``opts.candidate_iterations`` IPOPT iterations in all, or
+    after ``time_limit_s``, default ``opts.candidate_time_s``)."""
     name = extended_name(current.model_name, effect)
     cand = Candidate(effect, name)
     if name is None:
@@ -189,17 +207,18 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
         cand.reason = f"cannot build the extended model: {exc}"
         return cand
     errors: list[str] = []
-    limit = opts.candidate_time_s if time_limit_s is None else time_limit_s
-    deadline = t0 + limit if limit else None
+    seconds = opts.candidate_time_s if time_limit_s is None else time_limit_s
+    limit = RefitLimit(opts.candidate_iterations, t0 + seconds if seconds else None, seconds)
     folds = []
-    for fold in current.folds:
+    for k, fold in enumerate(current.folds):
         ini = {**warm_start(current.model, fold.fit.values[0], after_m, vehicle)} \
             if fold is not current.folds[0] else init
+        limit.begin_fold(len(current.folds) - k)
         best = _refit_fold(name, effect, fold, vehicle, opts, ini, fix, after_m, ratios,
-                           deadline, limit, errors, current.starts.get(effect))
+                           limit, errors, current.starts.get(effect))
         if best is None:
             cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
-            cand.wall_s = time.perf_counter() - t0
+            cand.wall_s, cand.iterations = time.perf_counter() - t0, limit.used
             return cand
         noise = [r.noise if r is not None else None for r in fold.readings]
         try:
@@ -207,10 +226,10 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
                                        opts, noise))
         except (DrvidError, RuntimeError) as exc:
             cand.reason = f"simulation on the validation part failed: {exc}"
-            cand.wall_s = time.perf_counter() - t0
+            cand.wall_s, cand.iterations = time.perf_counter() - t0, limit.used
             return cand
     cand.stage = Stage(name, folds, time.perf_counter() - t0, fix)
-    cand.wall_s = cand.stage.wall_s
+    cand.wall_s, cand.iterations = cand.stage.wall_s, limit.used
     judge(cand, current, opts)
     if effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
@@ -221,9 +240,11 @@ def _report(opts: DiagnoseOptions, c: Candidate) -> None:
     if c.stage is not None:
         _say(opts, f"  {c.effect:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
                    f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}  "
-                   f"{'significant' if c.significant else '-'}  ({c.wall_s:.1f} s)")
+                   f"{'significant' if c.significant else '-'}  "
+                   f"({c.iterations} iterations, {c.wall_s:.1f} s)")
     else:
-        _say(opts, f"  {c.effect:<28} {c.reason} ({c.wall_s:.1f} s)")
+        _say(opts, f"  {c.effect:<28} {c.reason} ({c.iterations} iterations, "
+                   f"{c.wall_s:.1f} s)")
 
 
 def _budget_left(opts: DiagnoseOptions, t_search: float) -> float | None:

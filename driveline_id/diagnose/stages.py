@@ -165,15 +165,18 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               initial_states: Sequence[np.ndarray] | None = None,
-              max_iter: int | None = None, deadline: float | None = None,
-              state_curvature: bool | None = None, cog_passes: int | None = None
-              ) -> FitResult:
+              max_iter: int | None = None, limit: RefitLimit | None = None,
+              state_curvature: bool | None = None, cog_passes: int | None = None,
+              settle_on_best: bool = False) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
-    parameters ``fix`` held), stopped at ``deadline`` (a ``time.perf_counter()``
-    value; None for no limit).
+    parameters ``fix`` held), stopped where ``limit`` is spent (None: no limit; its
+    iterations are counted at every IPOPT iteration).
 
     A model with cog-wheel sensors re-prepares its data with its own cogs up to
     ``cog_passes`` times (default ``options.cog_passes``, :func:`driveline_id.estimate.fit`).
+    ``settle_on_best``: end at the best feasible iterate where the cost stalls
+    (``FitOptions.settle_on_best``; for a candidate's refit, which is only compared
+    with the model it extends).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -186,14 +189,16 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     init = {k: float(v) for k, v in (init or {}).items() if k in m.param_names and k != "l"}
     fix = {k: float(v) for k, v in (fix or {}).items() if k in m.param_names and k != "l"}
     def late() -> bool:
-        return deadline is not None and time.perf_counter() > deadline
+        return limit is not None and limit.spent()
 
     def watch(it: int, cost: float, viol: float) -> None:
         # IPOPT calls this every iteration; an exception stops it (User_Requested_Stop)
         if _INTERRUPT.is_set():
             raise _OverTimeError("interrupted")
+        if limit is not None:
+            limit.used += 1
         if late():
-            raise _OverTimeError("time limit")
+            raise _OverTimeError(limit.reason())
 
     def run(ini: dict, fx: dict, states) -> FitResult:
         ip = dict(REFIT_IPOPT)
@@ -201,14 +206,15 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
             # a warm start sits near the optimum: a large barrier parameter would push
             # parameters that rest on a bound (a drag near 0) far inside and lose it
             ip.update(WARM_IPOPT)
-        if deadline is not None:
+        if limit is not None and limit.deadline is not None:
             # a safety net beside the per-iteration check
-            ip["max_wall_time"] = max(1.0, deadline - time.perf_counter())
+            ip["max_wall_time"] = max(1.0, limit.deadline - time.perf_counter())
         fo = FitOptions(discretisation=opts.discretisation, init=ini, fix=fx,
                         max_iter=max_iter or opts.max_iter, progress=watch,
                         state_curvature=state_curvature,
                         initial_states=list(states) if states else None, ipopt=ip,
-                        cog_passes=cog_passes or opts.cog_passes)
+                        cog_passes=cog_passes or opts.cog_passes,
+                        settle_on_best=settle_on_best)
         return fit(model_name, list(est), vehicle=vehicle, options=fo,
                    ratios=list(ratios) if ratios else None)
 
@@ -234,12 +240,46 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
         except SolverError as exc:
             check_interrupt()
             if late():
-                raise SolverError(f"estimation stopped at the time limit ({exc})") from None
+                raise SolverError(f"estimation stopped: {limit.reason()} ({exc})") from None
             raise
 
 
 class _OverTimeError(Exception):
-    """Raised in the IPOPT iteration callback when a refit runs over its time limit."""
+    """Raised in the IPOPT iteration callback when a refit runs over its limit."""
+
+
+@dataclass
+class RefitLimit:
+    """What one candidate's refits may spend in all (folds, starts, curvature settings,
+    staged retries, cog passes): IPOPT iterations, counted, so that a log gives the
+    same findings on a slower machine, and, if set, wall-clock time.
+
+    Each fold gets an equal share of the iterations still left when it starts
+    (:meth:`begin_fold`), so that a first fold that does not converge leaves the
+    second its part."""
+
+    iterations: int | None = None      # None or 0: no limit
+    deadline: float | None = None      # a time.perf_counter() value; None: no limit
+    seconds: float | None = None       # the time limit the deadline stands for
+    used: int = 0
+    _fold_end: int | None = None
+
+    def begin_fold(self, folds_left: int) -> None:
+        """Share the iterations left among this fold and the ``folds_left - 1`` after it."""
+        if self.iterations:
+            self._fold_end = self.used + max(1, (self.iterations - self.used) // folds_left)
+
+    def spent(self) -> bool:
+        if self.iterations and self.used >= (self._fold_end or self.iterations):
+            return True
+        return self.deadline is not None and time.perf_counter() > self.deadline
+
+    def reason(self) -> str:
+        if self.iterations and self.used >= self.iterations:
+            return f"iteration limit of {self.iterations} reached"
+        if self.iterations and self.used >= (self._fold_end or self.iterations):
+            return f"this fold's share of the iteration limit of {self.iterations} reached"
+        return f"time limit of {self.seconds or 0:.3g} s reached"
 
 
 #: set by the first Ctrl-C during a diagnosis (:func:`interruptible`); every fit stops at

@@ -147,7 +147,8 @@ def _flat_parameter_held_if_needed(run, m0, fix: dict, init: dict | None,
     except DrvidError as exc:
         check_interrupt()
         name = FLAT_PARAMETER
-        if m0.base != "model1" or name in fix or "time limit" in str(exc):
+        # a fit stopped by a limit (time, iterations) is not retried
+        if m0.base != "model1" or name in fix or "estimation stopped:" in str(exc):
             raise
         value = float((init or {}).get(name, m0.default_values()[name]))
         ratio = m0.i_t * m0.i_f

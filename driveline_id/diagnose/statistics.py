@@ -86,6 +86,7 @@ class Candidate:
     significant: bool = False
     reason: str = ""
     wall_s: float = 0.0
+    iterations: int = 0             # IPOPT iterations of the refits, all folds
     untested: bool = False          # not reached within the time budget
 
     @property

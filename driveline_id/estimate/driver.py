@@ -208,7 +208,7 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
     }
     solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
     w0, lbw, ubw = start_bounds
-    flat = _FlatCost(opts.progress, n_samples)
+    flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best)
     # the callback must outlive the solve: IPOPT calls it through CasADi
     progress = _Progress(nlp["x"].shape[0], nlp["g"].shape[0], flat)
     solver_opts["iteration_callback"] = progress
@@ -224,7 +224,10 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
               model_name, status, iters, build_s, solve_s)
     wopt = np.asarray(sol["x"]).ravel()
     if flat.reached and status == "User_Requested_Stop":
-        status = "Solved_To_Flat_Cost"
+        if flat.stalled_at_best:
+            wopt, status = flat.best_x, "Solved_To_Best_Iterate"
+        else:
+            status = "Solved_To_Flat_Cost"
     if status not in SUCCESS_STATUSES or not np.all(np.isfinite(wopt)):
         raise SolverError(_advice(status, iters))
     return _Solution(wopt, status, iters, build_s, solve_s)

@@ -39,34 +39,73 @@ class _FlatCost:
     gears), IPOPT's dual infeasibility stays near 1e-5 while it walks along that
     direction and the cost no longer changes: the point reached is a least-squares
     optimum whose undetermined combination the covariance shows; the walk is not.
+
+    With ``settle_on_best``, a fit also stops when for ``FLAT_COST_ITERATIONS``
+    iterations (half of them feasible) no iterate that meets the constraints has
+    bettered the best such cost by the tolerance, and the fit ends at that best
+    iterate (:attr:`best_x`): IPOPT can cycle around a floor it does not converge to
+    (a sensor lag refitted beside estimated cogs: second-order-correction steps, cost
+    spikes of 40x between visits to the floor, dual infeasibility 0.06 for hundreds of
+    iterations). For a refit that is only compared with the model it extends, the
+    best iterate is a fit at least that good, so the comparison stays conservative.
     """
 
     def __init__(self, report: Callable[[int, float, float], bool | None] | None,
-                 n_samples: int | None = None) -> None:
+                 n_samples: int | None = None, settle_on_best: bool = False) -> None:
         self.report = report
         self.tolerance = flat_cost_tolerance(n_samples)
+        self.settle_on_best = settle_on_best
         self.history: list[tuple[float, float]] = []
         self.reached = False
+        self._reset()
 
-    def __call__(self, it: int, cost: float, viol: float) -> bool:
+    def _reset(self) -> None:
+        self.history = []
+        #: the best iterate that met the constraints: cost, decision vector, and the
+        #: iteration at which the best last improved by more than the tolerance
+        self.best_cost: float | None = None
+        self.best_x: np.ndarray | None = None
+        self._anchor: tuple[float, int] | None = None
+        self.stalled_at_best = False
+
+    def __call__(self, it: int, cost: float, viol: float, x: np.ndarray | None = None) -> bool:
         stop = bool(self.report(it, cost, viol)) if self.report is not None else False
         if it == 0:
-            self.history = []
+            self._reset()
         self.history.append((float(cost), float(viol)))
         window = self.history[-FLAT_COST_ITERATIONS - 1:]
-        if not stop and len(window) > FLAT_COST_ITERATIONS:
+        if stop:
+            return True
+        if len(window) > FLAT_COST_ITERATIONS:
             costs = [c for c, _ in window]
             if (max(v for _, v in window) < FLAT_COST_FEASIBLE and np.all(np.isfinite(costs))
                     and max(costs) - min(costs) <= self.tolerance * max(abs(cost), 1e-300)):
                 self.reached = True
                 return True
-        return stop
+        if self.settle_on_best and self._stalled(it, float(cost), float(viol), x, window):
+            self.reached = self.stalled_at_best = True
+            return True
+        return False
+
+    def _stalled(self, it: int, cost: float, viol: float, x: np.ndarray | None,
+                 window: list[tuple[float, float]]) -> bool:
+        if viol < FLAT_COST_FEASIBLE and np.isfinite(cost) and x is not None:
+            if self.best_cost is None or cost < self.best_cost:
+                self.best_cost, self.best_x = cost, np.array(x, dtype=float)
+            if self._anchor is None or \
+                    cost < self._anchor[0] - self.tolerance * max(abs(self._anchor[0]), 1e-300):
+                self._anchor = (cost, it)
+        if self._anchor is None or it - self._anchor[1] < FLAT_COST_ITERATIONS:
+            return False
+        feasible = sum(v < FLAT_COST_FEASIBLE for _, v in window[-FLAT_COST_ITERATIONS:])
+        return 2 * feasible >= FLAT_COST_ITERATIONS
 
 
 class _Progress(ca.Callback):
-    """IPOPT iteration callback: reports (iteration, objective, constraint violation)."""
+    """IPOPT iteration callback: reports (iteration, objective, constraint violation,
+    primal iterate)."""
 
-    def __init__(self, nx: int, ng: int, report: Callable[[int, float, float], None]):
+    def __init__(self, nx: int, ng: int, report: Callable[..., bool]):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.report, self.it = nx, ng, report, 0
         self.construct("progress", {})
@@ -96,7 +135,8 @@ class _Progress(ca.Callback):
     def eval(self, arg):
         g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel() if self.ng else np.zeros(1)
         f = float(arg[ca.nlpsol_out().index("f")])
-        stop = self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0)
+        x = np.asarray(arg[ca.nlpsol_out().index("x")]).ravel()
+        stop = self.report(self.it, f, float(np.max(np.abs(g))) if g.size else 0.0, x)
         self.it += 1
         return [1 if stop else 0]   # a true report stops IPOPT (a watchdog)
 

@@ -12,8 +12,10 @@ from .dataset import Dataset
 #: relative standard deviation above which a parameter is flagged
 POORLY_DETERMINED = 0.2
 
-#: solver outcomes that count as a fit; "Solved_To_Flat_Cost": see _FlatCost
-SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Solved_To_Flat_Cost")
+#: solver outcomes that count as a fit; "Solved_To_Flat_Cost" and
+#: "Solved_To_Best_Iterate" (only with FitOptions.settle_on_best): see _FlatCost
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Solved_To_Flat_Cost",
+                    "Solved_To_Best_Iterate")
 
 
 @dataclass
