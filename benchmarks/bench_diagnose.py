@@ -13,6 +13,14 @@ effect named (``none`` if no finding). It prints the confusion matrix "hidden
 effect -> named effect" (an alternative the finding lists counts as named too,
 in brackets), the false-finding rate on clean logs and the rate at which each
 hidden effect is named, and writes every case's result to ``--out``.
+
+For a log with a hidden effect it also fits the true model structure, started from
+the true values, as the search fits its start model, and records how much that
+model shrinks the start model's validation gap: the most that naming the effect can
+show on that log. Where even the true structure stays under the practical floor
+(10 % of the gap, or 25 % of one channel's part), no decision rule with that floor
+can name the effect there; the rates are printed for all logs and for those where
+the true structure clears the floor.
 """
 
 from __future__ import annotations
@@ -120,6 +128,8 @@ def run_case(case: dict) -> dict:
         except Exception as exc:  # noqa: BLE001 - a failed case is a result of the benchmark
             return {**case, "named": "error", "error": str(exc)[:200],
                     "wall_s": time.perf_counter() - t0}
+        truth = _true_model_reduction(case, est, val, veh, diag) \
+            if case["hidden"] != "none" else {}
     f = diag.findings[0] if diag.findings else None
     cands = diag.steps[0].candidates if diag.steps else []
     return {**case, "named": f.effect if f else "none",
@@ -133,7 +143,33 @@ def run_case(case: dict) -> dict:
                            for c in cands},
             "sensors_disagree": [k for k, v in diag.sensors.items()
                                  if isinstance(v, dict) and v.get("disagrees_with_config")],
+            **truth,
             "wall_s": round(time.perf_counter() - t0, 1)}
+
+
+def _true_model_reduction(case: dict, est, val, veh, diag) -> dict:
+    """The validation-gap reduction [%] (total, and the largest of one channel) of the
+    true model structure, fitted from the true values as a start model, against the
+    search's start model, and whether it clears the practical floor."""
+    from driveline_id.diagnose import DiagnoseOptions, diagnose
+    from driveline_id.models import OUTPUT_NAMES
+
+    spec = _spec(case)
+    e, t, w = SENSORS[case["sensors"]]
+    init = {**(spec.values or {}), "cogs_engine": e, "cogs_transmission": t, "cogs_wheel": w}
+    opts = DiagnoseOptions(max_steps=0, jobs=1)
+    try:
+        true = diagnose(est, val, spec.model, veh, init=init, options=opts).start
+    except Exception as exc:  # noqa: BLE001 - recorded with the case
+        return {"true_model_error": str(exc)[:200]}
+    before, after = diag.start.channel_cost, true.channel_cost
+    total = 100.0 * (1.0 - true.gap / diag.start.gap)
+    channel = max(100.0 * (1.0 - after[ch] / before[ch]) if before[ch] > 0 else 0.0
+                  for ch in OUTPUT_NAMES)
+    return {"true_model_reduction_percent": round(total, 1),
+            "true_model_channel_reduction_percent": round(channel, 1),
+            "findable": bool(total >= opts.min_reduction_percent
+                             or channel >= opts.min_channel_reduction_percent)}
 
 
 def confusion(results: list[dict]) -> str:
@@ -175,9 +211,19 @@ def rates(results: list[dict]) -> str:
               "quadratic_air_drag", "propeller_shaft_flexibility"):
         sel = [x for x in results if x["hidden"] == h]
         if sel:
-            hit = sum(x["named"] == h or h in x.get("alternatives", []) for x in sel)
-            out.append(f"{h}: named in {hit}/{len(sel)} = {100 * hit / len(sel):.0f} %")
+            hit = sum(_named(x, h) for x in sel)
+            line = f"{h}: named in {hit}/{len(sel)} = {100 * hit / len(sel):.0f} %"
+            clear = [x for x in sel if x.get("findable")]
+            if clear:
+                ok = sum(_named(x, h) for x in clear)
+                line += (f"; where the true structure clears the floor {ok}/{len(clear)} = "
+                         f"{100 * ok / len(clear):.0f} %")
+            out.append(line)
     return "\n".join(out)
+
+
+def _named(x: dict, h: str) -> bool:
+    return x["named"] == h or h in x.get("alternatives", [])
 
 
 def main() -> None:
@@ -202,8 +248,10 @@ def main() -> None:
         for fut in as_completed(futs):
             r = fut.result()
             results.append(r)
+            true = (f"  true structure {r['true_model_reduction_percent']:5.1f} %"
+                    if "true_model_reduction_percent" in r else "")
             print(f"  {r['hidden']:<28} gear {r['gear']:>2} x{r['size']:<4g} {r['sensors']:<6} "
-                  f"-> {r['named']:<28} {r['wall_s']:6.1f} s", flush=True)
+                  f"-> {r['named']:<28} {r['wall_s']:6.1f} s{true}", flush=True)
     results.sort(key=lambda r: r["seed"])
     # the cases' results first: they took long to compute
     with open(args.out, "w", encoding="utf-8") as fh:
