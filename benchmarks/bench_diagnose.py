@@ -138,8 +138,10 @@ def run_case(case: dict) -> dict:
             "p_value": f.candidate.p_value if f else None,
             "untested": diag.untested,
             "candidates": {c.effect: ({"reduction_percent": round(c.reduction_percent, 1),
-                                       "p_value": c.p_value, "significant": c.significant}
-                                      if c.stage is not None else {"reason": c.reason})
+                                       "p_value": c.p_value, "significant": c.significant,
+                                       "iterations": c.iterations}
+                                      if c.stage is not None else
+                                      {"reason": c.reason, "iterations": c.iterations})
                            for c in cands},
             "sensors_disagree": [k for k, v in diag.sensors.items()
                                  if isinstance(v, dict) and v.get("disagrees_with_config")],

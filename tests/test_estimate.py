@@ -319,3 +319,30 @@ def test_the_parameter_table_flags_each_row_by_its_own_figures(tmp_path):
     assert "at bound" in b2 and ">1000%" in b2
     # the unit column starts at the same place in every row
     assert len({ln.index("kg m^2") if "kg m^2" in ln else ln.index("N") for ln in table}) == 1
+
+
+def test_a_refit_keeps_its_converged_cog_pass_when_the_next_pass_fails(gear1, monkeypatch):
+    """With settle_on_best (a diagnose refit) a cog pass that fails after a converged
+    one leaves that one standing; a plain fit still fails."""
+    import driveline_id.estimate.driver as drv
+    from driveline_id.errors import SolverError
+
+    path, _ = gear1
+    lg = prepare_logs([path], Settings(model=LAG), load_vehicle())
+    ds = [dataset(lg[0].estimation)]
+    real, calls = drv._fit_pass, []
+
+    def second_fails(*a, **k):
+        calls.append(1)
+        if len(calls) > 1:
+            raise SolverError("estimation failed: IPOPT status Maximum_Iterations_Exceeded")
+        return real(*a, **k)
+
+    monkeypatch.setattr(drv, "_fit_pass", second_fails)
+    model = LAG + "+cog_wheel_averaging"
+    res = fit(model, ds, vehicle=load_vehicle(), options=FitOptions(settle_on_best=True))
+    assert len(calls) == 2 and res.success and res.cog_passes == 1
+    calls.clear()
+    with pytest.raises(SolverError):
+        fit(model, ds, vehicle=load_vehicle(), options=FitOptions())
+    assert len(calls) == 2

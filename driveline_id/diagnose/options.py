@@ -114,7 +114,8 @@ class DiagnoseOptions:
         it is rejected with that reason. Counted in iterations rather than seconds so
         that a log gives the same findings on a slower or busier machine (a
         wall-clock limit of 120 s decided a gear-14 sensor-lag case on a machine that
-        ran at half the speed of another).
+        ran at half the speed of another). 600 was too few for a 0.05 rad backlash
+        in gear 5 (its first fold's share ran out after five solves).
     candidate_time_s
         Wall-clock limit of one candidate's refits [s] (0: none, the default),
         checked at every IPOPT iteration; a candidate stopped by it is rejected with
@@ -177,7 +178,7 @@ class DiagnoseOptions:
         default_factory=lambda: {"drive_shaft_backlash": ({"alpha_b": 0.005},
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
-    candidate_iterations: int = 600
+    candidate_iterations: int = 1500
     candidate_time_s: float = 0.0
     time_budget_s: float = 480.0
     #: scale the two limits with the log's grid samples for a plant that is no truck

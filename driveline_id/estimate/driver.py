@@ -86,7 +86,17 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
         # a warm start sits near the optimum: a small barrier keeps it there
         warm = replace(opts, init={**opts.init, **res.theta}, initial_states=res.states,
                        ipopt={"mu_init": WARM_MU_INIT, **opts.ipopt})
-        res = _fit_pass(model_name, shifted, vehicle=vehicle, options=warm, ratios=ratios)
+        try:
+            nxt = _fit_pass(model_name, shifted, vehicle=vehicle, options=warm, ratios=ratios)
+        except SolverError as exc:
+            if not opts.settle_on_best:
+                raise
+            # a refit that is only compared with the model it extends: the converged
+            # pass stands, its timing a pass short of settled (the reading model takes
+            # the difference)
+            _log.info("%s: cog pass failed (%s); the previous pass stands", model_name, exc)
+            break
+        res = nxt
         build_s, solve_s, iters = build_s + res.build_s, solve_s + res.solve_s, \
             iters + res.iterations
         res.cog_passes += 1

@@ -31,7 +31,8 @@ class FitOptions:
     #                                      derivatives; "ad": CasADi AD of the whole NLP
     #                                      (the reference the blocks are tested against)
     #: stop where the best iterate that meets the constraints has not improved for
-    #: FLAT_COST_ITERATIONS iterations and end there (Solved_To_Best_Iterate): for
-    #: refits that are only compared with the model they extend (progress._FlatCost)
+    #: FLAT_COST_ITERATIONS iterations and end there (Solved_To_Best_Iterate), and let
+    #: a converged cog pass stand when the next one fails: for refits that are only
+    #: compared with the model they extend (progress._FlatCost)
     settle_on_best: bool = False
     cog_passes: int = 4                  # most fits of the sensor-timing alternation
