@@ -396,11 +396,12 @@ def test_hidden_propeller_shaft_is_never_another_effect(simulated_log):
 
 
 @pytest.mark.slow
-@pytest.mark.known_failure
-@pytest.mark.xfail(strict=True, reason="known failure: after the backlash is added (93 % "
-                   "smaller gap), the sensor lag's refit from the backlash model does not "
-                   "converge in 300 iterations, warm or cold, with the cogs free")
+@pytest.mark.extended
 def test_two_hidden_effects_are_found_in_two_steps(simulated_log):
+    """A sensor lag and a backlash in one log: both named, one per step, the gap
+    shrinking each time, their sizes recovered. (It failed while the lag's refit from
+    the backlash model cycled at its cost floor until its iteration limit; a refit now
+    ends at its best iterate there.)"""
     path, _ = simulated_log("two",
                             model="model1+transmission_sensor_lag+drive_shaft_backlash", gear=1,
                             seed=27, values={"alpha": 0.11, "alpha_b": 0.035})
