@@ -254,10 +254,11 @@ def main() -> None:
                     if "true_model_reduction_percent" in r else "")
             print(f"  {r['hidden']:<28} gear {r['gear']:>2} x{r['size']:<4g} {r['sensors']:<6} "
                   f"-> {r['named']:<28} {r['wall_s']:6.1f} s{true}", flush=True)
+            # after every case: they take minutes each, and a stopped run keeps them
+            with open(args.out, "w", encoding="utf-8") as fh:
+                yaml.safe_dump({"cases": sorted(results, key=lambda x: x["seed"])}, fh,
+                               sort_keys=False)
     results.sort(key=lambda r: r["seed"])
-    # the cases' results first: they took long to compute
-    with open(args.out, "w", encoding="utf-8") as fh:
-        yaml.safe_dump({"cases": results}, fh, sort_keys=False)
     print()
     print(confusion(results))
     print()

@@ -51,7 +51,7 @@ then the clutch because the misfit sits where the clutch torque is near zero
    repeated with the drive-shaft damping held first, a refit whose best feasible
    cost has stalled ends at that iterate (a fit at least as good as the one it
    extends, so the test stays conservative), and a candidate's refits stop after
-   ``candidate_iterations`` IPOPT iterations (or ``candidate_time_s``, if set);
+   ``candidate_iterations`` IPOPT iterations (or ``candidate_time_s``, a safety net);
    the whole search stops after ``time_budget_s``, and
    the candidates it did not reach are listed as not tested. The propeller
    shaft is tested with k_p, c_p at the vehicle's values (J_f, b_f are fixed

@@ -117,9 +117,12 @@ class DiagnoseOptions:
         ran at half the speed of another). 600 was too few for a 0.05 rad backlash
         in gear 5 (its first fold's share ran out after five solves).
     candidate_time_s
-        Wall-clock limit of one candidate's refits [s] (0: none, the default),
-        checked at every IPOPT iteration; a candidate stopped by it is rejected with
-        that reason.
+        Wall-clock limit of one candidate's refits [s] (0: none), checked at every
+        IPOPT iteration; a candidate stopped by it is rejected with that reason. A
+        safety net: the iterations decide in the benchmark's cases, but an iteration
+        can turn pathological (a two-stage clutch refit in gear 5 took 370 s for 29
+        iterations, which spent the search's budget before the backlash, the log's
+        effect, was tested).
     time_budget_s
         Time limit of the whole diagnosis after the start model's fit [s] (0:
         none): each candidate gets at most what is left, and candidates not
@@ -179,7 +182,7 @@ class DiagnoseOptions:
                                                           {"alpha_b": 0.02})})
     max_iter_start: int = 300
     candidate_iterations: int = 1500
-    candidate_time_s: float = 0.0
+    candidate_time_s: float = 240.0
     time_budget_s: float = 480.0
     #: scale the two limits with the log's grid samples for a plant that is no truck
     scale_time: bool = True
