@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult
+from ..estimate.options import state_curvature_of
 from ..models import build_model, parse_model_name
 from ..models.library import all_effects
 from ..vehicle import Vehicle
@@ -161,8 +162,7 @@ def distinct_curvatures(tries: Sequence[bool | None], model) -> list[bool]:
     once: a linear model's (False, None) is one setting, and a second identical refit
     only repeats the first's iterations."""
     out: list[bool] = []
-    for c in tries:
-        c = (not model.is_linear) if c is None else bool(c)
+    for c in (state_curvature_of(t, model) for t in tries):
         if c not in out:
             out.append(c)
     return out

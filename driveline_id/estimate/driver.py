@@ -19,7 +19,7 @@ from .covariance import correlation, kkt_covariance, load_std, lumped_std
 from .dataset import Dataset
 from .layout import NlpLayout
 from .metrics import cost_32
-from .options import FitOptions
+from .options import FitOptions, state_curvature_of
 from .parameters import FreeParameters, free_parameters
 from .progress import _FlatCost, _Progress
 from .reference import ad_covariance, ad_nlp
@@ -155,8 +155,7 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     # cost (3.2) per sample of the logs as given (a log's last samples short of a
     # shooting interval count too)
     n_total = sum(len(ds.t) for ds in datasets)
-    curvature = (opts.state_curvature if opts.state_curvature is not None
-                 else not models[0].is_linear)
+    curvature = state_curvature_of(opts.state_curvature, models[0])
     if opts.derivatives == "blocks":
         nlp, deriv_opts = block_nlp(syms, params, logs, layout, n_total, curvature)
     else:

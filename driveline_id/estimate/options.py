@@ -36,3 +36,9 @@ class FitOptions:
     #: compared with the model they extend (progress._FlatCost)
     settle_on_best: bool = False
     cog_passes: int = 4                  # most fits of the sensor-timing alternation
+
+
+def state_curvature_of(setting: bool | None, model) -> bool:
+    """Whether a fit of ``model`` uses the exact constraint curvature in the states:
+    ``setting`` (``FitOptions.state_curvature``), or, if None, for a nonlinear model."""
+    return bool(setting) if setting is not None else not model.is_linear

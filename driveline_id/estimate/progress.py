@@ -55,12 +55,11 @@ class _FlatCost:
         self.report = report
         self.tolerance = flat_cost_tolerance(n_samples)
         self.settle_on_best = settle_on_best
-        self.history: list[tuple[float, float]] = []
         self.reached = False
         self._reset()
 
     def _reset(self) -> None:
-        self.history = []
+        self.history: list[tuple[float, float]] = []
         #: the best iterate that met the constraints: cost, decision vector, and the
         #: iteration at which the best last improved by more than the tolerance
         self.best_cost: float | None = None
