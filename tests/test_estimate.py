@@ -198,6 +198,50 @@ def test_block_derivatives_equal_automatic_differentiation(simulated_log):
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
 
 
+def test_hessian_from_the_jacobians_sweeps_equals_automatic_differentiation(
+        simulated_log, monkeypatch):
+    """The Gauss-Newton Hessian formed from the last Jacobian call's residual Jacobians
+    (and the backlash's curvature) equals CasADi AD's Hessian, also when the solver asks
+    for it at another point than its last Jacobian."""
+    import driveline_id.estimate.driver as driver
+    from driveline_id.estimate.reference import ad_nlp
+
+    path, _ = simulated_log("hess", model=LAG + "+drive_shaft_backlash", gear=1,
+                            duration=10.0, seed=1313)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    built = {}
+    block_nlp = driver.block_nlp
+
+    def keep(*args):
+        built["args"] = args
+        built["nlp"], built["deriv"] = block_nlp(*args)
+        return built["nlp"], built["deriv"]
+
+    monkeypatch.setattr(driver, "block_nlp", keep)
+    res = fit(LAG + "+drive_shaft_backlash", [ds], vehicle=veh)
+    assert res.success
+    syms, params, logs, layout, n_total, curvature = built["args"]
+    assert curvature
+    _, reference = ad_nlp(syms, params, logs, n_total, curvature)
+    deriv = built["deriv"]
+    rng = np.random.default_rng(5)
+    n_w, n_g = layout.n_w, layout.n_g
+    x0 = rng.uniform(0.8, 1.2, n_w)
+    x1 = x0 * rng.uniform(0.9, 1.1, n_w)
+    lam = rng.normal(0.0, 1.0, n_g)
+    H_ref = reference["hess_lag"](x1, [], 0.7, lam).sparse().toarray()
+    deriv["jac_g"](x1, [])
+    H_same = deriv["hess_lag"](x1, [], 0.7, lam).sparse().toarray()
+    deriv["jac_g"](x0, [])                      # the solver's last Jacobian elsewhere
+    H_other = deriv["hess_lag"](x1, [], 0.7, lam).sparse().toarray()
+    scale = np.max(np.abs(H_ref))
+    assert np.max(np.abs(np.triu(H_same) - np.triu(H_ref))) < 1e-9 * scale
+    assert np.max(np.abs(H_other - H_same)) == 0.0
+    assert np.max(np.abs(deriv["hess_lag"](x0, [], 0.7, lam).sparse().toarray()
+                         - H_same)) > 1e-6 * scale
+
+
 def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(simulated_log):
     """A lag-free log pulls alpha towards 0, where the filter (3.6) becomes a mode the
     fixed-step RK4 cannot follow; the fit keeps alpha at half a sub-step or more and

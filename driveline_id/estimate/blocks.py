@@ -9,6 +9,12 @@ faster than the log length. With ``curvature`` the Lagrangian also gets the exac
 derivative of the continuity constraints in the node states (parameters and loads
 frozen), block diagonal: it stops the Gauss-Newton 2-cycles at the knees of backlash and
 clutch springs.
+
+The Jacobian's forward sweeps give the residuals' interval Jacobians J_r too; the
+solver asks for the Hessian at the point of its last Jacobian, so the Hessian's
+Gauss-Newton blocks are formed from those (:class:`_JacobianWithResiduals`,
+:class:`_GaussNewtonHessian`) instead of a second set of sweeps, which cost twice the
+Jacobian's.
 """
 
 from __future__ import annotations
@@ -31,23 +37,26 @@ class _IntervalFunctions:
     The interval's local variables v are (node state x_k, theta[, scaled load]), V of
     them; each function takes (x_k, u[0..M], y (3, M), theta, load) and:
     ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> (x_{k+1},
-    -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros);
-    ``gradient`` -> (weighted residuals, d(cost)/dv); ``hessian`` (also lambda_k,
-    lambda_f) -> the Lagrangian's block (V, V). The Jacobian and the gradient carry the
-    values they are derivatives of, which their sweeps compute anyway, so that the
-    solver's Jacobian and gradient calls do not simulate the intervals a second time.
-    ``final`` (x_K, theta, load) -> (squared residual, gradient) of the last node,
-    ``final_hessian`` (also lambda_f) its Gauss-Newton block.
+    -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros; the weighted
+    residuals' Jacobian dr/dv (3M, V) dense, column-major); ``gradient`` -> (weighted
+    residuals, d(cost)/dv); ``curvature`` (also lambda_k; None without curvature) ->
+    the continuity constraints' block (V, V), nonzero in its (x_k, x_k) corner. The
+    Jacobian and the gradient carry the values they are derivatives of, which their
+    sweeps compute anyway, so that the solver's Jacobian and gradient calls do not
+    simulate the intervals a second time. ``final`` (x_K, theta, load) -> (squared
+    residual, gradient) of the last node, ``final_hessian`` (also lambda_f) its
+    Gauss-Newton block.
     """
 
     evaluate: ca.Function
     jacobian: ca.Function
     jac_mask: np.ndarray
     gradient: ca.Function
-    hessian: ca.Function
+    curvature: ca.Function | None
     final: ca.Function
     final_hessian: ca.Function
     n_local: int
+    n_residuals: int
 
 
 def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool,
@@ -78,23 +87,26 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     r = ca.vec((yseg - ca.horzcat(*ys)) * ca.repmat(weight, 1, M))
     v = ca.vertcat(xs, theta, load_s) if has_load else ca.vertcat(xs, theta)
     V = v.shape[0]
-    Jg = ca.jacobian(xnext, v)
-    Jr = ca.jacobian(r, v)
+    # one set of forward sweeps for both: the residuals' Jacobian is a by-product
+    J_all = ca.jacobian(ca.vertcat(xnext, r), v)
+    Jg, Jr = J_all[:n, :], J_all[n:, :]
     grad = ca.gradient(0.5 * ca.sumsqr(r), v) / n_total     # reverse mode: cheap
-    Hl = lam_f * ca.mtimes(Jr.T, Jr) / n_total
+    args = [xs, useg, yseg, theta, load_s]
+    curvature_fn = None
     if curvature:
         Cxx = -ca.hessian(ca.dot(lam, xnext), xs)[0]
-        Hl = Hl + ca.diagcat(Cxx, ca.SX.zeros(V - n, V - n))
-    args = [xs, useg, yseg, theta, load_s]
+        curvature_fn = ca.Function("interval_curvature", [*args, lam],
+                                   [ca.vec(ca.densify(ca.diagcat(Cxx, ca.SX(V - n, V - n))))])
     final, final_hessian = _final_node_functions(log, p, theta, load_s, lam_f, has_load,
                                                  n_total)
     return _IntervalFunctions(
         evaluate=ca.Function("interval_eval", args, [xnext, r]),
-        jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg))]),
+        jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg)),
+                                                     ca.vec(ca.densify(Jr))]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
         gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
-        hessian=ca.Function("interval_hess", [*args, lam, lam_f], [ca.vec(Hl)]),
-        final=final, final_hessian=final_hessian, n_local=V)
+        curvature=curvature_fn,
+        final=final, final_hessian=final_hessian, n_local=V, n_residuals=r.shape[0])
 
 
 def _final_node_functions(log: ShootingLog, p: ca.SX, theta: ca.SX, load_s: ca.SX,
@@ -125,8 +137,10 @@ class _MappedBlocks:
     jac_continuity: ca.MX    # the same g, from the Jacobian's mapped call
     grad_cost: ca.MX         # the same term, from the gradient's mapped call
     jacobian: ca.MX          # (n V, K)
+    residual_jacobian: ca.MX  # (3M V, K): dr/dv of each interval
     gradient: ca.MX          # (V, K)
-    hessian: ca.MX           # (V V, K)
+    hessian: ca.MX           # (V V, K): gauss_newton plus the curvature, if any
+    gauss_newton: ca.MX      # (V V, K) symbol: lam_f J_r^T J_r / N, formed outside
     final_gradient: ca.MX    # (V,)
     final_hessian: ca.MX     # (V V,)
     multipliers: ca.MX       # the log's constraint multipliers (n, K)
@@ -136,6 +150,7 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
                    load: ca.MX | None, theta: ca.MX, lam_f: ca.MX, d: int,
                    n_total: int) -> _MappedBlocks:
     K, M = log.n_intervals, log.samples_per_node
+    V = fns.n_local
     load_arg = load if load is not None else ca.MX(0.0)
     U = ca.DM(log.inputs)
     # columns kM..kM+M-1 belong to interval k; a missing speed has weight 0
@@ -144,15 +159,17 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    Xn_jac, jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    Xn_jac, jac, jac_r = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     R_grad, grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    hess = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
-                                                                ca.repmat(lam_f, 1, K))
+    gauss_newton = ca.MX.sym(f"gn{d}", V * V, K)
+    hess = gauss_newton
+    if fns.curvature is not None:
+        hess = hess + fns.curvature.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d)
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
                          ca.vec(nodes[:, 1:] - Xn_jac),
                          0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,
-                         jac, grad, hess, final_grad, final_hess, lam_d)
+                         jac, jac_r, grad, hess, gauss_newton, final_grad, final_hess, lam_d)
 
 
 def _local_index(slots: LogSlots, n_theta: int, V: int) -> np.ndarray:
@@ -281,6 +298,7 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     lam_f = ca.MX.sym("lam_f")
     deriv = _Derivatives(params.n_theta)
     g_parts, f_terms, lam_g_all, g_jac_parts, f_grad_terms = [], [], [], [], []
+    residual_jacobians, gauss_newton, block_shapes = [], [], []
     for d, (log, slots) in enumerate(zip(logs, layout.logs, strict=True)):
         fns = _interval_functions(log, params, slots.load is not None, n_total, curvature)
         blocks = _mapped_blocks(fns, log, unknowns.nodes[d], unknowns.loads[d],
@@ -289,6 +307,9 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
         f_terms.append(blocks.cost)
         g_jac_parts.append(blocks.jac_continuity)
         f_grad_terms.append(blocks.grad_cost)
+        residual_jacobians.append(blocks.residual_jacobian)
+        gauss_newton.append(blocks.gauss_newton)
+        block_shapes.append((fns.n_residuals, fns.n_local))
         loc = _local_index(slots, params.n_theta, fns.n_local)
         deriv.add_jacobian(blocks, slots, loc, fns.jac_mask, fns.n_local)
         deriv.add_gradient(blocks, slots, fns.n_local)
@@ -305,15 +326,143 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     H = deriv.hessian(n_w)
     g_jac = ca.vertcat(*g_jac_parts)
     f_grad = sum(f_grad_terms[1:], f_grad_terms[0])
-    jac_fn = ca.Function("nlp_jac_g", [decision, pp], [ca.densify(g_jac), J], ["x", "p"],
-                         ["g", "jac_g_x"])
+    jac_fn = _JacobianWithResiduals(ca.Function(
+        "nlp_jac_g_r", [decision, pp], [ca.densify(g_jac), J, *residual_jacobians]))
     # dense: the solver interface copies the output's nonzeros into an nx-long buffer
     grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f_grad, ca.densify(grad)],
                           ["x", "p"], ["f", "grad_f_x"])
-    hess_fn = ca.Function("nlp_hess_l", [decision, pp, lam_f, lam_g], [H],
-                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    hess_fn = _GaussNewtonHessian(
+        ca.Function("nlp_hess_l_assemble", [decision, pp, lam_f, lam_g, *gauss_newton], [H]),
+        jac_fn, block_shapes, n_total)
     derivatives = {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
     return {"x": decision, "f": f, "g": g}, derivatives
+
+
+class _BufferCall:
+    """Calls a CasADi function on numpy/memoryview buffers: CasADi's DM conversions cost
+    about 0.1 us per number, more than the interval blocks' own arithmetic."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._buffer, self._eval = fn.buffer()
+        # an input not given (None, as CasADi passes it) is zero; an output nobody asked
+        # for still needs somewhere to go
+        self._zeros = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._spare = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
+
+    def __call__(self, args: Sequence, results: Sequence) -> None:
+        for i, a in enumerate(args):
+            a = self._zeros[i] if a is None else a
+            self._buffer.set_arg(i, a if isinstance(a, memoryview) else memoryview(a))
+        for i, r in enumerate(results):
+            r = self._spare[i] if r is None else r
+            self._buffer.set_res(i, r if isinstance(r, memoryview) else memoryview(r))
+        self._eval()
+
+
+class _JacobianWithResiduals(ca.Callback):
+    """The solver's ``jac_g`` (x, p) -> (g, dg/dw); keeps the residuals' interval
+    Jacobians its sweeps computed, and the point, for :class:`_GaussNewtonHessian`."""
+
+    def __init__(self, inner: ca.Function) -> None:
+        ca.Callback.__init__(self)
+        self._inner = inner
+        self._call = _BufferCall(inner)
+        self.point = np.full(inner.nnz_in(0), np.nan)
+        self.residual_jacobians = [np.empty(inner.nnz_out(i)) for i in range(2, inner.n_out())]
+        self.construct("nlp_jac_g", {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 2
+
+    def get_name_in(self, i: int) -> str:
+        return ("x", "p")[i]
+
+    def get_name_out(self, i: int) -> str:
+        return ("g", "jac_g_x")[i]
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return self._inner.sparsity_in(i)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._inner.sparsity_out(i)
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
+        self.point[:] = np.frombuffer(arg[0], dtype=np.float64)
+        self._call([self.point, arg[1]], [res[0], res[1], *self.residual_jacobians])
+        return 0
+
+    def residual_jacobians_at(self, x: np.ndarray) -> list[np.ndarray]:
+        """The residuals' interval Jacobians at ``x``, from the last call if it was there."""
+        if not np.array_equal(self.point, x):
+            self.point[:] = x
+            self._call([self.point, None], [None, None, *self.residual_jacobians])
+        return self.residual_jacobians
+
+
+class _GaussNewtonHessian(ca.Callback):
+    """The solver's ``hess_lag`` (x, p, lam_f, lam_g) -> the Lagrangian's Hessian (upper
+    triangle): the Gauss-Newton blocks lam_f J_r^T J_r / N of each interval formed from
+    the Jacobian's J_r, then placed (and the curvature added) by ``assemble``."""
+
+    def __init__(self, assemble: ca.Function, jacobian: _JacobianWithResiduals,
+                 block_shapes: Sequence[tuple[int, int]], n_total: int) -> None:
+        ca.Callback.__init__(self)
+        self._assemble = assemble
+        self._call = _BufferCall(assemble)
+        self._jacobian = jacobian
+        self._shapes = list(block_shapes)
+        self._n_total = n_total
+        self._blocks = [np.empty(assemble.nnz_in(4 + d)) for d in range(len(self._shapes))]
+        self.construct("nlp_hess_l", {})
+
+    def get_n_in(self) -> int:
+        return 4
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i: int) -> str:
+        return "triu_hess_gamma_x_x"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return self._assemble.sparsity_in(i)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._assemble.sparsity_out(0)
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
+        x = np.frombuffer(arg[0], dtype=np.float64)
+        scale = float(np.frombuffer(arg[2], dtype=np.float64)[0]) / self._n_total
+        jacobians = self._jacobian.residual_jacobians_at(x)
+        for jr, (n_r, V), out in zip(jacobians, self._shapes, self._blocks, strict=True):
+            gauss_newton_blocks(jr, n_r, V, scale, out)
+        self._call([*arg, *self._blocks], res)
+        return 0
+
+
+def gauss_newton_blocks(residual_jacobians: np.ndarray, n_residuals: int, n_local: int,
+                        scale: float = 1.0, out: np.ndarray | None = None) -> np.ndarray:
+    """scale J_r^T J_r of each interval, flat: per interval its (V, V) block column-major,
+    from the intervals' residual Jacobians, flat the same way (each J_r (n_r, V))."""
+    Jt = residual_jacobians.reshape(-1, n_local, n_residuals)     # (K, V, n_r): J_r^T
+    H = np.matmul(Jt, Jt.transpose(0, 2, 1))                     # (K, V, V), symmetric
+    H *= scale
+    if out is None:
+        return H.ravel()
+    out[:] = H.ravel()
+    return out
 
 
 def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX:
