@@ -198,11 +198,13 @@ def test_block_derivatives_equal_automatic_differentiation(simulated_log):
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
 
 
-def test_hessian_from_the_jacobians_sweeps_equals_automatic_differentiation(
+def test_derivatives_from_one_sweep_equal_automatic_differentiation(
         simulated_log, monkeypatch):
-    """The Gauss-Newton Hessian formed from the last Jacobian call's residual Jacobians
-    (and the backlash's curvature) equals CasADi AD's Hessian, also when the solver asks
-    for it at another point than its last Jacobian."""
+    """The constraint Jacobian, the cost's gradient and the Gauss-Newton Hessian (with the
+    backlash's curvature), all formed from one cached sweep of the intervals, equal CasADi
+    AD's, also when asked for at another point than the last sweep."""
+    import casadi as ca
+
     import driveline_id.estimate.driver as driver
     from driveline_id.estimate.reference import ad_nlp
 
@@ -240,6 +242,18 @@ def test_hessian_from_the_jacobians_sweeps_equals_automatic_differentiation(
     assert np.max(np.abs(H_other - H_same)) == 0.0
     assert np.max(np.abs(deriv["hess_lag"](x0, [], 0.7, lam).sparse().toarray()
                          - H_same)) > 1e-6 * scale
+    nlp = built["nlp"]
+    ad = ca.Function("ad", [nlp["x"]], [nlp["f"], ca.gradient(nlp["f"], nlp["x"]), nlp["g"],
+                                        ca.jacobian(nlp["g"], nlp["x"])])
+    f_ref, grad_ref, g_ref, A_ref = ad(x1)
+    f_b, grad_b = deriv["grad_f"](x1, [])
+    g_b, A_b = deriv["jac_g"](x1, [])
+    assert float(f_b) == pytest.approx(float(f_ref), rel=1e-12)
+    assert np.allclose(np.asarray(grad_b).ravel(), np.asarray(grad_ref).ravel(), rtol=1e-9,
+                       atol=1e-12 * np.max(np.abs(np.asarray(grad_ref))))
+    assert np.allclose(np.asarray(g_b).ravel(), np.asarray(g_ref).ravel(), rtol=0, atol=1e-12)
+    assert np.allclose(A_b.sparse().toarray(), A_ref.sparse().toarray(), rtol=1e-9,
+                       atol=1e-12)
 
 
 def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(simulated_log):

@@ -38,20 +38,18 @@ class _IntervalFunctions:
     them; each function takes (x_k, u[0..M], y (3, M), theta, load) and:
     ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> (x_{k+1},
     -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros; the weighted
-    residuals' Jacobian dr/dv (3M, V) dense, column-major); ``gradient`` -> (weighted
-    residuals, d(cost)/dv); ``curvature`` (also lambda_k; None without curvature) ->
-    the continuity constraints' block (V, V), nonzero in its (x_k, x_k) corner. The
-    Jacobian and the gradient carry the values they are derivatives of, which their
-    sweeps compute anyway, so that the solver's Jacobian and gradient calls do not
-    simulate the intervals a second time. ``final`` (x_K, theta, load) -> (squared
-    residual, gradient) of the last node, ``final_hessian`` (also lambda_f) its
-    Gauss-Newton block.
+    residuals' Jacobian dr/dv (3M, V) dense, column-major; the weighted residuals): the
+    values its sweeps compute anyway, from which the cost's gradient J_r^T r and the
+    Gauss-Newton block J_r^T J_r follow without simulating the interval again;
+    ``curvature`` (also lambda_k; None without curvature) -> the continuity
+    constraints' block (V, V), nonzero in its (x_k, x_k) corner. ``final`` (x_K, theta,
+    load) -> (squared residual, gradient) of the last node, ``final_hessian`` (also
+    lambda_f) its Gauss-Newton block.
     """
 
     evaluate: ca.Function
     jacobian: ca.Function
     jac_mask: np.ndarray
-    gradient: ca.Function
     curvature: ca.Function | None
     final: ca.Function
     final_hessian: ca.Function
@@ -90,7 +88,6 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     # one set of forward sweeps for both: the residuals' Jacobian is a by-product
     J_all = ca.jacobian(ca.vertcat(xnext, r), v)
     Jg, Jr = J_all[:n, :], J_all[n:, :]
-    grad = ca.gradient(0.5 * ca.sumsqr(r), v) / n_total     # reverse mode: cheap
     args = [xs, useg, yseg, theta, load_s]
     curvature_fn = None
     if curvature:
@@ -102,9 +99,8 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     return _IntervalFunctions(
         evaluate=ca.Function("interval_eval", args, [xnext, r]),
         jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg)),
-                                                     ca.vec(ca.densify(Jr))]),
+                                                     ca.vec(ca.densify(Jr)), r]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
-        gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
         curvature=curvature_fn,
         final=final, final_hessian=final_hessian, n_local=V, n_residuals=r.shape[0])
 
@@ -135,10 +131,12 @@ class _MappedBlocks:
     continuity: ca.MX        # g of the log
     cost: ca.MX              # its term of the objective (cost (3.2) per sample / 2)
     jac_continuity: ca.MX    # the same g, from the Jacobian's mapped call
-    grad_cost: ca.MX         # the same term, from the gradient's mapped call
     jacobian: ca.MX          # (n V, K)
     residual_jacobian: ca.MX  # (3M V, K): dr/dv of each interval
-    gradient: ca.MX          # (V, K)
+    residuals: ca.MX         # (3M, K): the weighted residuals, from the same call
+    gradient: ca.MX          # (V, K) symbol: J_r^T r / N, formed outside
+    sweep_cost: ca.MX        # symbol: the log's 0.5 |r|^2 / N, formed outside
+    grad_cost: ca.MX         # the log's term of the objective, with the final node's
     hessian: ca.MX           # (V V, K): gauss_newton plus the curvature, if any
     gauss_newton: ca.MX      # (V V, K) symbol: lam_f J_r^T J_r / N, formed outside
     final_gradient: ca.MX    # (V,)
@@ -159,17 +157,18 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    Xn_jac, jac, jac_r = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    R_grad, grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    Xn_jac, jac, jac_r, R_jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    grad = ca.MX.sym(f"grad{d}", V, K)
+    sweep_cost = ca.MX.sym(f"cost{d}")
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
     gauss_newton = ca.MX.sym(f"gn{d}", V * V, K)
     hess = gauss_newton
     if fns.curvature is not None:
         hess = hess + fns.curvature.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d)
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
-                         ca.vec(nodes[:, 1:] - Xn_jac),
-                         0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,
-                         jac, jac_r, grad, hess, gauss_newton, final_grad, final_hess, lam_d)
+                         ca.vec(nodes[:, 1:] - Xn_jac), jac, jac_r, R_jac, grad,
+                         sweep_cost, sweep_cost + 0.5 * final_sq / n_total,
+                         hess, gauss_newton, final_grad, final_hess, lam_d)
 
 
 def _local_index(slots: LogSlots, n_theta: int, V: int) -> np.ndarray:
@@ -298,7 +297,7 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     lam_f = ca.MX.sym("lam_f")
     deriv = _Derivatives(params.n_theta)
     g_parts, f_terms, lam_g_all, g_jac_parts, f_grad_terms = [], [], [], [], []
-    residual_jacobians, gauss_newton, block_shapes = [], [], []
+    sweep_outputs, gradients, costs, gauss_newton, shapes = [], [], [], [], []
     for d, (log, slots) in enumerate(zip(logs, layout.logs, strict=True)):
         fns = _interval_functions(log, params, slots.load is not None, n_total, curvature)
         blocks = _mapped_blocks(fns, log, unknowns.nodes[d], unknowns.loads[d],
@@ -307,9 +306,11 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
         f_terms.append(blocks.cost)
         g_jac_parts.append(blocks.jac_continuity)
         f_grad_terms.append(blocks.grad_cost)
-        residual_jacobians.append(blocks.residual_jacobian)
+        sweep_outputs += [blocks.residual_jacobian, blocks.residuals]
+        gradients.append(blocks.gradient)
+        costs.append(blocks.sweep_cost)
         gauss_newton.append(blocks.gauss_newton)
-        block_shapes.append((fns.n_residuals, fns.n_local))
+        shapes.append((fns.n_residuals, fns.n_local))
         loc = _local_index(slots, params.n_theta, fns.n_local)
         deriv.add_jacobian(blocks, slots, loc, fns.jac_mask, fns.n_local)
         deriv.add_gradient(blocks, slots, fns.n_local)
@@ -326,15 +327,17 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     H = deriv.hessian(n_w)
     g_jac = ca.vertcat(*g_jac_parts)
     f_grad = sum(f_grad_terms[1:], f_grad_terms[0])
-    jac_fn = _JacobianWithResiduals(ca.Function(
-        "nlp_jac_g_r", [decision, pp], [ca.densify(g_jac), J, *residual_jacobians]))
-    # dense: the solver interface copies the output's nonzeros into an nx-long buffer
-    grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f_grad, ca.densify(grad)],
-                          ["x", "p"], ["f", "grad_f_x"])
+    sweeps = _Sweeps(ca.Function("nlp_sweeps", [decision, pp],
+                                 [ca.densify(g_jac), J, *sweep_outputs]), shapes, n_total)
+    # dense gradient: the solver interface copies the output's nonzeros into an nx buffer
+    grad_fn = _CostGradient(ca.Function("nlp_grad_f_assemble",
+                                        [decision, pp, *gradients, *costs],
+                                        [f_grad, ca.densify(grad)]), sweeps)
     hess_fn = _GaussNewtonHessian(
         ca.Function("nlp_hess_l_assemble", [decision, pp, lam_f, lam_g, *gauss_newton], [H]),
-        jac_fn, block_shapes, n_total)
-    derivatives = {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
+        sweeps)
+    derivatives = {"jac_g": _ConstraintJacobian(sweeps), "grad_f": grad_fn,
+                   "hess_lag": hess_fn}
     return {"x": decision, "f": f, "g": g}, derivatives
 
 
@@ -359,110 +362,138 @@ class _BufferCall:
         self._eval()
 
 
-class _JacobianWithResiduals(ca.Callback):
-    """The solver's ``jac_g`` (x, p) -> (g, dg/dw); keeps the residuals' interval
-    Jacobians its sweeps computed, and the point, for :class:`_GaussNewtonHessian`."""
+class _Sweeps:
+    """The intervals' forward sweeps at one point w: the continuity constraints g, their
+    Jacobian's nonzeros, and per log the residuals' interval Jacobians J_r and the
+    weighted residuals r. The solver asks for g's Jacobian, the cost's gradient and the
+    Lagrangian's Hessian at each new iterate; the first of them sweeps, the others
+    reuse it."""
 
-    def __init__(self, inner: ca.Function) -> None:
-        ca.Callback.__init__(self)
-        self._inner = inner
-        self._call = _BufferCall(inner)
-        self.point = np.full(inner.nnz_in(0), np.nan)
-        self.residual_jacobians = [np.empty(inner.nnz_out(i)) for i in range(2, inner.n_out())]
-        self.construct("nlp_jac_g", {})
+    def __init__(self, fn: ca.Function, shapes: Sequence[tuple[int, int]],
+                 n_total: int) -> None:
+        self.function = fn
+        self._call = _BufferCall(fn)
+        self.shapes = list(shapes)          # per log (3M, V)
+        self.n_total = n_total
+        self.point = np.full(fn.nnz_in(0), np.nan)
+        self._out = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
 
-    def get_n_in(self) -> int:
-        return 2
-
-    def get_n_out(self) -> int:
-        return 2
-
-    def get_name_in(self, i: int) -> str:
-        return ("x", "p")[i]
-
-    def get_name_out(self, i: int) -> str:
-        return ("g", "jac_g_x")[i]
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return self._inner.sparsity_in(i)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return self._inner.sparsity_out(i)
-
-    def has_eval_buffer(self) -> bool:
-        return True
-
-    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
-        self.point[:] = np.frombuffer(arg[0], dtype=np.float64)
-        self._call([self.point, arg[1]], [res[0], res[1], *self.residual_jacobians])
-        return 0
-
-    def residual_jacobians_at(self, x: np.ndarray) -> list[np.ndarray]:
-        """The residuals' interval Jacobians at ``x``, from the last call if it was there."""
+    def at(self, x: np.ndarray) -> list[np.ndarray]:
+        """[g, Jacobian nonzeros, (J_r, r) per log] at ``x``."""
         if not np.array_equal(self.point, x):
             self.point[:] = x
-            self._call([self.point, None], [None, None, *self.residual_jacobians])
-        return self.residual_jacobians
+            self._call([self.point, None], self._out)
+        return self._out
+
+    def per_log(self, x: np.ndarray):
+        """Per log ((K, V, 3M) J_r^T of each interval, (K, 3M) r of each interval)."""
+        out = self.at(x)
+        for d, (n_r, V) in enumerate(self.shapes):
+            jr, r = out[2 + 2 * d], out[3 + 2 * d]
+            yield jr.reshape(-1, V, n_r), r.reshape(-1, n_r)
 
 
-class _GaussNewtonHessian(ca.Callback):
-    """The solver's ``hess_lag`` (x, p, lam_f, lam_g) -> the Lagrangian's Hessian (upper
-    triangle): the Gauss-Newton blocks lam_f J_r^T J_r / N of each interval formed from
-    the Jacobian's J_r, then placed (and the curvature added) by ``assemble``."""
+class _SweepCallback(ca.Callback):
+    """A solver function served from :class:`_Sweeps`, with sparsities, names and a
+    buffer evaluation (no DM conversion)."""
 
-    def __init__(self, assemble: ca.Function, jacobian: _JacobianWithResiduals,
-                 block_shapes: Sequence[tuple[int, int]], n_total: int) -> None:
+    names_in: tuple[str, ...] = ()
+    names_out: tuple[str, ...] = ()
+
+    def __init__(self, name: str, sweeps: _Sweeps, like: ca.Function) -> None:
         ca.Callback.__init__(self)
-        self._assemble = assemble
-        self._call = _BufferCall(assemble)
-        self._jacobian = jacobian
-        self._shapes = list(block_shapes)
-        self._n_total = n_total
-        self._blocks = [np.empty(assemble.nnz_in(4 + d)) for d in range(len(self._shapes))]
-        self.construct("nlp_hess_l", {})
+        self._sweeps = sweeps
+        self._like = like            # a function of the same inputs and outputs
+        self.construct(name, {})
 
     def get_n_in(self) -> int:
-        return 4
+        return len(self.names_in)
 
     def get_n_out(self) -> int:
-        return 1
+        return len(self.names_out)
 
     def get_name_in(self, i: int) -> str:
-        return ("x", "p", "lam_f", "lam_g")[i]
+        return self.names_in[i]
 
     def get_name_out(self, i: int) -> str:
-        return "triu_hess_gamma_x_x"
+        return self.names_out[i]
 
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return self._assemble.sparsity_in(i)
+        return self._like.sparsity_in(i)
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return self._assemble.sparsity_out(0)
+        return self._like.sparsity_out(i)
 
     def has_eval_buffer(self) -> bool:
         return True
+
+
+class _ConstraintJacobian(_SweepCallback):
+    """The solver's ``jac_g`` (x, p) -> (g, dg/dw)."""
+
+    names_in, names_out = ("x", "p"), ("g", "jac_g_x")
+
+    def __init__(self, sweeps: _Sweeps) -> None:
+        super().__init__("nlp_jac_g", sweeps, sweeps.function)
+
+    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
+        out = self._sweeps.at(np.frombuffer(arg[0], dtype=np.float64))
+        for i in (0, 1):
+            if res[i] is not None:
+                np.frombuffer(res[i], dtype=np.float64)[:] = out[i]
+        return 0
+
+
+class _CostGradient(_SweepCallback):
+    """The solver's ``grad_f`` (x, p) -> (f, df/dw): per interval J_r^T r / N and
+    0.5 |r|^2 / N from the sweeps, placed (and the final nodes added) by ``assemble``."""
+
+    names_in, names_out = ("x", "p"), ("f", "grad_f_x")
+
+    def __init__(self, assemble: ca.Function, sweeps: _Sweeps) -> None:
+        self._call = _BufferCall(assemble)
+        self._blocks = [np.empty(assemble.nnz_in(2 + d)) for d in range(len(sweeps.shapes))]
+        self._costs = [np.empty(1) for _ in sweeps.shapes]
+        super().__init__("nlp_grad_f", sweeps, assemble)
 
     def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
         x = np.frombuffer(arg[0], dtype=np.float64)
-        scale = float(np.frombuffer(arg[2], dtype=np.float64)[0]) / self._n_total
-        jacobians = self._jacobian.residual_jacobians_at(x)
-        for jr, (n_r, V), out in zip(jacobians, self._shapes, self._blocks, strict=True):
-            gauss_newton_blocks(jr, n_r, V, scale, out)
+        n = self._sweeps.n_total
+        for (Jt, r), grad, cost in zip(self._sweeps.per_log(x), self._blocks, self._costs,
+                                       strict=True):
+            grad[:] = np.matmul(Jt, r[:, :, None]).ravel() / n
+            cost[0] = 0.5 * float(np.dot(r.ravel(), r.ravel())) / n
+        self._call([arg[0], arg[1], *self._blocks, *self._costs], res)
+        return 0
+
+
+class _GaussNewtonHessian(_SweepCallback):
+    """The solver's ``hess_lag`` (x, p, lam_f, lam_g) -> the Lagrangian's Hessian (upper
+    triangle): per interval the Gauss-Newton block lam_f J_r^T J_r / N from the sweeps,
+    placed (and the curvature added) by ``assemble``."""
+
+    names_in, names_out = ("x", "p", "lam_f", "lam_g"), ("triu_hess_gamma_x_x",)
+
+    def __init__(self, assemble: ca.Function, sweeps: _Sweeps) -> None:
+        self._call = _BufferCall(assemble)
+        self._blocks = [np.empty(assemble.nnz_in(4 + d)) for d in range(len(sweeps.shapes))]
+        super().__init__("nlp_hess_l", sweeps, assemble)
+
+    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
+        x = np.frombuffer(arg[0], dtype=np.float64)
+        scale = float(np.frombuffer(arg[2], dtype=np.float64)[0]) / self._sweeps.n_total
+        for (Jt, _), out in zip(self._sweeps.per_log(x), self._blocks, strict=True):
+            out[:] = gauss_newton_blocks(Jt, scale)
         self._call([*arg, *self._blocks], res)
         return 0
 
 
-def gauss_newton_blocks(residual_jacobians: np.ndarray, n_residuals: int, n_local: int,
-                        scale: float = 1.0, out: np.ndarray | None = None) -> np.ndarray:
-    """scale J_r^T J_r of each interval, flat: per interval its (V, V) block column-major,
-    from the intervals' residual Jacobians, flat the same way (each J_r (n_r, V))."""
-    Jt = residual_jacobians.reshape(-1, n_local, n_residuals)     # (K, V, n_r): J_r^T
-    H = np.matmul(Jt, Jt.transpose(0, 2, 1))                     # (K, V, V), symmetric
+def gauss_newton_blocks(residual_jacobians_t: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """scale J_r^T J_r of each interval, flat (per interval its (V, V) block), from the
+    intervals' transposed residual Jacobians J_r^T (K, V, 3M)."""
+    H = np.matmul(residual_jacobians_t, residual_jacobians_t.transpose(0, 2, 1))
     H *= scale
-    if out is None:
-        return H.ravel()
-    out[:] = H.ravel()
-    return out
+    return H.ravel()
 
 
 def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX:
