@@ -10,11 +10,12 @@ derivative of the continuity constraints in the node states (parameters and load
 frozen), block diagonal: it stops the Gauss-Newton 2-cycles at the knees of backlash and
 clutch springs.
 
-The Jacobian's forward sweeps give the residuals' interval Jacobians J_r too; the
-solver asks for the Hessian at the point of its last Jacobian, so the Hessian's
-Gauss-Newton blocks are formed from those (:class:`_JacobianWithResiduals`,
-:class:`_GaussNewtonHessian`) instead of a second set of sweeps, which cost twice the
-Jacobian's.
+The Jacobian's forward sweeps give the residuals' interval Jacobians J_r and the
+residuals r too. The solver asks for the constraint Jacobian, the cost's gradient and
+the Hessian at each new iterate; one sweep serves all three (:class:`_Sweeps`): the
+gradient J_r^T r / N and the Gauss-Newton blocks J_r^T J_r / N are formed with numpy on
+CasADi's buffers. Separate sweeps for the Hessian and the gradient cost 2.7 times the
+Jacobian's SX instructions.
 """
 
 from __future__ import annotations
