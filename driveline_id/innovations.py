@@ -394,11 +394,12 @@ def kalman_step(model: DrivelineModel, h: float, n_sub: int, slots: int,
         # sensor noise, and the uncertain instant of a cog-wheel reading times the rate of
         # change of the speed it reads
         r = ca.dot(c, q[2:5]) + jitter[k] * ca.dot(c, ca.mtimes(G, dx)) ** 2
-        S = ca.mtimes([H, P, H.T]) + r
-        K = mask[k] * ca.mtimes(P, H.T) / S
-        x = x + K * (y[k] - pred)
-        IKH = ca.DM.eye(n) - ca.mtimes(K, H)
-        P = ca.mtimes([IKH, P, IKH.T]) + r * ca.mtimes(K, K.T)
+        PH = ca.mtimes(P, H.T)
+        S = ca.dot(H.T, PH) + r
+        x = x + mask[k] * PH * ((y[k] - pred) / S)
+        # the covariance update of a scalar reading with the optimal gain, as a
+        # symmetric rank-one downdate (equal to the Joseph form, in O(n^2))
+        P = P - (mask[k] / S) * ca.mtimes(PH, PH.T)
         preds.append(pred)
         vars_.append(S)
     xn, Phi, Gu, Gl = _propagation(model, h, n_sub, p_value)(x, u0, u1, p)

@@ -422,3 +422,38 @@ def test_the_plot_folder_keeps_only_this_runs_plots(tmp_path):
     assert sorted(p.name for p in folder.iterdir()) == [
         "notes.png", "params_speeds.png", "params_torsion.png", "readme.txt"]
     assert len(written) == 2
+
+
+def test_kalman_reading_update_equals_the_joseph_form():
+    """Readings in one grid step update state and covariance as the Joseph form
+    (I - K H) P (I - K H)^T + r K K^T does, each predicted from the previous one's
+    update; a masked slot changes nothing."""
+    from driveline_id.innovations import kalman_step
+
+    m = build_model("model1", gear=1, vehicle=load_vehicle())
+    p = m.parameter_vector({**m.default_values(), "l": 300.0})
+    step = kalman_step(m, 0.02, 2, 3, p)
+    n = m.n_states
+    rng = np.random.default_rng(3)
+    Ax = rng.normal(size=(n, n))
+    P = Ax @ Ax.T + np.eye(n)
+    x = rng.normal(size=n)
+    rows = rng.normal(size=(n, 3))
+    offsets = rng.normal(size=3)
+    y = rng.normal(size=3)
+    C = np.zeros((3, 3))
+    C[[0, 1, 2], [0, 1, 2]] = 1.0
+    lq = np.log([1e-3, 1e-3, 0.5, 0.2, 0.1])
+    mask = np.array([1.0, 0.0, 1.0])
+    _, _, pred, S = step(x, P, 0.0, 0.0, y, np.zeros(3), C, rows, offsets, np.zeros(3), mask,
+                         lq, p)
+    pred, S = np.asarray(pred).ravel(), np.asarray(S).ravel()
+    r = np.exp(lq[2:])
+    for k in range(3):
+        H = rows[:, k]
+        assert pred[k] == pytest.approx(H @ x + offsets[k], rel=1e-12, abs=1e-12)
+        assert S[k] == pytest.approx(H @ P @ H + r[k], rel=1e-12)
+        K = mask[k] * P @ H / S[k]
+        x = x + K * (y[k] - pred[k])
+        IKH = np.eye(n) - np.outer(K, H)
+        P = IKH @ P @ IKH.T + r[k] * np.outer(K, K)
