@@ -494,7 +494,17 @@ class _Predictor:
         w = ca.DM(used.astype(float))
         nll = 0.5 * ca.sum1(w * (ca.log(2 * math.pi * S_all) + e * e / S_all))
         self.run = ca.Function("predict", [lq_sym], [pred_all, S_all])
-        self.nll = ca.Function("nll", [lq_sym], [nll, ca.gradient(nll, lq_sym)])
+        self._nll = (lq_sym, nll)
+        self._nll_fn: ca.Function | None = None
+
+    def nll(self, log_noise: np.ndarray) -> tuple:
+        """The negative log-likelihood of the used readings and its gradient in the log
+        noise (built on first use: a simulation never asks for it, and the gradient
+        through the filter costs a third of a second to build)."""
+        if self._nll_fn is None:
+            lq_sym, nll = self._nll
+            self._nll_fn = ca.Function("nll", [lq_sym], [nll, ca.gradient(nll, lq_sym)])
+        return self._nll_fn(log_noise)
 
 
 def _initial_covariance(model: DrivelineModel, x0: np.ndarray) -> np.ndarray:
