@@ -347,18 +347,25 @@ class _BufferCall:
     about 0.1 us per number, more than the interval blocks' own arithmetic."""
 
     def __init__(self, fn: ca.Function) -> None:
+        self._fn = fn
         self._buffer, self._eval = fn.buffer()
         # an input not given (None, as CasADi passes it) is zero; an output nobody asked
-        # for still needs somewhere to go
-        self._zeros = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self._spare = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
+        # for still needs somewhere to go (made when first needed: they can be large)
+        self._zeros: dict[int, np.ndarray] = {}
+        self._spare: dict[int, np.ndarray] = {}
 
     def __call__(self, args: Sequence, results: Sequence) -> None:
         for i, a in enumerate(args):
-            a = self._zeros[i] if a is None else a
+            if a is None:
+                if i not in self._zeros:
+                    self._zeros[i] = np.zeros(self._fn.nnz_in(i))
+                a = self._zeros[i]
             self._buffer.set_arg(i, a if isinstance(a, memoryview) else memoryview(a))
         for i, r in enumerate(results):
-            r = self._spare[i] if r is None else r
+            if r is None:
+                if i not in self._spare:
+                    self._spare[i] = np.empty(self._fn.nnz_out(i))
+                r = self._spare[i]
             self._buffer.set_res(i, r if isinstance(r, memoryview) else memoryview(r))
         self._eval()
 

@@ -1,0 +1,95 @@
+"""Benchmark of how long `drvid diagnose` takes, against one fit measured in the same run.
+
+Run by hand (not a test)::
+
+    python benchmarks/bench_diagnose_time.py            # the sample log and a clean one
+    python benchmarks/bench_diagnose_time.py --quick    # the sample log only
+
+Each row is a fresh ``drvid`` process on a 60 s log at 100 Hz: the baseline is
+``drvid fit --model model1`` of that log (one fit of the search's start model), the
+row ``drvid diagnose --model model1 --max-steps 2`` with every candidate (target: at
+most 20 s), with its ratio to the baseline, how many candidates it refitted, their
+IPOPT iterations, and whether any stopped at its iteration or time limit (target:
+none on the sample data). Logs: ``data/trial1.csv`` (the sample, a hidden sensor
+lag) and a clean gear-8 log simulated here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def run(args: list[str], cwd: str) -> float:
+    """Wall time [s] of one ``drvid`` process (which must exit 0)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t0 = time.perf_counter()
+    cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.exit(main())"]
+    proc = subprocess.run([*cmd, *args], cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"drvid {' '.join(args)} failed ({proc.returncode}):\n"
+                         f"{proc.stderr[-2000:]}")
+    return wall
+
+
+def clean_log(folder: str) -> str:
+    """A clean 60 s gear-8 log of the synthetic truck (Model 1, the config's sensors)."""
+    from driveline_id.synthetic import DriveSpec, synthesize, write_log
+
+    df, _ = synthesize(DriveSpec(model="model1", gear=8, duration=60.0, seed=8080))
+    path = Path(folder) / "clean_gear8.csv"
+    write_log(path, df)
+    return str(path)
+
+
+def measure(log: str, folder: str) -> dict:
+    fit_s = run(["fit", log, "--model", "model1", "--out", "fit.yaml", "--quiet"], folder)
+    diag_s = run(["diagnose", "--model", "model1", log, "--max-steps", "2",
+                  "--out", "diag.yaml", "--out-params", "diag_params.yaml", "--no-plots",
+                  "--quiet"], folder)
+    with open(Path(folder) / "diag.yaml", encoding="utf-8") as fh:
+        doc = yaml.safe_load(fh)
+    cands = [c for s in doc["steps"] for c in s["candidates"]]
+    limited = [c["effect"] for c in cands if "limit" in str(c.get("reason") or "")]
+    return {"fit_s": fit_s, "diagnose_s": diag_s, "candidates": len(cands),
+            "iterations": sum(int(c.get("iterations") or 0) for c in cands),
+            "at_limit": limited, "untested": not doc["complete"],
+            "findings": [f["effect"] for f in doc["findings"]]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="the sample log only")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        logs = [("data/trial1.csv (sample)", str(ROOT / "data" / "trial1.csv"))]
+        if not args.quick:
+            logs.append(("clean gear 8 (simulated)", clean_log(folder)))
+        print(f"{'log':<28}{'fit s':>8}{'diagnose s':>12}{'ratio':>8}{'refits':>8}"
+              f"{'iterations':>12}  at limit / findings")
+        for label, path in logs:
+            r = measure(path, folder)
+            limit = ", ".join(r["at_limit"]) or "none"
+            if r["untested"]:
+                limit += " (search incomplete)"
+            print(f"{label:<28}{r['fit_s']:8.2f}{r['diagnose_s']:12.1f}"
+                  f"{r['diagnose_s'] / r['fit_s']:7.0f}x{r['candidates']:8d}"
+                  f"{r['iterations']:12d}  {limit} / {', '.join(r['findings']) or 'none'}",
+                  flush=True)
+        print("target: diagnose at most 20 s for a 60 s log, no candidate at its limit on "
+              "the sample data")
+
+
+if __name__ == "__main__":
+    main()
