@@ -9,13 +9,6 @@ faster than the log length. With ``curvature`` the Lagrangian also gets the exac
 derivative of the continuity constraints in the node states (parameters and loads
 frozen), block diagonal: it stops the Gauss-Newton 2-cycles at the knees of backlash and
 clutch springs.
-
-The Jacobian's forward sweeps give the residuals' interval Jacobians J_r and the
-residuals r too. The solver asks for the constraint Jacobian, the cost's gradient and
-the Hessian at each new iterate; one sweep serves all three (:class:`_Sweeps`): the
-gradient J_r^T r / N and the Gauss-Newton blocks J_r^T J_r / N are formed with numpy on
-CasADi's buffers. Separate sweeps for the Hessian and the gradient cost 2.7 times the
-Jacobian's SX instructions.
 """
 
 from __future__ import annotations
@@ -38,24 +31,23 @@ class _IntervalFunctions:
     The interval's local variables v are (node state x_k, theta[, scaled load]), V of
     them; each function takes (x_k, u[0..M], y (3, M), theta, load) and:
     ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> (x_{k+1},
-    -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros; the weighted
-    residuals' Jacobian dr/dv (3M, V) dense, column-major; the weighted residuals): the
-    values its sweeps compute anyway, from which the cost's gradient J_r^T r and the
-    Gauss-Newton block J_r^T J_r follow without simulating the interval again;
-    ``curvature`` (also lambda_k; None without curvature) -> the continuity
-    constraints' block (V, V), nonzero in its (x_k, x_k) corner. ``final`` (x_K, theta,
-    load) -> (squared residual, gradient) of the last node, ``final_hessian`` (also
-    lambda_f) its Gauss-Newton block.
+    -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros);
+    ``gradient`` -> (weighted residuals, d(cost)/dv); ``hessian`` (also lambda_k,
+    lambda_f) -> the Lagrangian's block (V, V). The Jacobian and the gradient carry the
+    values they are derivatives of, which their sweeps compute anyway, so that the
+    solver's Jacobian and gradient calls do not simulate the intervals a second time.
+    ``final`` (x_K, theta, load) -> (squared residual, gradient) of the last node,
+    ``final_hessian`` (also lambda_f) its Gauss-Newton block.
     """
 
     evaluate: ca.Function
     jacobian: ca.Function
     jac_mask: np.ndarray
-    curvature: ca.Function | None
+    gradient: ca.Function
+    hessian: ca.Function
     final: ca.Function
     final_hessian: ca.Function
     n_local: int
-    n_residuals: int
 
 
 def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool,
@@ -86,24 +78,23 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     r = ca.vec((yseg - ca.horzcat(*ys)) * ca.repmat(weight, 1, M))
     v = ca.vertcat(xs, theta, load_s) if has_load else ca.vertcat(xs, theta)
     V = v.shape[0]
-    # one set of forward sweeps for both: the residuals' Jacobian is a by-product
-    J_all = ca.jacobian(ca.vertcat(xnext, r), v)
-    Jg, Jr = J_all[:n, :], J_all[n:, :]
-    args = [xs, useg, yseg, theta, load_s]
-    curvature_fn = None
+    Jg = ca.jacobian(xnext, v)
+    Jr = ca.jacobian(r, v)
+    grad = ca.gradient(0.5 * ca.sumsqr(r), v) / n_total     # reverse mode: cheap
+    Hl = lam_f * ca.mtimes(Jr.T, Jr) / n_total
     if curvature:
         Cxx = -ca.hessian(ca.dot(lam, xnext), xs)[0]
-        curvature_fn = ca.Function("interval_curvature", [*args, lam],
-                                   [ca.vec(ca.densify(ca.diagcat(Cxx, ca.SX(V - n, V - n))))])
+        Hl = Hl + ca.diagcat(Cxx, ca.SX.zeros(V - n, V - n))
+    args = [xs, useg, yseg, theta, load_s]
     final, final_hessian = _final_node_functions(log, p, theta, load_s, lam_f, has_load,
                                                  n_total)
     return _IntervalFunctions(
         evaluate=ca.Function("interval_eval", args, [xnext, r]),
-        jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg)),
-                                                     ca.vec(ca.densify(Jr)), r]),
+        jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg))]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
-        curvature=curvature_fn,
-        final=final, final_hessian=final_hessian, n_local=V, n_residuals=r.shape[0])
+        gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
+        hessian=ca.Function("interval_hess", [*args, lam, lam_f], [ca.vec(Hl)]),
+        final=final, final_hessian=final_hessian, n_local=V)
 
 
 def _final_node_functions(log: ShootingLog, p: ca.SX, theta: ca.SX, load_s: ca.SX,
@@ -132,14 +123,10 @@ class _MappedBlocks:
     continuity: ca.MX        # g of the log
     cost: ca.MX              # its term of the objective (cost (3.2) per sample / 2)
     jac_continuity: ca.MX    # the same g, from the Jacobian's mapped call
+    grad_cost: ca.MX         # the same term, from the gradient's mapped call
     jacobian: ca.MX          # (n V, K)
-    residual_jacobian: ca.MX  # (3M V, K): dr/dv of each interval
-    residuals: ca.MX         # (3M, K): the weighted residuals, from the same call
-    gradient: ca.MX          # (V, K) symbol: J_r^T r / N, formed outside
-    sweep_cost: ca.MX        # symbol: the log's 0.5 |r|^2 / N, formed outside
-    grad_cost: ca.MX         # the log's term of the objective, with the final node's
-    hessian: ca.MX           # (V V, K): gauss_newton plus the curvature, if any
-    gauss_newton: ca.MX      # (V V, K) symbol: lam_f J_r^T J_r / N, formed outside
+    gradient: ca.MX          # (V, K)
+    hessian: ca.MX           # (V V, K)
     final_gradient: ca.MX    # (V,)
     final_hessian: ca.MX     # (V V,)
     multipliers: ca.MX       # the log's constraint multipliers (n, K)
@@ -149,7 +136,6 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
                    load: ca.MX | None, theta: ca.MX, lam_f: ca.MX, d: int,
                    n_total: int) -> _MappedBlocks:
     K, M = log.n_intervals, log.samples_per_node
-    V = fns.n_local
     load_arg = load if load is not None else ca.MX(0.0)
     U = ca.DM(log.inputs)
     # columns kM..kM+M-1 belong to interval k; a missing speed has weight 0
@@ -158,18 +144,15 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    Xn_jac, jac, jac_r, R_jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    grad = ca.MX.sym(f"grad{d}", V, K)
-    sweep_cost = ca.MX.sym(f"cost{d}")
+    Xn_jac, jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    R_grad, grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    gauss_newton = ca.MX.sym(f"gn{d}", V * V, K)
-    hess = gauss_newton
-    if fns.curvature is not None:
-        hess = hess + fns.curvature.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d)
+    hess = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
+                                                                ca.repmat(lam_f, 1, K))
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
-                         ca.vec(nodes[:, 1:] - Xn_jac), jac, jac_r, R_jac, grad,
-                         sweep_cost, sweep_cost + 0.5 * final_sq / n_total,
-                         hess, gauss_newton, final_grad, final_hess, lam_d)
+                         ca.vec(nodes[:, 1:] - Xn_jac),
+                         0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,
+                         jac, grad, hess, final_grad, final_hess, lam_d)
 
 
 def _local_index(slots: LogSlots, n_theta: int, V: int) -> np.ndarray:
@@ -298,7 +281,6 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     lam_f = ca.MX.sym("lam_f")
     deriv = _Derivatives(params.n_theta)
     g_parts, f_terms, lam_g_all, g_jac_parts, f_grad_terms = [], [], [], [], []
-    sweep_outputs, gradients, costs, gauss_newton, shapes = [], [], [], [], []
     for d, (log, slots) in enumerate(zip(logs, layout.logs, strict=True)):
         fns = _interval_functions(log, params, slots.load is not None, n_total, curvature)
         blocks = _mapped_blocks(fns, log, unknowns.nodes[d], unknowns.loads[d],
@@ -307,11 +289,6 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
         f_terms.append(blocks.cost)
         g_jac_parts.append(blocks.jac_continuity)
         f_grad_terms.append(blocks.grad_cost)
-        sweep_outputs += [blocks.residual_jacobian, blocks.residuals]
-        gradients.append(blocks.gradient)
-        costs.append(blocks.sweep_cost)
-        gauss_newton.append(blocks.gauss_newton)
-        shapes.append((fns.n_residuals, fns.n_local))
         loc = _local_index(slots, params.n_theta, fns.n_local)
         deriv.add_jacobian(blocks, slots, loc, fns.jac_mask, fns.n_local)
         deriv.add_gradient(blocks, slots, fns.n_local)
@@ -328,180 +305,15 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
     H = deriv.hessian(n_w)
     g_jac = ca.vertcat(*g_jac_parts)
     f_grad = sum(f_grad_terms[1:], f_grad_terms[0])
-    sweeps = _Sweeps(ca.Function("nlp_sweeps", [decision, pp],
-                                 [ca.densify(g_jac), J, *sweep_outputs]), shapes, n_total)
-    # dense gradient: the solver interface copies the output's nonzeros into an nx buffer
-    grad_fn = _CostGradient(ca.Function("nlp_grad_f_assemble",
-                                        [decision, pp, *gradients, *costs],
-                                        [f_grad, ca.densify(grad)]), sweeps)
-    hess_fn = _GaussNewtonHessian(
-        ca.Function("nlp_hess_l_assemble", [decision, pp, lam_f, lam_g, *gauss_newton], [H]),
-        sweeps)
-    derivatives = {"jac_g": _ConstraintJacobian(sweeps), "grad_f": grad_fn,
-                   "hess_lag": hess_fn}
+    jac_fn = ca.Function("nlp_jac_g", [decision, pp], [ca.densify(g_jac), J], ["x", "p"],
+                         ["g", "jac_g_x"])
+    # dense: the solver interface copies the output's nonzeros into an nx-long buffer
+    grad_fn = ca.Function("nlp_grad_f", [decision, pp], [f_grad, ca.densify(grad)],
+                          ["x", "p"], ["f", "grad_f_x"])
+    hess_fn = ca.Function("nlp_hess_l", [decision, pp, lam_f, lam_g], [H],
+                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    derivatives = {"jac_g": jac_fn, "grad_f": grad_fn, "hess_lag": hess_fn}
     return {"x": decision, "f": f, "g": g}, derivatives
-
-
-class _BufferCall:
-    """Calls a CasADi function on numpy/memoryview buffers: CasADi's DM conversions cost
-    about 0.1 us per number, more than the interval blocks' own arithmetic."""
-
-    def __init__(self, fn: ca.Function) -> None:
-        self._fn = fn
-        self._buffer, self._eval = fn.buffer()
-        # an input not given (None, as CasADi passes it) is zero; an output nobody asked
-        # for still needs somewhere to go (made when first needed: they can be large)
-        self._zeros: dict[int, np.ndarray] = {}
-        self._spare: dict[int, np.ndarray] = {}
-
-    def __call__(self, args: Sequence, results: Sequence) -> None:
-        for i, a in enumerate(args):
-            if a is None:
-                if i not in self._zeros:
-                    self._zeros[i] = np.zeros(self._fn.nnz_in(i))
-                a = self._zeros[i]
-            self._buffer.set_arg(i, a if isinstance(a, memoryview) else memoryview(a))
-        for i, r in enumerate(results):
-            if r is None:
-                if i not in self._spare:
-                    self._spare[i] = np.empty(self._fn.nnz_out(i))
-                r = self._spare[i]
-            self._buffer.set_res(i, r if isinstance(r, memoryview) else memoryview(r))
-        self._eval()
-
-
-class _Sweeps:
-    """The intervals' forward sweeps at one point w: the continuity constraints g, their
-    Jacobian's nonzeros, and per log the residuals' interval Jacobians J_r and the
-    weighted residuals r. The solver asks for g's Jacobian, the cost's gradient and the
-    Lagrangian's Hessian at each new iterate; the first of them sweeps, the others
-    reuse it."""
-
-    def __init__(self, fn: ca.Function, shapes: Sequence[tuple[int, int]],
-                 n_total: int) -> None:
-        self.function = fn
-        self._call = _BufferCall(fn)
-        self.shapes = list(shapes)          # per log (3M, V)
-        self.n_total = n_total
-        self.point = np.full(fn.nnz_in(0), np.nan)
-        self._out = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
-
-    def at(self, x: np.ndarray) -> list[np.ndarray]:
-        """[g, Jacobian nonzeros, (J_r, r) per log] at ``x``."""
-        if not np.array_equal(self.point, x):
-            self.point[:] = x
-            self._call([self.point, None], self._out)
-        return self._out
-
-    def per_log(self, x: np.ndarray):
-        """Per log ((K, V, 3M) J_r^T of each interval, (K, 3M) r of each interval)."""
-        out = self.at(x)
-        for d, (n_r, V) in enumerate(self.shapes):
-            jr, r = out[2 + 2 * d], out[3 + 2 * d]
-            yield jr.reshape(-1, V, n_r), r.reshape(-1, n_r)
-
-
-class _SweepCallback(ca.Callback):
-    """A solver function served from :class:`_Sweeps`, with sparsities, names and a
-    buffer evaluation (no DM conversion)."""
-
-    names_in: tuple[str, ...] = ()
-    names_out: tuple[str, ...] = ()
-
-    def __init__(self, name: str, sweeps: _Sweeps, like: ca.Function) -> None:
-        ca.Callback.__init__(self)
-        self._sweeps = sweeps
-        self._like = like            # a function of the same inputs and outputs
-        self.construct(name, {})
-
-    def get_n_in(self) -> int:
-        return len(self.names_in)
-
-    def get_n_out(self) -> int:
-        return len(self.names_out)
-
-    def get_name_in(self, i: int) -> str:
-        return self.names_in[i]
-
-    def get_name_out(self, i: int) -> str:
-        return self.names_out[i]
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return self._like.sparsity_in(i)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return self._like.sparsity_out(i)
-
-    def has_eval_buffer(self) -> bool:
-        return True
-
-
-class _ConstraintJacobian(_SweepCallback):
-    """The solver's ``jac_g`` (x, p) -> (g, dg/dw)."""
-
-    names_in, names_out = ("x", "p"), ("g", "jac_g_x")
-
-    def __init__(self, sweeps: _Sweeps) -> None:
-        super().__init__("nlp_jac_g", sweeps, sweeps.function)
-
-    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
-        out = self._sweeps.at(np.frombuffer(arg[0], dtype=np.float64))
-        for i in (0, 1):
-            if res[i] is not None:
-                np.frombuffer(res[i], dtype=np.float64)[:] = out[i]
-        return 0
-
-
-class _CostGradient(_SweepCallback):
-    """The solver's ``grad_f`` (x, p) -> (f, df/dw): per interval J_r^T r / N and
-    0.5 |r|^2 / N from the sweeps, placed (and the final nodes added) by ``assemble``."""
-
-    names_in, names_out = ("x", "p"), ("f", "grad_f_x")
-
-    def __init__(self, assemble: ca.Function, sweeps: _Sweeps) -> None:
-        self._call = _BufferCall(assemble)
-        self._blocks = [np.empty(assemble.nnz_in(2 + d)) for d in range(len(sweeps.shapes))]
-        self._costs = [np.empty(1) for _ in sweeps.shapes]
-        super().__init__("nlp_grad_f", sweeps, assemble)
-
-    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
-        x = np.frombuffer(arg[0], dtype=np.float64)
-        n = self._sweeps.n_total
-        for (Jt, r), grad, cost in zip(self._sweeps.per_log(x), self._blocks, self._costs,
-                                       strict=True):
-            grad[:] = np.matmul(Jt, r[:, :, None]).ravel() / n
-            cost[0] = 0.5 * float(np.dot(r.ravel(), r.ravel())) / n
-        self._call([arg[0], arg[1], *self._blocks, *self._costs], res)
-        return 0
-
-
-class _GaussNewtonHessian(_SweepCallback):
-    """The solver's ``hess_lag`` (x, p, lam_f, lam_g) -> the Lagrangian's Hessian (upper
-    triangle): per interval the Gauss-Newton block lam_f J_r^T J_r / N from the sweeps,
-    placed (and the curvature added) by ``assemble``."""
-
-    names_in, names_out = ("x", "p", "lam_f", "lam_g"), ("triu_hess_gamma_x_x",)
-
-    def __init__(self, assemble: ca.Function, sweeps: _Sweeps) -> None:
-        self._call = _BufferCall(assemble)
-        self._blocks = [np.empty(assemble.nnz_in(4 + d)) for d in range(len(sweeps.shapes))]
-        super().__init__("nlp_hess_l", sweeps, assemble)
-
-    def eval_buffer(self, arg: Sequence, res: Sequence) -> int:
-        x = np.frombuffer(arg[0], dtype=np.float64)
-        scale = float(np.frombuffer(arg[2], dtype=np.float64)[0]) / self._sweeps.n_total
-        for (Jt, _), out in zip(self._sweeps.per_log(x), self._blocks, strict=True):
-            out[:] = gauss_newton_blocks(Jt, scale)
-        self._call([*arg, *self._blocks], res)
-        return 0
-
-
-def gauss_newton_blocks(residual_jacobians_t: np.ndarray, scale: float = 1.0) -> np.ndarray:
-    """scale J_r^T J_r of each interval, flat (per interval its (V, V) block), from the
-    intervals' transposed residual Jacobians J_r^T (K, V, 3M)."""
-    H = np.matmul(residual_jacobians_t, residual_jacobians_t.transpose(0, 2, 1))
-    H *= scale
-    return H.ravel()
 
 
 def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX:
