@@ -198,11 +198,11 @@ def test_block_derivatives_equal_automatic_differentiation(simulated_log):
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
 
 
-def test_derivatives_from_one_sweep_equal_automatic_differentiation(
+def test_block_derivatives_equal_automatic_differentiation_at_any_point(
         simulated_log, monkeypatch):
     """The constraint Jacobian, the cost's gradient and the Gauss-Newton Hessian (with the
-    backlash's curvature), all formed from one cached sweep of the intervals, equal CasADi
-    AD's, also when asked for at another point than the last sweep."""
+    backlash's curvature) assembled from the interval blocks equal CasADi AD's, and the
+    Hessian does not depend on where the Jacobian was last asked for."""
     import casadi as ca
 
     import driveline_id.estimate.driver as driver
