@@ -518,7 +518,7 @@ def test_a_candidates_refits_share_a_counted_iteration_limit_fold_by_fold():
 
 
 def test_curvature_settings_that_the_estimator_applies_alike_are_tried_once():
-    from driveline_id.diagnose.search import distinct_curvatures
+    from driveline_id.diagnose.stages import distinct_curvatures
     from driveline_id.vehicle import load_vehicle
 
     veh = load_vehicle()

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult
-from ..estimate.options import state_curvature_of
 from ..models import build_model, parse_model_name
 from ..models.library import all_effects
 from ..vehicle import Vehicle
@@ -31,6 +30,7 @@ from .stages import (
     RefitLimit,
     Stage,
     check_interrupt,
+    distinct_curvatures,
     fit_model,
     interruptible,
     validate_fold,
@@ -154,18 +154,6 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             check_interrupt()
             errors.append(f"{exc} (also from the vehicle's starting values)")
     return best
-
-
-def distinct_curvatures(tries: Sequence[bool | None], model) -> list[bool]:
-    """The constraint-curvature settings of ``tries`` as the estimator applies them to
-    ``model`` (None: exact for a nonlinear model, Gauss-Newton for a linear one), each
-    once: a linear model's (False, None) is one setting, and a second identical refit
-    only repeats the first's iterations."""
-    out: list[bool] = []
-    for c in (state_curvature_of(t, model) for t in tries):
-        if c not in out:
-            out.append(c)
-    return out
 
 
 def _on_the_way(start: dict, last_start: dict, last_end: dict) -> bool:

@@ -28,8 +28,9 @@ from scipy import optimize
 
 from ..errors import DrvidError, SolverError
 from ..estimate import Dataset, FitOptions, FitResult, cost_32, cost_weights, fit
+from ..estimate.options import state_curvature_of
 from ..innovations import NoiseModel, Readings, predict_readings
-from ..models import OUTPUT_NAMES, DrivelineModel, build_model
+from ..models import OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
 from ..pipeline import Evaluation
 from ..simulate import discrete_step, simulate, stable_substeps
 from ..vehicle import Vehicle
@@ -244,6 +245,58 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
             raise
 
 
+def distinct_curvatures(tries: Sequence[bool | None], model) -> list[bool]:
+    """The constraint-curvature settings of ``tries`` as the estimator applies them to
+    ``model`` (None: exact for a nonlinear model, Gauss-Newton for a linear one), each
+    once: a linear model's (False, None) is one setting, and a second identical refit
+    only repeats the first's iterations."""
+    out: list[bool] = []
+    for c in (state_curvature_of(t, model) for t in tries):
+        if c not in out:
+            out.append(c)
+    return out
+
+
+def start_curvatures(model: DrivelineModel, opts: DiagnoseOptions) -> list[bool]:
+    """The constraint-curvature settings a start fit of ``model`` tries in turn: those a
+    candidate refit of its nonlinear effect tries (``candidate_curvature``, else
+    ``state_curvature_tries``); one setting for a linear model."""
+    own = [e for e in parse_model_name(model.name).effects if e in opts.candidate_curvature]
+    tries = opts.candidate_curvature[own[0]] if own else opts.state_curvature_tries
+    return distinct_curvatures(tries, model)
+
+
+def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
+                    init: dict[str, float] | None = None,
+                    options: DiagnoseOptions | None = None,
+                    ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
+                    max_iter: int | None = None, cog_passes: int | None = None) -> FitResult:
+    """A fit the search starts from (the sensors' timing, the start model on one fold):
+    :func:`fit_model` with the settings of :func:`start_curvatures` in turn until one
+    converges, each stopped after ``candidate_time_s`` (0: no limit).
+
+    A nonlinear model's fit with the curvature that does not suit it can turn
+    pathological rather than fail: Model 3's sensor-timing fit in gear 12 with the exact
+    curvature took 13 s per iteration from the 45th on (the regularised KKT matrix
+    filling in), where Gauss-Newton converged in 13 s."""
+    opts = options or DiagnoseOptions()
+    m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
+                    i_t=ratios[0]["i_t"] if ratios else None,
+                    i_f=ratios[0]["i_f"] if ratios else None)
+    errors: list[str] = []
+    for curv in start_curvatures(m, opts):
+        seconds = opts.candidate_time_s or None
+        limit = RefitLimit(None, time.perf_counter() + seconds if seconds else None, seconds)
+        try:
+            return fit_model(model_name, est, vehicle, init, opts, ratios, fix,
+                             max_iter=max_iter, limit=limit, state_curvature=curv,
+                             cog_passes=cog_passes)
+        except SolverError as exc:
+            check_interrupt()
+            errors.append(str(exc))
+    raise SolverError("; ".join(errors))
+
+
 class _OverTimeError(Exception):
     """Raised in the IPOPT iteration callback when a refit runs over its limit."""
 
@@ -444,11 +497,13 @@ def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], v
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
               max_iter: int | None = None) -> Stage:
-    """Fit ``model_name`` on each fold's fitted parts and validate it on the others."""
+    """Fit ``model_name`` on each fold's fitted parts (:func:`fit_start_model`) and
+    validate it on the others."""
     opts = options or DiagnoseOptions()
     t0 = time.perf_counter()
     folds = []
     for name, fitted, validated in fold_parts(est, val, opts.cross_validate):
-        res = fit_model(model_name, fitted, vehicle, init, opts, ratios, fix, max_iter=max_iter)
+        res = fit_start_model(model_name, fitted, vehicle, init, opts, ratios, fix,
+                              max_iter=max_iter)
         folds.append(validate_fold(name, res, fitted, validated, vehicle, opts))
     return Stage(model_name, folds, time.perf_counter() - t0, dict(fix or {}))

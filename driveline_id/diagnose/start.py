@@ -21,7 +21,7 @@ from ..sensors import sensor_lines
 from ..vehicle import Vehicle
 from .options import DiagnoseOptions, say
 from .sensors import estimate_sensor_timing, split_sensor_timing, start_model_for
-from .stages import Stage, check_interrupt, fit_model, fit_stage
+from .stages import Stage, check_interrupt, fit_stage, fit_start_model
 from .warmstart import physical_name
 
 
@@ -64,7 +64,7 @@ def estimate_timing(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: 
               f"{start_model_for(sp.model_name, 'estimate')} ...")
     try:
         (cogs, sensors, sensor_values), held = _flat_parameter_held_if_needed(
-            lambda fx: estimate_sensor_timing(sp.est, sp.model_name, vehicle, fit_model, init,
+            lambda fx: estimate_sensor_timing(sp.est, sp.model_name, vehicle, fit_start_model, init,
                                               opts, ratios, fx), m0, sp.fix, init, opts)
         sp.cogs, sp.sensors, sp.sensor_values, sp.held = cogs, sensors, sensor_values, held
         sp.fix = {**sp.fix, **{k: v["value"] for k, v in held.items()}}
