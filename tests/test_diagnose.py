@@ -528,3 +528,42 @@ def test_curvature_settings_that_the_estimator_applies_alike_are_tried_once():
     assert distinct_curvatures((False, None), linear) == [False]
     assert distinct_curvatures((False, None), nonlinear) == [False, True]
     assert distinct_curvatures((None, False), nonlinear) == [True, False]
+
+
+def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_time_limit(
+        monkeypatch):
+    """Model 3 (the clutch) Gauss-Newton first, the backlash the exact curvature first, a
+    linear model once; a setting that fails hands over to the next, each with the
+    candidates' time limit."""
+    import driveline_id.diagnose.stages as st
+    from driveline_id.errors import SolverError
+    from driveline_id.vehicle import load_vehicle
+
+    veh = load_vehicle()
+    opts = dg.DiagnoseOptions(candidate_time_s=90.0)
+    assert st.start_curvatures(build_model("model1+cog_wheel_averaging", gear=5,
+                                           vehicle=veh), opts) == [False]
+    assert st.start_curvatures(build_model("model3+transmission_sensor_lag", gear=12,
+                                           vehicle=veh), opts) == [False, True]
+    assert st.start_curvatures(build_model("model1+drive_shaft_backlash", gear=5,
+                                           vehicle=veh), opts) == [True, False]
+    calls = []
+
+    def fake_fit(name, est, vehicle, init, o, ratios, fix, max_iter=None, limit=None,
+                 state_curvature=None, cog_passes=None):
+        calls.append((state_curvature, limit.seconds, limit.deadline is not None))
+        if state_curvature is False:
+            raise SolverError("Maximum_Iterations_Exceeded")
+        return "fitted"
+
+    monkeypatch.setattr(st, "fit_model", fake_fit)
+
+    class Part:
+        gear = 12
+
+    assert st.fit_start_model("model3", [Part()], veh, options=opts) == "fitted"
+    assert calls == [(False, 90.0, True), (True, 90.0, True)]
+    calls.clear()
+    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
+        st.fit_start_model("model1", [Part()], veh, options=opts)
+    assert calls == [(False, 90.0, True)]
