@@ -32,7 +32,7 @@ def verdict_rule(level: float) -> str:
     """The residual tests' verdict rule, in words."""
     return (f"fail if p < {level:g}: Ljung-Box Q of the autocorrelation at lags 1..L "
             f"(chi-square, L dof); cross-correlation with the prewhitened u at lags -L..L, "
-            f"Q = N sum r^2 (chi-square, 2L+1 dof)")
+            f"Q = sum_k (sum_t e(t) a(t-k))^2 / sum_t e(t)^2 a(t-k)^2 (chi-square, 2L+1 dof)")
 
 
 def _tests_dict(tests: dict[str, ChannelTests]) -> dict:
