@@ -17,7 +17,8 @@ hidden effect is named, and writes every case's result to ``--out``.
 For a log with a hidden effect it also fits the true model structure, started from
 the true values, as the search fits its start model, and records how much that
 model shrinks the start model's validation gap: the most that naming the effect can
-show on that log. Where even the true structure stays under the practical floor
+show on that log, and the p-value of the decision's own test of that model's
+predictive gain. Where even the true structure stays under the practical floor
 (10 % of the gap, or 25 % of one channel's part), no decision rule with that floor
 can name the effect there; the rates are printed for all logs and for those where
 the true structure clears the floor.
@@ -152,7 +153,8 @@ def run_case(case: dict) -> dict:
 def _true_model_reduction(case: dict, est, val, veh, diag) -> dict:
     """The validation-gap reduction [%] (total, and the largest of one channel) of the
     true model structure, fitted from the true values as a start model, against the
-    search's start model, and whether it clears the practical floor."""
+    search's start model, whether it clears the practical floor, and the p-value of
+    the decision's test of its predictive gain."""
     from driveline_id.diagnose import DiagnoseOptions, diagnose
     from driveline_id.models import OUTPUT_NAMES
 
@@ -164,12 +166,19 @@ def _true_model_reduction(case: dict, est, val, veh, diag) -> dict:
         true = diagnose(est, val, spec.model, veh, init=init, options=opts).start
     except Exception as exc:  # noqa: BLE001 - recorded with the case
         return {"true_model_error": str(exc)[:200]}
+    from driveline_id.diagnose.statistics import gain_t_test, window_gains
+
+    # the decision's own test of the true structure against the start model: where even
+    # that is not significant, the data do not show the effect to the test
+    sums, _, _ = window_gains(diag.start, true, opts.window_s)
+    p_true = gain_t_test(sums)[1]
     before, after = diag.start.channel_cost, true.channel_cost
     total = 100.0 * (1.0 - true.gap / diag.start.gap)
     channel = max(100.0 * (1.0 - after[ch] / before[ch]) if before[ch] > 0 else 0.0
                   for ch in OUTPUT_NAMES)
     return {"true_model_reduction_percent": round(total, 1),
             "true_model_channel_reduction_percent": round(channel, 1),
+            "true_model_p_value": float(p_true),
             "findable": bool(total >= opts.min_reduction_percent
                              or channel >= opts.min_channel_reduction_percent)}
 
