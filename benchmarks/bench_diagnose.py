@@ -19,9 +19,10 @@ the true values, as the search fits its start model, and records how much that
 model shrinks the start model's validation gap: the most that naming the effect can
 show on that log, and the p-value of the decision's own test of that model's
 predictive gain. Where even the true structure stays under the practical floor
-(10 % of the gap, or 25 % of one channel's part), no decision rule with that floor
-can name the effect there; the rates are printed for all logs and for those where
-the true structure clears the floor.
+(10 % of the gap, or 25 % of one channel's part) or its gain is not significant at
+the decision's level (1 %), the decision cannot name the effect there, whatever the
+search; the rates are printed for all logs and for those where the true structure
+meets both conditions ("findable").
 """
 
 from __future__ import annotations
@@ -179,8 +180,10 @@ def _true_model_reduction(case: dict, est, val, veh, diag) -> dict:
     return {"true_model_reduction_percent": round(total, 1),
             "true_model_channel_reduction_percent": round(channel, 1),
             "true_model_p_value": float(p_true),
-            "findable": bool(total >= opts.min_reduction_percent
-                             or channel >= opts.min_channel_reduction_percent)}
+            # both conditions of the decision, met by the true structure itself
+            "findable": bool((total >= opts.min_reduction_percent
+                              or channel >= opts.min_channel_reduction_percent)
+                             and p_true < opts.alpha_level)}
 
 
 def confusion(results: list[dict]) -> str:
@@ -227,7 +230,7 @@ def rates(results: list[dict]) -> str:
             clear = [x for x in sel if x.get("findable")]
             if clear:
                 ok = sum(_named(x, h) for x in clear)
-                line += (f"; where the true structure clears the floor {ok}/{len(clear)} = "
+                line += (f"; where the true structure meets the decision {ok}/{len(clear)} = "
                          f"{100 * ok / len(clear):.0f} %")
             out.append(line)
     return "\n".join(out)
