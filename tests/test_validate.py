@@ -331,6 +331,22 @@ def test_portmanteau_tests_hold_their_level_on_white_residuals():
     assert 0.025 <= rej_x / 400 <= 0.08
 
 
+def test_independence_test_holds_its_level_when_the_residual_variance_follows_the_input():
+    # a residual independent of u whose variance is larger where u steps (as a reading's
+    # prediction error is where the torque steps between logging instants): the lag-wise
+    # normalised statistic rejects at about 5 % (binomial 95 % range 2.9-7.3 %), N sum r^2
+    # at 28 % on these draws
+    rng = np.random.default_rng(12)
+    n = 300
+    rej = 0
+    for _ in range(400):
+        u = np.repeat(rng.normal(size=n // 6), 6)
+        step = np.r_[0.0, np.abs(np.diff(u))]
+        e = rng.normal(size=n) * (1.0 + 3.0 * step)
+        rej += not independence_test(e, u, 20).passed
+    assert 0.025 <= rej / 400 <= 0.08
+
+
 def test_prewhitening_makes_an_autoregressive_input_white():
     rng = np.random.default_rng(5)
     w = rng.normal(size=3000)
