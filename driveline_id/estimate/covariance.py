@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import casadi as ca
 import numpy as np
 
 from ..models import DrivelineModel
@@ -53,8 +54,6 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
     uncertainty with the states eliminated, without re-simulating. Returned in the
     order of :meth:`NlpLayout.covariance_index`: theta scaled, x0 and loads physical.
     """
-    import scipy.sparse.linalg as spla
-
     n_w, n_g = wopt.size, layout.n_g
     KKT = _kkt_matrix(deriv, wopt, n_g)
     idx = layout.covariance_index()
@@ -64,14 +63,16 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
         scale += list(log.state_scale)
         if slots.load is not None:
             scale.append(log.load_scale)
-    order = _banded_order(layout)
     rhs = np.zeros((n_w + n_g, len(idx)))
     rhs[idx, np.arange(len(idx))] = 1.0
     try:
-        lu = spla.splu(KKT[order][:, order], permc_spec="NATURAL", diag_pivot_thresh=0.0)
-        sol = np.empty_like(rhs)
-        sol[order] = lu.solve(rhs[order])
-        C = sol[idx, :]
+        # CasADi's sparse LDL^T (its own fill-reducing order): the matrix stays in
+        # CasADi and scipy.sparse (0.24 s to import) out of the fit; on the sample
+        # fit equal to a scipy LU solve to 3e-14
+        lin = ca.Linsol("kkt", "ldl", KKT.sparsity())
+        C = np.asarray(lin.solve(KKT, ca.DM(rhs)))[idx, :]
+        if not np.all(np.isfinite(C)):
+            raise RuntimeError("singular KKT matrix")
     except RuntimeError:
         C = np.full((len(idx), len(idx)), np.nan)
     datasets = [log.data for log in logs]
@@ -82,36 +83,15 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
     return cov, kappa
 
 
-def _kkt_matrix(deriv: dict, wopt: np.ndarray, n_g: int):
+def _kkt_matrix(deriv: dict, wopt: np.ndarray, n_g: int) -> ca.DM:
     """[[H, A^T], [A, 0]] at ``wopt`` (H the Gauss-Newton Hessian, A the constraint
-    Jacobian), lightly regularised, as a sparse CSC matrix."""
-    import scipy.sparse as sps
-
+    Jacobian), lightly regularised, as a sparse CasADi matrix."""
     n_w = wopt.size
-    Hu = deriv["hess_lag"](wopt, [], 1.0, np.zeros(n_g)).sparse()
-    H = (Hu + Hu.T - sps.diags(Hu.diagonal())).tocsc()
-    A = deriv["jac_g"](wopt, [])[1].sparse().tocsc()
-    reg = 1e-12 * max(1.0, float(np.max(np.abs(H.diagonal()))))
-    return sps.bmat([[H + reg * sps.eye(n_w), A.T], [A, -reg * sps.eye(n_g)]], format="csc")
-
-
-def _banded_order(layout: NlpLayout) -> np.ndarray:
-    """An order of the KKT matrix's rows and columns: node states and their continuity
-    rows interleaved along time, the loads and parameters last (an arrow matrix: it
-    factorises with little fill-in)."""
-    order, tail = [], []
-    n_w = layout.n_w
-    for slots in layout.logs:
-        K = slots.n_intervals
-        for k in range(K + 1):
-            node = slots.node(k)
-            order.extend(range(node.start, node.stop))
-            if k < K:
-                rows = slots.interval_rows(k)
-                order.extend(range(n_w + rows.start, n_w + rows.stop))
-        if slots.load is not None:
-            tail.append(slots.load)
-    return np.array(order + tail + list(range(layout.n_theta)), dtype=np.int64)
+    Hu = deriv["hess_lag"](wopt, [], 1.0, np.zeros(n_g))   # its upper triangle
+    H = Hu + Hu.T - ca.diag(ca.diag(Hu))
+    A = deriv["jac_g"](wopt, [])[1]
+    reg = 1e-12 * max(1.0, float(np.max(np.abs(np.asarray(ca.diag(H))))))
+    return ca.blockcat([[H + reg * ca.DM.eye(n_w), A.T], [A, -reg * ca.DM.eye(n_g)]])
 
 
 def _residual_variance(models: Sequence[DrivelineModel], datasets: Sequence[Dataset],
