@@ -117,14 +117,19 @@ def cross_correlation(e: np.ndarray, u: np.ndarray, max_lag: int) -> np.ndarray:
     """Normalised ``r_eu(k) = sum e(t) u(t-k) / sqrt(sum e^2 sum u^2)``, k = -max_lag..max_lag."""
     e = np.asarray(e, dtype=float) - np.mean(e)
     u = np.asarray(u, dtype=float) - np.mean(u)
-    n = e.size
     den = math.sqrt(float(np.dot(e, e)) * float(np.dot(u, u)))
     out = np.zeros(2 * max_lag + 1)
     if den <= 0:
         return out
     for j, k in enumerate(range(-max_lag, max_lag + 1)):
-        out[j] = (np.dot(e[k:], u[:n - k]) if k >= 0 else np.dot(e[:n + k], u[-k:])) / den
+        out[j] = np.dot(*_lag_pairs(e, u, k)) / den
     return out
+
+
+def _lag_pairs(e: np.ndarray, u: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The overlapping parts ``e(t)``, ``u(t - k)`` of two equally long series."""
+    n = e.size
+    return (e[k:], u[:n - k]) if k >= 0 else (e[:n + k], u[-k:])
 
 
 def prewhiten(u: np.ndarray, max_order: int = PREWHITEN_MAX_ORDER) -> np.ndarray:
@@ -191,7 +196,7 @@ def independence_test(e: np.ndarray, u: np.ndarray, lags: int,
     ec, ac = e - np.mean(e), a - np.mean(a)
     q = 0.0
     for k in range(-lags, lags + 1):
-        x, y = (ec[k:], ac[:n - k]) if k >= 0 else (ec[:n + k], ac[-k:])
+        x, y = _lag_pairs(ec, ac, k)
         v = float(np.dot(x * x, y * y))
         if v > 0:
             q += float(np.dot(x, y)) ** 2 / v
