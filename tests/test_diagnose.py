@@ -567,3 +567,12 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
     with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
         st.fit_start_model("model1", [Part()], veh, options=opts)
     assert calls == [(False, 90.0, True)]
+
+
+def test_candidate_workers_evaluate_their_intervals_in_one_thread():
+    """Two workers already fill two cores: threads inside them would only contend."""
+    from driveline_id.diagnose.search import _process_pool
+    from driveline_id.estimate import interval_threads
+
+    with _process_pool(2) as pool:
+        assert pool.submit(interval_threads).result(timeout=60) == 1

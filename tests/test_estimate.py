@@ -198,6 +198,28 @@ def test_block_derivatives_equal_automatic_differentiation(simulated_log):
         assert a.loads[0] == pytest.approx(b.loads[0], rel=1e-6)
 
 
+def test_threaded_interval_evaluation_gives_the_serial_fit_bit_for_bit(simulated_log):
+    """Each shooting interval is evaluated alone, so threads change nothing but time."""
+    from driveline_id.estimate import interval_threads, set_interval_threads
+
+    path, _ = simulated_log("thr", model=LAG, gear=1, duration=20.0, seed=1313)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    before = interval_threads()
+    fits = []
+    try:
+        for n in (1, 2):
+            set_interval_threads(n)
+            fits.append(fit(LAG, [ds], vehicle=veh))
+    finally:
+        set_interval_threads(before)
+    serial, threaded = fits
+    assert serial.iterations == threaded.iterations
+    for n in serial.free_names:
+        assert threaded.theta[n] == serial.theta[n], n
+        assert threaded.theta_std[n] == serial.theta_std[n], n
+
+
 def test_block_derivatives_equal_automatic_differentiation_at_any_point(
         simulated_log, monkeypatch):
     """The constraint Jacobian, the cost's gradient and the Gauss-Newton Hessian (with the

@@ -236,8 +236,13 @@ def _pool_context() -> multiprocessing.context.BaseContext:
 
 
 def _run_on_processes(run: _TaskRun, tasks: list, workers: int) -> int:
+    from ..estimate import set_interval_threads
+
+    # the workers fill the cores: each evaluates its shooting intervals in one thread
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                mp_context=_pool_context()) as pool:
+                                                mp_context=_pool_context(),
+                                                initializer=set_interval_threads,
+                                                initargs=(1,)) as pool:
         try:
             futures = [pool.submit(fit_task, t, run.plan.settings, run.plan.settings_hash)
                        for t in tasks]
@@ -255,6 +260,10 @@ def _run_on_dask(run: _TaskRun, tasks: list, client, jobs: int, scheduler: str |
         client = make_client(jobs, scheduler)
     try:
         workers = sum(client.nthreads().values()) or int(jobs)
+        from ..estimate import set_interval_threads
+
+        # the workers run a fit each at once: one thread per fit's shooting intervals
+        client.run(set_interval_threads, 1)
         futures = [client.submit(fit_task, t, run.plan.settings, run.plan.settings_hash,
                                  pure=False, key=f"drvid-fit-{i}-{t.name}")
                    for i, t in enumerate(tasks)]

@@ -311,9 +311,13 @@ def _process_pool(jobs: int):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    from ..estimate import set_interval_threads
+
     methods = multiprocessing.get_all_start_methods()
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
+    # the workers fill the cores: each evaluates its shooting intervals in one thread
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
+                               initializer=set_interval_threads, initargs=(1,))
 
 
 def _search(current: Stage, val: Sequence[Dataset], vehicle: Vehicle, opts: DiagnoseOptions,

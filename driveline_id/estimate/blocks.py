@@ -21,7 +21,7 @@ import numpy as np
 
 from .layout import LogSlots, NlpLayout
 from .parameters import FreeParameters
-from .shooting import MAP_PARALLELIZATION, MAP_THREADS, ShootingLog, Unknowns
+from .shooting import ShootingLog, Unknowns, map_intervals
 
 
 @dataclass(frozen=True)
@@ -141,13 +141,13 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     # columns kM..kM+M-1 belong to interval k; a missing speed has weight 0
     Y = ca.DM(np.nan_to_num(log.data.y[:K * M]).T)
     args = (nodes[:, :-1], U, Y, theta, load_arg)
-    Xn, R = fns.evaluate.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    Xn, R = map_intervals(fns.evaluate, K)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    Xn_jac, jac = fns.jacobian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
-    R_grad, grad = fns.gradient.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args)
+    Xn_jac, jac = map_intervals(fns.jacobian, K)(*args)
+    R_grad, grad = map_intervals(fns.gradient, K)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    hess = fns.hessian.map(K, MAP_PARALLELIZATION, MAP_THREADS)(*args, lam_d,
+    hess = map_intervals(fns.hessian, K)(*args, lam_d,
                                                                 ca.repmat(lam_f, 1, K))
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
                          ca.vec(nodes[:, 1:] - Xn_jac),

@@ -16,7 +16,7 @@ from .covariance import autocorrelation_time, weighted_autocorrelation
 from .metrics import channel_weights
 from .options import FitOptions
 from .parameters import FreeParameters
-from .shooting import MAP_PARALLELIZATION, MAP_THREADS, ShootingLog, Unknowns
+from .shooting import ShootingLog, Unknowns, map_intervals
 
 
 def _residuals_and_continuity(unknowns: Unknowns, params: FreeParameters,
@@ -30,7 +30,7 @@ def _residuals_and_continuity(unknowns: Unknowns, params: FreeParameters,
         p_d = params.lumped_vector(log.model, load)
         state_scale = ca.DM(log.state_scale)
         X = Xs * ca.repmat(state_scale, 1, K + 1)
-        Xn, Yint, _ = log.interval.map(K, MAP_PARALLELIZATION, MAP_THREADS)(
+        Xn, Yint, _ = map_intervals(log.interval, K)(
             X[:, :-1], ca.DM(log.inputs), p_d)
         g_parts.append(ca.vec(Xs[:, 1:] - Xn / ca.repmat(state_scale, 1, K)))
         Yhat = ca.horzcat(Yint, log.reading(X[:, -1], float(ds.u[K * M]), p_d))

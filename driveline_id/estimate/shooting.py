@@ -3,6 +3,7 @@ values and scaling, and the decision vector's symbols."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -18,9 +19,45 @@ from .options import FitOptions
 from .parameters import FreeParameters
 from .start import default_substeps, initial_states_from_data, load_guess, state_scales
 
-#: how the shooting intervals are evaluated (CasADi map): threads use both cores
-MAP_PARALLELIZATION = "serial"
-MAP_THREADS = 2
+#: most threads that evaluate a fit's shooting intervals (module docstring of blocks)
+MAX_INTERVAL_THREADS = 4
+
+
+def _default_interval_threads() -> int:
+    """``DRVID_THREADS`` if set, else the cores this process may run on (at most
+    :data:`MAX_INTERVAL_THREADS`)."""
+    setting = os.environ.get("DRVID_THREADS", "").strip()
+    if setting.isdigit() and int(setting) >= 1:
+        return int(setting)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:              # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_INTERVAL_THREADS))
+
+
+_interval_threads = _default_interval_threads()
+
+
+def interval_threads() -> int:
+    """How many threads evaluate the shooting intervals of the NLPs built from now on."""
+    return _interval_threads
+
+
+def set_interval_threads(n: int) -> None:
+    """Evaluate the shooting intervals of NLPs built from now on in ``n`` threads: the
+    worker processes of diagnose and fit-batch set 1, since they fill the cores already."""
+    global _interval_threads
+    _interval_threads = max(1, int(n))
+
+
+def map_intervals(fn: ca.Function, n_intervals: int) -> ca.Function:
+    """``fn`` mapped over ``n_intervals`` shooting intervals, split over
+    :func:`interval_threads` threads. Each interval is evaluated alone, so the result
+    does not depend on the number of threads."""
+    if _interval_threads > 1 and n_intervals > 1:
+        return fn.map(n_intervals, "thread", min(_interval_threads, n_intervals))
+    return fn.map(n_intervals, "serial")
 #: length of a shooting interval unless FitOptions.samples_per_node says [s]
 NODE_SPACING_S = 0.05
 
