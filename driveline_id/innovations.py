@@ -480,7 +480,7 @@ class _Predictor:
         body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
                                     ji, mi, lq],
                            [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
-        acc = body.mapaccum("kalman", J)
+        acc = body.expand().mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
         _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
