@@ -33,7 +33,8 @@ class _IntervalFunctions:
     ``evaluate`` -> (x_{k+1} scaled, weighted residuals); ``jacobian`` -> (x_{k+1},
     -dx_{k+1}/dv dense, column-major; ``jac_mask`` its structural nonzeros);
     ``gradient`` -> (weighted residuals, d(cost)/dv); ``hessian`` (also lambda_k,
-    lambda_f) -> the Lagrangian's block (V, V). The Jacobian and the gradient carry the
+    lambda_f) -> the upper triangle of the Lagrangian's block (V, V), the entries
+    (``hess_rows``, ``hess_cols``) in that order. The Jacobian and the gradient carry the
     values they are derivatives of, which their sweeps compute anyway, so that the
     solver's Jacobian and gradient calls do not simulate the intervals a second time.
     ``final`` (x_K, theta, load) -> (squared residual, gradient) of the last node,
@@ -45,6 +46,8 @@ class _IntervalFunctions:
     jac_mask: np.ndarray
     gradient: ca.Function
     hessian: ca.Function
+    hess_rows: np.ndarray
+    hess_cols: np.ndarray
     final: ca.Function
     final_hessian: ca.Function
     n_local: int
@@ -85,6 +88,11 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     if curvature:
         Cxx = -ca.hessian(ca.dot(lam, xnext), xs)[0]
         Hl = Hl + ca.diagcat(Cxx, ca.SX.zeros(V - n, V - n))
+    # the upper triangle only: the block is symmetric (J_r^T J_r entry by entry, the
+    # curvature's lower half left out), and the lower half's arithmetic is not compiled
+    hess_cols, hess_rows = np.tril_indices(V)          # column-major upper triangle
+    hess_tri = ca.vertcat(*[Hl[int(a), int(b)] for a, b in zip(hess_rows, hess_cols,
+                                                                strict=True)])
     args = [xs, useg, yseg, theta, load_s]
     final, final_hessian = _final_node_functions(log, p, theta, load_s, lam_f, has_load,
                                                  n_total)
@@ -93,8 +101,9 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
         jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg))]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
         gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
-        hessian=ca.Function("interval_hess", [*args, lam, lam_f], [ca.vec(Hl)]),
-        final=final, final_hessian=final_hessian, n_local=V)
+        hessian=ca.Function("interval_hess", [*args, lam, lam_f], [hess_tri]),
+        hess_rows=hess_rows, hess_cols=hess_cols, final=final, final_hessian=final_hessian,
+        n_local=V)
 
 
 def _final_node_functions(log: ShootingLog, p: ca.SX, theta: ca.SX, load_s: ca.SX,
@@ -126,7 +135,7 @@ class _MappedBlocks:
     grad_cost: ca.MX         # the same term, from the gradient's mapped call
     jacobian: ca.MX          # (n V, K)
     gradient: ca.MX          # (V, K)
-    hessian: ca.MX           # (V V, K)
+    hessian: ca.MX           # (V (V + 1) / 2, K)
     final_gradient: ca.MX    # (V,)
     final_hessian: ca.MX     # (V V,)
     multipliers: ca.MX       # the log's constraint multipliers (n, K)
@@ -212,19 +221,22 @@ class _Derivatives:
         self.grad_parts.append((slots.nodes.start, nodes))
 
     def add_hessian(self, blocks: _MappedBlocks, slots: LogSlots, loc: np.ndarray,
-                    V: int) -> None:
+                    fns: _IntervalFunctions) -> None:
         """Upper triangle in global order: entries that touch node states are unique per
         interval, parameter/load entries are summed over the intervals."""
-        n, K, n_theta = slots.n_states, slots.n_intervals, self.n_theta
+        n, K, n_theta, V = slots.n_states, slots.n_intervals, self.n_theta, fns.n_local
+        # the intervals' blocks: their local upper triangle, each pair placed at its
+        # global (row <= col); the pair's two entries are equal
+        a, b = fns.hess_rows, fns.hess_cols
+        touch_tri = (a < n) | (b < n)
+        w_a, w_b = loc[:, a[touch_tri]], loc[:, b[touch_tri]]
+        sel = (np.arange(K)[:, None] * len(a) + np.flatnonzero(touch_tri)[None, :]).ravel()
+        self._add_hess(ca.vec(blocks.hessian)[sel.tolist()], np.minimum(w_a, w_b).ravel(),
+                       np.maximum(w_a, w_b).ravel())
+        # final node block (V, V)
         local_row, local_col = np.meshgrid(np.arange(V), np.arange(V), indexing="ij")
         local_row, local_col = local_row.ravel(order="F"), local_col.ravel(order="F")
         touch_x = (local_row < n) | (local_col < n)
-        w_row, w_col = loc[:, local_row], loc[:, local_col]
-        keep = touch_x[None, :] & (w_row <= w_col)
-        sel = np.flatnonzero(keep.ravel())
-        self._add_hess(ca.vec(blocks.hessian)[sel.tolist()], w_row.ravel()[sel],
-                       w_col.ravel()[sel])
-        # final node block
         loc_final = np.concatenate([slots.node(K).start + np.arange(n), np.arange(n_theta),
                                     [slots.load] if slots.load is not None else []]
                                    ).astype(np.int64)
@@ -232,20 +244,17 @@ class _Derivatives:
         keep_final = touch_x & (fin_row <= fin_col)
         self._add_hess(blocks.final_hessian[np.flatnonzero(keep_final).tolist()],
                        fin_row[keep_final], fin_col[keep_final])
-        # parameter/load blocks (local indices >= n), summed
-        par_idx = [q for q in range(len(local_row)) if not touch_x[q]]
-        Hpar = ca.sum2(blocks.hessian[par_idx, :]) + blocks.final_hessian[par_idx]
-        for q_pos, q in enumerate(par_idx):
-            a, b = local_row[q], local_col[q]
-            if a < n + n_theta and b < n + n_theta:
-                i_theta, j_theta = (a - n, b - n)
-                if i_theta <= j_theta:
-                    self.hes_theta[i_theta + n_theta * j_theta] += Hpar[q_pos]
+        # parameter/load blocks (local indices >= n, upper triangle), summed
+        par_tri = np.flatnonzero(~touch_tri)
+        par_full = (a[par_tri] + V * b[par_tri]).tolist()
+        Hpar = ca.sum2(blocks.hessian[par_tri.tolist(), :]) + blocks.final_hessian[par_full]
+        for q_pos, q in enumerate(par_tri):
+            i_loc, j_loc = int(a[q]) - n, int(b[q]) - n
+            if j_loc < n_theta:
+                self.hes_theta[i_loc + n_theta * j_loc] += Hpar[q_pos]
             else:
-                row = (a - n) if a < n + n_theta else slots.load
-                col = (b - n) if b < n + n_theta else slots.load
-                if row <= col:
-                    self._add_hess(Hpar[q_pos], np.array([row]), np.array([col]))
+                row = i_loc if i_loc < n_theta else slots.load
+                self._add_hess(Hpar[q_pos], np.array([row]), np.array([slots.load]))
 
     def _add_hess(self, vals, rows: np.ndarray, cols: np.ndarray) -> None:
         self.hes_vals.append(vals)
@@ -292,7 +301,7 @@ def block_nlp(unknowns: Unknowns, params: FreeParameters, logs: Sequence[Shootin
         loc = _local_index(slots, params.n_theta, fns.n_local)
         deriv.add_jacobian(blocks, slots, loc, fns.jac_mask, fns.n_local)
         deriv.add_gradient(blocks, slots, fns.n_local)
-        deriv.add_hessian(blocks, slots, loc, fns.n_local)
+        deriv.add_hessian(blocks, slots, loc, fns)
         lam_g_all.append(blocks.multipliers)
     decision = unknowns.decision
     n_w = decision.shape[0]
