@@ -34,7 +34,7 @@ def run(args: list[str], cwd: str) -> float:
     """Wall time [s] of one ``drvid`` process (which must exit 0)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-c", "import sys; from cli.main import main; sys.exit(main())"]
+    cmd = [sys.executable, "-c", "from cli.main import run; run()"]   # the executable
     proc = subprocess.run([*cmd, *args], cwd=cwd, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:

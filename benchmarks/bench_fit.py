@@ -133,10 +133,15 @@ def whole_process_fit(duration: float, seed: int) -> tuple[float, float]:
         write_log(path, df)
         # VmHWM, the peak of this process's own memory: ru_maxrss would also count the
         # benchmark's memory, which the child inherits at fork
-        code = ("import sys\nfrom cli.main import main\n"
-                "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
-                "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
-                "print(hwm[0].split()[1], file=sys.stderr)")
+        # (the executable, cli.main:run, which ends the process by os._exit: the peak is
+        # read just before)
+        code = ("import os, sys\nfrom cli.main import run\n_exit = os._exit\n"
+                "def _peak_then_exit(code):\n"
+                "    hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+                "    print(hwm[0].split()[1], file=sys.stderr)\n"
+                "    sys.stderr.flush()\n"
+                "    _exit(code)\n"
+                "os._exit = _peak_then_exit\nrun()")
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", code, "fit", str(path), "--model", MODEL,
                               "-q", "--out", str(Path(d) / "p.yaml")], cwd=d, check=True,

@@ -15,8 +15,10 @@ own start-up, which no command can avoid):
   scale;
 * ``drvid fit`` as a whole process on a 60 s log at 100 Hz with
   ``model1+transmission_sensor_lag`` (target at most 1.2 s), beside the same fit
-  in this process after a first one (the solver's own share) and the time the
-  process spends before the fit starts.
+  in this process after a first one (the solver's own share), the time the
+  process spends around the fit, and the same process left through the
+  interpreter's teardown (``cli.main:main`` instead of the executable's
+  ``cli.main:run``).
 """
 
 from __future__ import annotations
@@ -46,9 +48,12 @@ def wall(cmd: list[str], repeat: int, cwd: str | None = None) -> float:
     return statistics.median(times)
 
 
-def drvid(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from cli.main import main; sys.exit(main())",
-            *args]
+def drvid(*args: str, normal_exit: bool = False) -> list[str]:
+    """The ``drvid`` executable's command line (``cli.main:run``); ``normal_exit``: the
+    click group itself, which leaves the process through the interpreter's teardown."""
+    code = ("import sys; from cli.main import main; sys.exit(main())" if normal_exit
+            else "from cli.main import run; run()")
+    return [sys.executable, "-c", code, *args]
 
 
 def main() -> None:
@@ -74,8 +79,9 @@ def main() -> None:
         log, _ = synthesize(DriveSpec(model=MODEL, gear=1, duration=60.0, seed=5))
         path = Path(tmp) / "trial.csv"
         write_log(path, log)
-        whole = wall(drvid("fit", str(path), "--model", MODEL, "-q", "--out",
-                           str(Path(tmp) / "p.yaml")), n, cwd=tmp)
+        fit_args = ("fit", str(path), "--model", MODEL, "-q", "--out", str(Path(tmp) / "p.yaml"))
+        whole = wall(drvid(*fit_args), n, cwd=tmp)
+        whole_teardown = wall(drvid(*fit_args, normal_exit=True), n, cwd=tmp)
         fit(str(path), model=MODEL)                 # first fit: imports, CasADi set-up
         times = []
         for _ in range(n):
@@ -87,6 +93,7 @@ def main() -> None:
     rows.append((f"drvid fit, whole process ({MODEL})", whole, 1.2))
     rows.append(("  the same fit in a running process", inproc, None))
     rows.append(("  process start, imports, exit", whole - inproc, None))
+    rows.append(("  the whole process with the interpreter's teardown", whole_teardown, None))
 
     print()
     print(f"{'what':<58} {'median s':>9} {'/ python':>9} {'target s':>9}")

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import logging
+import os
+import sys
 
 import click
 
@@ -68,3 +71,40 @@ def main() -> None:
       drvid validate                    # fit figures and plots on held-out data
       drvid synth speed --gear 1        # LQG/LTR speed controller
     """
+
+
+def run() -> None:
+    """The ``drvid`` executable: :func:`main`, then the process ends at once.
+
+    A command has written, synced and closed every output file when it returns
+    (:mod:`driveline_id.atomic`); what is left is the interpreter's teardown, which
+    frees CasADi's functions and every imported module one by one: 0.2 s of a 1.8 s
+    ``drvid fit``. The normal exit is kept where something may still need it: child
+    processes alive, or a dask client or cluster imported (its own exit handlers).
+    """
+    try:
+        main(prog_name="drvid")
+        code: int = 0
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:                                    # sys.exit("message")
+            print(exc.code, file=sys.stderr)
+            code = 1
+    if not _may_end_at_once():
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):            # a closed pipe (`drvid show ... | head`)
+            pass
+    logging.shutdown()
+    os._exit(code)
+
+
+def _may_end_at_once() -> bool:
+    """Whether nothing but the interpreter's teardown is left to do."""
+    if "distributed" in sys.modules:
+        return False
+    mp = sys.modules.get("multiprocessing")
+    return mp is None or not mp.active_children()
