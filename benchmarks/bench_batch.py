@@ -9,7 +9,9 @@ Synthetic Model 1 logs (gear 1, one seed each) are written to a temporary
 folder; each is fitted with ``--model model1`` (the data's own model) three ways:
 
 * serial: :func:`driveline_id.batch.fit_task` for one log after the other in
-  this process (the same work a worker does: ingest, fit, validate, params file);
+  this process (the same work a worker does: ingest, fit, validate, params file),
+  each fit on one core (the baseline), and again with its shooting intervals in
+  threads on every core (what ``drvid fit-batch --jobs 1`` does);
 * processes: :func:`driveline_id.batch.run_batch` with ``--force`` (what ``drvid
   fit-batch --jobs N`` costs: the worker processes started and stopped inside the
   timing);
@@ -59,6 +61,7 @@ def main() -> None:
     import numpy as np
 
     from driveline_id.batch import fit_task, make_client, plan_batch, run_batch
+    from driveline_id.estimate import interval_threads, set_interval_threads
     from driveline_id.pipeline import Settings
 
     settings = Settings(model=args.model, gear=1)
@@ -70,12 +73,21 @@ def main() -> None:
         print(f"{args.logs} synthetic logs of {args.duration:g} s written in {t_make:.1f} s; "
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
 
-        # serial, in this process
+        # serial, in this process: one core (the baseline), then as `--jobs 1` runs, each
+        # fit's shooting intervals in threads on every core
+        threads = interval_threads()
         plan = plan_batch(paths, settings, tmp / "serial", force=True)
+        set_interval_threads(1)
         t0 = time.perf_counter()
         serial = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
         t_serial = time.perf_counter() - t0
+        set_interval_threads(threads)
         assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
+        plan = plan_batch(paths, settings, tmp / "threaded", force=True)
+        t0 = time.perf_counter()
+        threaded = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
+        t_threaded = time.perf_counter() - t0
+        assert all(r["status"] == "ok" for r in threaded), [r["error"] for r in threaded]
 
         # worker processes, started and stopped inside the timing (drvid fit-batch)
         t0 = time.perf_counter()
@@ -107,6 +119,10 @@ def main() -> None:
     ref = {r["files"][0]: r["rows"][0] for r in serial}
     names = [c for c in ("J1", "J2", "k", "c", "b1", "b2") if c in cold.summary.columns]
     worst = 0.0
+    for r in threaded:
+        for n in names:
+            a, b = r["rows"][0][n], ref[r["files"][0]][n]
+            worst = max(worst, abs(a - b) / max(abs(b), 1e-300))
     for res in (pool, cold, warm):
         assert res.n_ok == args.logs, res.summary[["file", "error"]]
         for _, row in res.summary.iterrows():
@@ -120,7 +136,8 @@ def main() -> None:
     print(f"{'run':<34} {'workers':>7} {'wall s':>8} {'s / log':>8} {'/ serial':>9} "
           f"{'speed-up':>9}")
     print("-" * 80)
-    for label, w, t in (("serial (one process)", 1, t_serial),
+    for label, w, t in (("serial (one process, one thread)", 1, t_serial),
+                        (f"serial, {threads} threads (--jobs 1)", 1, t_threaded),
                         ("processes, incl. start (default)", args.jobs, t_pool),
                         ("dask LocalCluster, incl. start", args.jobs, t_cold),
                         ("dask LocalCluster, running", args.jobs, t_warm)):
