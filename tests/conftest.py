@@ -9,8 +9,13 @@ from pathlib import Path
 
 import pytest
 
+# the xdist workers fill the cores, as diagnose's and fit-batch's workers do: their fits
+# evaluate the shooting intervals in one thread (the result is the same bit for bit)
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("DRVID_THREADS", "1")
+
 # before any test module imports numpy: BLAS on one thread, as for the commands
-import driveline_id  # noqa: F401
+import driveline_id  # noqa: E402, F401
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -576,3 +576,26 @@ def test_candidate_workers_evaluate_their_intervals_in_one_thread():
 
     with _process_pool(2) as pool:
         assert pool.submit(interval_threads).result(timeout=60) == 1
+
+
+def test_candidates_start_in_the_order_of_their_expected_time():
+    """A stiff propeller shaft needs several RK4 sub-steps per grid step: its test is
+    the longest and starts first, so that the two workers finish together."""
+    from types import SimpleNamespace
+
+    from driveline_id.diagnose.search import REFIT_COST, expected_cost
+
+    veh = load_vehicle()
+    m = build_model("model1+transmission_sensor_lag", gear=1, vehicle=veh)
+    current = SimpleNamespace(
+        model_name=m.name, model=m, values=m.default_values(),
+        folds=[SimpleNamespace(fitted=[SimpleNamespace(dt=0.01)])])
+    opts = dg.DiagnoseOptions()
+    cost = {e: expected_cost(e, current, veh, opts)
+            for e in ("propeller_shaft_flexibility", "drive_shaft_backlash",
+                      "clutch_flexibility")}
+    # the backlash keeps the model's one sub-step, a stiff clutch spring needs two
+    assert cost["drive_shaft_backlash"] == pytest.approx(REFIT_COST["drive_shaft_backlash"])
+    assert cost["clutch_flexibility"] == pytest.approx(2.0)
+    assert cost["propeller_shaft_flexibility"] > 2 * REFIT_COST["propeller_shaft_flexibility"]
+    assert max(cost, key=cost.get) == "propeller_shaft_flexibility"

@@ -15,7 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
-from ..estimate import Dataset, FitResult
+from ..estimate import Dataset, FitResult, default_substeps
 from ..models import build_model, parse_model_name
 from ..models.library import all_effects
 from ..vehicle import Vehicle
@@ -272,7 +272,7 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
             _report(opts, step.candidates[-1])
         return
     # the slowest first, so that the workers finish together
-    order = sorted(todo, key=lambda e: -REFIT_COST.get(e, 1.0))
+    order = sorted(todo, key=lambda e: -expected_cost(e, current, vehicle, opts))
     futures = dict(zip(order, (pool.submit(test_candidate, e, current, vehicle, quiet, ratios,
                                            limit) for e in order), strict=True))
     for e in todo:
@@ -296,10 +296,32 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
         _report(opts, c)
 
 
-#: relative time of a candidate's refits (measured on 60 s logs: backlash starts twice
-#: and is nonlinear, the nonlinear clutch adds two states)
+#: relative time of a candidate's refits per RK4 sub-step (measured on 60 s logs:
+#: backlash starts twice and is nonlinear, the nonlinear clutch adds two states)
 REFIT_COST = {"drive_shaft_backlash": 4.0, "clutch_nonlinearity": 3.0,
               "propeller_shaft_flexibility": 2.0}
+
+
+def expected_cost(effect: str, current: Stage, vehicle: Vehicle,
+                  opts: DiagnoseOptions) -> float:
+    """Relative time of testing ``effect``: :data:`REFIT_COST` times the RK4 sub-steps
+    per grid step of the extended model over the current one's (a stiff mode, such as
+    a propeller shaft's beside a small final-drive inertia, takes several: each costs a
+    whole step's arithmetic). Only the order of the tests depends on it."""
+    cost = REFIT_COST.get(effect, 1.0)
+    name = extended_name(current.model_name, effect)
+    try:
+        ds = current.folds[0].fitted[0]
+        after_m = build_model(name, gear=current.model.gear, vehicle=vehicle,
+                              i_t=current.model.i_t, i_f=current.model.i_f)
+        values = warm_start(current.model, current.values, after_m, vehicle)
+        sub = [default_substeps(m, m.parameter_vector(
+                   {k: x for k, x in v.items() if k in m.param_names}), ds.dt,
+                   opts.discretisation)
+               for m, v in ((after_m, values), (current.model, current.values))]
+    except (DrvidError, KeyError, IndexError, ValueError):
+        return cost
+    return cost * sub[0] / max(sub[1], 1)
 
 
 def _process_pool(jobs: int):
