@@ -572,10 +572,15 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
 def test_candidate_workers_evaluate_their_intervals_in_one_thread():
     """Two workers already fill two cores: threads inside them would only contend."""
     from driveline_id.diagnose.search import _process_pool
-    from driveline_id.estimate import interval_threads
+    from driveline_id.estimate import interval_threads, set_interval_threads
 
-    with _process_pool(2) as pool:
-        assert pool.submit(interval_threads).result(timeout=60) == 1
+    before = interval_threads()
+    set_interval_threads(2)                  # what this process would use on 2 cores
+    try:
+        with _process_pool(2) as pool:
+            assert pool.submit(interval_threads).result(timeout=60) == 1
+    finally:
+        set_interval_threads(before)
 
 
 def test_candidates_start_in_the_order_of_their_expected_time():
