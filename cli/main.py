@@ -78,9 +78,10 @@ def run() -> None:
 
     A command has written, synced and closed every output file when it returns
     (:mod:`driveline_id.atomic`); what is left is the interpreter's teardown, which
-    frees CasADi's functions and every imported module one by one: 0.2 s of a 1.8 s
-    ``drvid fit``. The normal exit is kept where something may still need it: child
-    processes alive, or a dask client or cluster imported (its own exit handlers).
+    frees CasADi's functions and every imported module one by one: 0.04 s of a 1.1 s
+    ``drvid fit`` on an idle machine, 0.2 s of 1.8 s on a busy one. The normal exit is
+    kept where something may still need it: child processes alive, or a dask client or
+    cluster imported (its own exit handlers).
     """
     try:
         main(prog_name="drvid")

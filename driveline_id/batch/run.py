@@ -255,13 +255,13 @@ def _run_on_processes(run: _TaskRun, tasks: list, workers: int) -> int:
 
 def _run_on_dask(run: _TaskRun, tasks: list, client, jobs: int, scheduler: str | None
                  ) -> int:
+    from ..estimate import set_interval_threads
+
     own = client is None
     if own:
         client = make_client(jobs, scheduler)
     try:
         workers = sum(client.nthreads().values()) or int(jobs)
-        from ..estimate import set_interval_threads
-
         # the workers run a fit each at once: one thread per fit's shooting intervals
         client.run(set_interval_threads, 1)
         futures = [client.submit(fit_task, t, run.plan.settings, run.plan.settings_hash,

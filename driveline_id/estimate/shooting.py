@@ -19,7 +19,8 @@ from .options import FitOptions
 from .parameters import FreeParameters
 from .start import default_substeps, initial_states_from_data, load_guess, state_scales
 
-#: most threads that evaluate a fit's shooting intervals (module docstring of blocks)
+#: the most threads the default takes, one per core: the rest of a fit (IPOPT, the linear
+#: solves) runs in one thread, so more would mostly wait
 MAX_INTERVAL_THREADS = 4
 
 
@@ -58,6 +59,8 @@ def map_intervals(fn: ca.Function, n_intervals: int) -> ca.Function:
     if _interval_threads > 1 and n_intervals > 1:
         return fn.map(n_intervals, "thread", min(_interval_threads, n_intervals))
     return fn.map(n_intervals, "serial")
+
+
 #: length of a shooting interval unless FitOptions.samples_per_node says [s]
 NODE_SPACING_S = 0.05
 
