@@ -77,6 +77,9 @@ def _is_params(path: str) -> bool:
                    "speed sensors' cogs estimated before the search and "
                    "free in every model where the data determine them; config: the "
                    "vehicle config's cogs, and cog_wheel_averaging tested like any effect.")
+@click.option("--jobs", "-j", type=click.IntRange(1, 256), default=None,
+              help="Candidates refitted at once, each in its own process (1: one after the "
+                   "other) [default: one per core, at most the candidates of a step].")
 @click.option("--one-way", is_flag=True,
               help="Fit on the estimation part and validate on the validation part only "
                    "(default: both ways).")
@@ -98,7 +101,8 @@ def _is_params(path: str) -> bool:
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
-             time_limit, alpha_level, sensors, one_way, out, out_params, plot_dir, no_plots,
+             time_limit, alpha_level, sensors, jobs, one_way, out, out_params, plot_dir,
+             no_plots,
              report_dir, no_report, no_cog, quiet, j1939, dbc):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
@@ -127,6 +131,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
       drvid diagnose params.yaml trial2.csv         # another log for the same truck
       drvid diagnose --model model1 trial1.csv      # fit Model 1 first
       drvid diagnose --model model1 t1.csv --gear 12 --max-steps 2 --out diag.yaml
+      drvid diagnose --jobs 1                       # one candidate after the other
       drvid diagnose --model model1 data/bench1.csv --vehicle bench_two_mass
     """
     inputs = list(inputs)
@@ -152,7 +157,7 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                            scale_time=time_limit is None,
                            filter_hz=settings.filter_hz, progress=progress,
                            sensors=sensors or default_sensors(veh),
-                           cross_validate=not one_way)
+                           cross_validate=not one_way, jobs=jobs)
     if not quiet:
         for lg in prepared:
             for w in lg.warnings:

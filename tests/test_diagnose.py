@@ -572,15 +572,31 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
 def test_candidate_workers_evaluate_their_intervals_in_one_thread():
     """Two workers already fill two cores: threads inside them would only contend."""
     from driveline_id.diagnose.search import _process_pool
-    from driveline_id.estimate import interval_threads, set_interval_threads
+    from driveline_id.estimate import interval_threads, set_interval_threads, worker_threads
 
     before = interval_threads()
-    set_interval_threads(2)                  # what this process would use on 2 cores
+    set_interval_threads(5)                  # what the workers must not inherit
     try:
         with _process_pool(2) as pool:
-            assert pool.submit(interval_threads).result(timeout=60) == 1
+            assert pool.submit(interval_threads).result(timeout=60) == worker_threads(2)
     finally:
         set_interval_threads(before)
+
+
+@pytest.mark.parametrize("cores, jobs, workers, threads", [
+    (2, None, 2, 1), (1, None, 1, 1), (16, None, 6, 2), (16, 3, 3, 4), (2, 1, 1, 2)])
+def test_workers_one_per_core_and_the_cores_shared_out(monkeypatch, cores, jobs, workers,
+                                                       threads):
+    """A search starts one worker per core, at most a step's six candidates; the cores
+    left over become threads of the workers' fits (at most four each)."""
+    import driveline_id.diagnose.search as search
+    import driveline_id.estimate.shooting as shooting
+
+    monkeypatch.setattr(search, "available_cores", lambda: cores)
+    monkeypatch.setattr(shooting, "available_cores", lambda: cores)
+    n = search.search_jobs(jobs, 6)
+    assert n == workers
+    assert shooting.worker_threads(n) == threads
 
 
 def test_candidates_start_in_the_order_of_their_expected_time():

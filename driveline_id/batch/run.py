@@ -236,13 +236,13 @@ def _pool_context() -> multiprocessing.context.BaseContext:
 
 
 def _run_on_processes(run: _TaskRun, tasks: list, workers: int) -> int:
-    from ..estimate import set_interval_threads
+    from ..estimate import set_interval_threads, worker_threads
 
-    # the workers fill the cores: each evaluates its shooting intervals in one thread
+    # the workers share the cores: each evaluates its shooting intervals in its share
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
                                                 mp_context=_pool_context(),
                                                 initializer=set_interval_threads,
-                                                initargs=(1,)) as pool:
+                                                initargs=(worker_threads(workers),)) as pool:
         try:
             futures = [pool.submit(fit_task, t, run.plan.settings, run.plan.settings_hash)
                        for t in tasks]

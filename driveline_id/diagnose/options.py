@@ -158,7 +158,9 @@ class DiagnoseOptions:
         part only.
     jobs
         Candidates refitted at once, each in its own process (1: one after the other
-        in this process). The candidates of a step are independent.
+        in this process; None: one per core, at most the candidates of a step). The
+        candidates of a step are independent, and their results do not depend on it
+        (but for a time limit that binds).
     cog_passes
         Most data preparations per fit of a model with cog-wheel sensors (each fit
         moves the data's timing with its cogs, :func:`driveline_id.estimate.fit`).
@@ -194,7 +196,7 @@ class DiagnoseOptions:
     progress: Callable[[str], None] | None = None
     sensors: str = "estimate"
     cross_validate: bool = True
-    jobs: int = 2
+    jobs: int | None = None
     cog_passes: int = 3
 
 

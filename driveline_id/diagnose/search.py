@@ -15,7 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
-from ..estimate import Dataset, FitResult, default_substeps
+from ..estimate import Dataset, FitResult, available_cores, default_substeps
 from ..models import build_model, parse_model_name
 from ..models.library import all_effects
 from ..vehicle import Vehicle
@@ -324,6 +324,14 @@ def expected_cost(effect: str, current: Stage, vehicle: Vehicle,
     return cost * sub[0] / max(sub[1], 1)
 
 
+def search_jobs(jobs: int | None, n_candidates: int) -> int:
+    """Worker processes of a search: ``jobs``, or if None one per core, at most the
+    candidates of a step (more would wait)."""
+    if jobs is not None:
+        return max(1, int(jobs))
+    return max(1, min(available_cores(), n_candidates))
+
+
 def _process_pool(jobs: int):
     """A pool of ``jobs`` worker processes, or None for one process. Forked where the
     platform can (the workers then need nothing imported again, and a script that
@@ -333,13 +341,14 @@ def _process_pool(jobs: int):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from ..estimate import set_interval_threads
+    from ..estimate import set_interval_threads, worker_threads
 
     methods = multiprocessing.get_all_start_methods()
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    # the workers fill the cores: each evaluates its shooting intervals in one thread
+    # the workers share the cores: each evaluates its shooting intervals in its share
     return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
-                               initializer=set_interval_threads, initargs=(1,))
+                               initializer=set_interval_threads,
+                               initargs=(worker_threads(jobs),))
 
 
 def _search(current: Stage, val: Sequence[Dataset], vehicle: Vehicle, opts: DiagnoseOptions,
@@ -425,7 +434,8 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
     start = fit_start(sp, m0, vehicle, init, ratios)
     opts = sp.opts
     t_search = time.perf_counter()
-    with _process_pool(opts.jobs) as pool:
+    n_candidates = sum(extended_name(sp.model_name, e) is not None for e in opts.candidates)
+    with _process_pool(search_jobs(opts.jobs, n_candidates)) as pool:
         findings, steps, current = _search(start, sp.val, vehicle, opts, ratios, t_search,
                                            pool)
     drop_added_alternatives(findings)

@@ -62,14 +62,15 @@ from .progress import (
     stderr_progress,
 )
 from .result import POORLY_DETERMINED, SUCCESS_STATUSES, FitResult
-from .shooting import interval_threads, set_interval_threads
+from .shooting import available_cores, interval_threads, set_interval_threads, worker_threads
 from .start import EULER_MAX_STEP, default_substeps, initial_states_from_data
 
 __all__ = [
     "ALPHA_MIN_STEPS_RK4", "COG_SETTLE_STD", "EULER_MAX_STEP", "FLAT_COST_CHANGE",
     "FLAT_COST_FEASIBLE", "FLAT_COST_ITERATIONS", "POORLY_DETERMINED", "SUCCESS_STATUSES",
     "WARM_MU_INIT", "Dataset", "FitOptions", "FitResult", "_FlatCost",
-    "autocorrelation_time", "channel_weights", "cost_32", "cost_weights",
+    "autocorrelation_time", "available_cores", "channel_weights", "cost_32", "cost_weights",
     "default_substeps", "fit", "fit_percent", "initial_states_from_data",
     "interval_threads", "set_interval_threads", "split_parameter_info", "stderr_progress",
+    "worker_threads",
 ]

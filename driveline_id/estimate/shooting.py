@@ -24,17 +24,26 @@ from .start import default_substeps, initial_states_from_data, load_guess, state
 MAX_INTERVAL_THREADS = 4
 
 
+def available_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:              # not on Linux
+        return os.cpu_count() or 1
+
+
+def worker_threads(workers: int) -> int:
+    """Threads for each of ``workers`` worker processes that run fits at once: the cores
+    shared out (1 when the workers fill them), at most :data:`MAX_INTERVAL_THREADS`."""
+    return max(1, min(available_cores() // max(1, int(workers)), MAX_INTERVAL_THREADS))
+
+
 def _default_interval_threads() -> int:
-    """``DRVID_THREADS`` if set, else the cores this process may run on (at most
-    :data:`MAX_INTERVAL_THREADS`)."""
+    """``DRVID_THREADS`` if set, else one per core (at most :data:`MAX_INTERVAL_THREADS`)."""
     setting = os.environ.get("DRVID_THREADS", "").strip()
     if setting.isdigit() and int(setting) >= 1:
         return int(setting)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:              # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_INTERVAL_THREADS))
+    return worker_threads(1)
 
 
 _interval_threads = _default_interval_threads()
@@ -47,7 +56,8 @@ def interval_threads() -> int:
 
 def set_interval_threads(n: int) -> None:
     """Evaluate the shooting intervals of NLPs built from now on in ``n`` threads: the
-    worker processes of diagnose and fit-batch set 1, since they fill the cores already."""
+    worker processes of diagnose and fit-batch set :func:`worker_threads` (1 when they
+    fill the cores)."""
     global _interval_threads
     _interval_threads = max(1, int(n))
 
