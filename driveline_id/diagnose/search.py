@@ -281,8 +281,10 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
             while not fut.done():
                 # a Ctrl-C that reached this process only stops the workers too
                 if _INTERRUPT.is_set():
-                    for f in futures.values():
-                        f.cancel()
+                    # the workers stopped, the pool breaks and fails every future; a
+                    # future cancelled here instead could meet the pool's own failing
+                    # of it (InvalidStateError in its manager thread, which then hung
+                    # the exit: 1 in 9 Ctrl-Cs on a loaded machine)
                     for proc in list(getattr(pool, "_processes", {}).values()):
                         proc.terminate()
                     raise KeyboardInterrupt
