@@ -156,8 +156,7 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn_jac, jac = map_intervals(fns.jacobian, K)(*args)
     R_grad, grad = map_intervals(fns.gradient, K)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    hess = map_intervals(fns.hessian, K)(*args, lam_d,
-                                                                ca.repmat(lam_f, 1, K))
+    hess = map_intervals(fns.hessian, K)(*args, lam_d, ca.repmat(lam_f, 1, K))
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
                          ca.vec(nodes[:, 1:] - Xn_jac),
                          0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,
