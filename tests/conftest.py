@@ -14,6 +14,11 @@ import pytest
 if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("DRVID_THREADS", "1")
 
+# compiled interval blocks (driveline_id.estimate.native) cached beside pytest's own
+# cache, shared by the workers, not in the user's home
+os.environ.setdefault("DRVID_CACHE_DIR", str(Path(__file__).resolve().parents[1]
+                                             / ".pytest_cache" / "drvid-native"))
+
 # before any test module imports numpy: BLAS on one thread, as for the commands
 import driveline_id  # noqa: E402, F401
 

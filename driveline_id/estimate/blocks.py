@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from .layout import LogSlots, NlpLayout
+from .native import native_functions
 from .parameters import FreeParameters
 from .shooting import ShootingLog, Unknowns, map_intervals
 
@@ -153,10 +154,12 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     Xn, R = map_intervals(fns.evaluate, K)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    Xn_jac, jac = map_intervals(fns.jacobian, K)(*args)
-    R_grad, grad = map_intervals(fns.gradient, K)(*args)
+    # evaluated once per iteration over every interval: compiled where possible
+    nat_jac, nat_grad, nat_hess = native_functions([fns.jacobian, fns.gradient, fns.hessian], K)
+    Xn_jac, jac = map_intervals(fns.jacobian, K, nat_jac)(*args)
+    R_grad, grad = map_intervals(fns.gradient, K, nat_grad)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
-    hess = map_intervals(fns.hessian, K)(*args, lam_d, ca.repmat(lam_f, 1, K))
+    hess = map_intervals(fns.hessian, K, nat_hess)(*args, lam_d, ca.repmat(lam_f, 1, K))
     return _MappedBlocks(ca.vec(nodes[:, 1:] - Xn), 0.5 * (ca.sumsqr(R) + final_sq) / n_total,
                          ca.vec(nodes[:, 1:] - Xn_jac),
                          0.5 * (ca.sumsqr(R_grad) + final_sq) / n_total,

@@ -4,8 +4,9 @@ values and scaling, and the decision vector's symbols."""
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -62,13 +63,23 @@ def set_interval_threads(n: int) -> None:
     _interval_threads = max(1, int(n))
 
 
-def map_intervals(fn: ca.Function, n_intervals: int) -> ca.Function:
+def map_intervals(fn: ca.Function, n_intervals: int,
+                  native: tuple[ca.Function, np.ndarray] | None = None) -> Callable[..., Any]:
     """``fn`` mapped over ``n_intervals`` shooting intervals, split over
     :func:`interval_threads` threads. Each interval is evaluated alone, so the result
-    does not depend on the number of threads."""
+    does not depend on the number of threads.
+
+    ``native``, ``fn`` compiled (:func:`~.native.native_functions`): that function
+    mapped instead, its constants passed to every interval (the same result)."""
+    f = native[0] if native is not None else fn
     if _interval_threads > 1 and n_intervals > 1:
-        return fn.map(n_intervals, "thread", min(_interval_threads, n_intervals))
-    return fn.map(n_intervals, "serial")
+        mapped = f.map(n_intervals, "thread", min(_interval_threads, n_intervals))
+    else:
+        mapped = f.map(n_intervals, "serial")
+    if native is None:
+        return mapped
+    constants = ca.DM(native[1])
+    return lambda *args: mapped(*args, constants)
 
 
 #: length of a shooting interval unless FitOptions.samples_per_node says [s]

@@ -1,0 +1,285 @@
+"""The shooting intervals' derivative blocks as compiled C.
+
+CasADi evaluates an SX function in its virtual machine at about 5 ns per instruction;
+the same algorithm compiled by a C compiler runs several times faster. A fit evaluates
+the interval Jacobian, gradient and Gauss-Newton Hessian once per IPOPT iteration over
+every interval, so these three are compiled when a C compiler is found.
+
+A compiled function is reused for every log whose interval has the same algorithm: each
+numeric constant of the algorithm (the log's scales and weights, the gear ratios, the
+step length, a fixed parameter's value) is lifted into an input, so the C code depends
+only on the sequence of operations (the model's structure, its integrator sub-steps and
+samples per interval) and is compiled once per structure, then cached on disk
+(:func:`cache_dir`). The lifted function performs the same operations in the same order,
+and the compiler is told not to fuse or reorder floating-point operations, so a fit gives
+the same result bit for bit as in the virtual machine.
+
+A compilation costs far more than one evaluation (about 0.15 ms per instruction against
+5 ns per instruction and interval), so a structure is compiled once the virtual-machine
+time spent on it, summed over the runs that used it (kept beside the cache), would have
+paid for its compilation: a renting-or-buying rule that never spends more than twice the
+better of the two. A 60 s log at 100 Hz compiles on its structure's second fit, a
+600 s log on its first; a diagnosis, which refits each candidate many times, early.
+
+Without a compiler (or with ``DRVID_NATIVE=0``), or when a compilation fails, the virtual
+machine evaluates the blocks as before.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_log = logging.getLogger(__name__)
+
+#: the compiler's flags: optimised, position independent, and no floating-point
+#: contraction (an FMA rounds once where the virtual machine rounds twice)
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: a compilation that takes longer is abandoned (the virtual machine is used) [s]
+COMPILE_TIMEOUT_S = 300.0
+#: functions with fewer instructions stay in the virtual machine: too small to gain
+MIN_INSTRUCTIONS = 500
+#: the virtual machine's time per SX instruction and the compiler's per instruction of
+#: the function compiled [s] (measured with CFLAGS; they time a compilation against the
+#: evaluations it saves, and change no result)
+VM_S_PER_INSTRUCTION = 5e-9
+COMPILE_S_PER_INSTRUCTION = 1.5e-4
+#: block evaluations a fit is expected to make (one per IPOPT iteration)
+EXPECTED_CALLS = 15
+
+_loaded: dict[str, ca.Function] = {}         # key -> compiled function, this process
+_failed: set[str] = set()                    # keys whose compilation failed here
+_rent: dict[str, float] = {}                 # key -> virtual-machine seconds, this process
+_lock = threading.Lock()
+
+
+def native_enabled() -> bool:
+    """Whether compiled blocks are used: ``DRVID_NATIVE`` is not ``0`` and a C compiler
+    is found (:func:`compiler`)."""
+    if os.environ.get("DRVID_NATIVE", "").strip().lower() in ("0", "no", "false", "off"):
+        return False
+    return compiler() is not None
+
+
+def compiler() -> str | None:
+    """The C compiler: ``CC`` if set, else ``cc`` or ``gcc`` on the PATH (None: none)."""
+    cc = os.environ.get("CC", "").strip()
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def cache_dir() -> Path:
+    """Where compiled blocks are kept: ``DRVID_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/drvid/native`` (``~/.cache/drvid/native``)."""
+    env = os.environ.get("DRVID_CACHE_DIR", "").strip()
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME", "").strip() or str(Path.home() / ".cache")
+    return Path(base) / "drvid" / "native"
+
+
+class _Algorithm:
+    """An SX function's instructions: operation codes, operands and results, and the
+    numeric constants in the order they occur."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        n = fn.n_instructions()
+        self.ops = [fn.instruction_id(k) for k in range(n)]
+        self.args = [fn.instruction_input(k) for k in range(n)]
+        self.res = [fn.instruction_output(k) for k in range(n)]
+        self.constants = np.array([fn.instruction_constant(k) for k in range(n)
+                                   if self.ops[k] == ca.OP_CONST], dtype=float)
+
+    def key(self, fn: ca.Function) -> str:
+        """A digest of everything the lifted function's C code depends on."""
+        h = hashlib.sha256()
+        for part in (ca.__version__, platform.machine(), " ".join(CFLAGS), fn.name(),
+                     str(fn.sz_w())):
+            h.update(part.encode())
+        for i in range(fn.n_in()):
+            h.update(fn.sparsity_in(i).serialize().encode())
+        for i in range(fn.n_out()):
+            h.update(fn.sparsity_out(i).serialize().encode())
+        h.update(np.asarray(self.ops, dtype=np.int64).tobytes())
+        h.update(repr((self.args, self.res)).encode())
+        return h.hexdigest()[:32]
+
+
+def lift_constants(fn: ca.Function, alg: _Algorithm | None = None) -> ca.Function:
+    """``fn`` with its numeric constants as a last input ``c``: the same operations in
+    the same order, so ``lifted(*args, constants)`` equals ``fn(*args)`` bit for bit.
+
+    Raises
+    ------
+    ValueError
+        An instruction this rewrite does not know (more than two operands).
+    """
+    alg = alg or _Algorithm(fn)
+    c = ca.SX.sym("c", len(alg.constants))
+    ins = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
+    outs = [[ca.SX(0.0)] * fn.nnz_out(i) for i in range(fn.n_out())]
+    w: list = [None] * fn.sz_w()
+    n_const = 0
+    for op, a, r in zip(alg.ops, alg.args, alg.res, strict=True):
+        if op == ca.OP_CONST:
+            w[r[0]] = c[n_const]
+            n_const += 1
+        elif op == ca.OP_INPUT:
+            w[r[0]] = ins[a[0]].nz[a[1]]
+        elif op == ca.OP_OUTPUT:
+            outs[r[0]][r[1]] = w[a[0]]
+        elif len(a) == 1:
+            w[r[0]] = ca.SX.unary(op, w[a[0]])
+        elif len(a) == 2:
+            w[r[0]] = ca.SX.binary(op, w[a[0]], w[a[1]])
+        else:
+            raise ValueError(f"{fn.name()}: operation {op} with {len(a)} operands")
+    res = [ca.SX(fn.sparsity_out(i), ca.vertcat(*outs[i])) if outs[i]
+           else ca.SX(fn.sparsity_out(i)) for i in range(fn.n_out())]
+    return ca.Function(fn.name(), [*ins, c], res, [*fn.name_in(), "c"], fn.name_out())
+
+
+def native_functions(fns: Sequence[ca.Function], n_intervals: int,
+                     calls: int = EXPECTED_CALLS
+                     ) -> list[tuple[ca.Function, np.ndarray] | None]:
+    """Per SX function of ``fns``: its compiled lifted form and the constants to pass as
+    its last input, or None where the virtual machine evaluates it (compiled blocks
+    disabled or unavailable, the function too small or not yet worth compiling, its
+    compilation failed).
+
+    Each function is to be evaluated ``calls`` times over ``n_intervals`` intervals.
+    One not in the cache is compiled when the virtual-machine time spent on its
+    structure so far, this use included, reaches its compilation time (module
+    docstring); those compiled run in parallel.
+    """
+    out: list[tuple[ca.Function, np.ndarray] | None] = [None] * len(fns)
+    if not native_enabled():
+        return out
+    todo: list[tuple[int, str, ca.Function, np.ndarray]] = []
+    for i, fn in enumerate(fns):
+        if fn.n_instructions() < MIN_INSTRUCTIONS:
+            continue
+        alg = _Algorithm(fn)
+        key = alg.key(fn)
+        if key in _failed:
+            continue
+        with _lock:
+            ext = _loaded.get(key)
+        if ext is None:
+            ext = _load(key, fn.name())
+        if ext is not None:
+            out[i] = (ext, alg.constants)
+            continue
+        n = fn.n_instructions()
+        rent = _add_rent(key, calls * n_intervals * n * VM_S_PER_INSTRUCTION)
+        if rent >= n * COMPILE_S_PER_INSTRUCTION:
+            todo.append((i, key, lift_constants(fn, alg), alg.constants))
+    if todo:
+        compiled = _compile([(key, lifted) for _, key, lifted, _ in todo])
+        for (i, _, _, consts), ext in zip(todo, compiled, strict=True):
+            if ext is not None:
+                out[i] = (ext, consts)
+    return out
+
+
+def _library(key: str) -> Path:
+    return cache_dir() / f"drvid_{key}.so"
+
+
+def _add_rent(key: str, seconds: float) -> float:
+    """Add ``seconds`` of virtual-machine time to structure ``key``'s account (kept in
+    the cache folder; in this process only when it cannot be written) and return the
+    total."""
+    path = cache_dir() / f"drvid_{key}.rent"
+    with _lock:
+        try:
+            spent = float(path.read_text())
+        except (OSError, ValueError):
+            spent = _rent.get(key, 0.0)
+        spent += seconds
+        _rent[key] = spent
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            part = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
+            part.write_text(repr(spent))
+            os.replace(part, path)
+        except OSError:
+            pass
+    return spent
+
+
+def _load(key: str, name: str) -> ca.Function | None:
+    """The cached compiled function ``key`` (None: not in the cache)."""
+    lib = _library(key)
+    if not lib.is_file():
+        return None
+    try:
+        ext = ca.external(name, str(lib))
+    except RuntimeError as exc:               # a library this CasADi cannot use
+        _log.info("compiled block %s not loaded (%s); it is compiled again", lib, exc)
+        return None
+    with _lock:
+        _loaded[key] = ext
+    return ext
+
+
+def _compile(items: Sequence[tuple[str, ca.Function]]) -> list[ca.Function | None]:
+    """Compile each lifted function into the cache, the compilers running at once."""
+    cc = compiler()
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _log.info("no compiled blocks: cannot create %s (%s)", folder, exc)
+        _failed.update(k for k, _ in items)
+        return [None] * len(items)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="drvid-cc-") as tmp:
+        jobs = []
+        for key, fn in items:
+            src = Path(tmp) / f"drvid_{key}.c"
+            gen = ca.CodeGenerator(src.name, {"with_header": False})
+            gen.add(fn)
+            src.write_text(gen.dump())
+            # written beside its final name, then renamed: a reader never sees half a file
+            part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
+            proc = subprocess.Popen([cc, *CFLAGS, "-o", str(part), str(src), "-lm"],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            jobs.append((key, fn, part, proc))
+        results: list[ca.Function | None] = []
+        for key, fn, part, proc in jobs:
+            try:
+                _, err = proc.communicate(timeout=COMPILE_TIMEOUT_S)
+                ok = proc.returncode == 0
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+                ok, err = False, b"timed out"
+            ext = None
+            if ok:
+                try:
+                    os.replace(part, _library(key))
+                    ext = _load(key, fn.name())
+                except OSError as exc:
+                    err = str(exc).encode()
+            if ext is None:
+                part.unlink(missing_ok=True)
+                _failed.add(key)
+                _log.info("compiling %s failed (%s); the virtual machine evaluates it",
+                          fn.name(), err.decode(errors="replace").strip()[:200])
+            results.append(ext)
+    _log.info("compiled %d interval blocks in %.2f s", len(items), time.perf_counter() - t0)
+    return results

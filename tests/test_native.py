@@ -1,0 +1,136 @@
+"""Compiled interval blocks (``driveline_id.estimate.native``): the same numbers as the
+virtual machine, one compilation per structure, and the virtual machine whenever a
+compiler is missing or fails."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from driveline_id.estimate import fit, native
+from driveline_id.pipeline import Settings, dataset, prepare_logs
+from driveline_id.vehicle import load_vehicle
+
+LAG = "model1+transmission_sensor_lag"
+BACKLASH = "model1+transmission_sensor_lag+drive_shaft_backlash"
+
+needs_compiler = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty cache, compiled blocks on, a structure compiled on its first use."""
+    monkeypatch.setenv("DRVID_CACHE_DIR", str(tmp_path / "native"))
+    monkeypatch.delenv("DRVID_NATIVE", raising=False)
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", 0.0)
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_failed", set())
+    monkeypatch.setattr(native, "_rent", {})
+    return tmp_path / "native"
+
+
+def _function(scale: float, offset: float) -> ca.Function:
+    """An SX function with constants in products, a branch, a power and a quotient."""
+    x = ca.SX.sym("x", 3)
+    p = ca.SX.sym("p")
+    y = scale * x[0] * p + ca.sin(x[1]) / offset
+    z = ca.if_else(x[2] > offset, ca.tanh(y) ** 3, ca.sqrt(x[1] ** 2 + scale))
+    return ca.Function("blk", [x, p], [ca.vertcat(y, z, ca.jacobian(z, x).T)])
+
+
+def test_lifted_constants_give_the_function_bit_for_bit():
+    fn = _function(1.2345678, 0.3)
+    alg = native._Algorithm(fn)
+    lifted = native.lift_constants(fn, alg)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x, p = rng.normal(size=3), rng.normal()
+        assert np.array_equal(np.asarray(fn(x, p)), np.asarray(lifted(x, p, alg.constants)))
+
+
+def test_the_key_names_the_structure_not_the_constants():
+    a, b = _function(1.5, 0.3), _function(2.5, 0.7)
+    key_a = native._Algorithm(a).key(a)
+    assert key_a == native._Algorithm(b).key(b)
+    x = ca.SX.sym("x", 3)
+    p = ca.SX.sym("p")
+    other = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
+    assert native._Algorithm(other).key(other) != key_a
+
+
+def _dataset(simulated_log, name: str, model: str, seed: int, duration: float = 20.0):
+    path, _ = simulated_log(name, model=model, gear=1, duration=duration, seed=seed)
+    veh = load_vehicle()
+    return dataset(prepare_logs([path], Settings(model=model), veh)[0].estimation), veh
+
+
+def _same_fit(a, b) -> None:
+    assert a.iterations == b.iterations
+    for n in a.free_names:
+        assert b.theta[n] == a.theta[n], n
+        assert b.theta_std[n] == a.theta_std[n], n
+    assert b.cost == a.cost
+
+
+@needs_compiler
+@pytest.mark.parametrize("model", [LAG, BACKLASH])
+def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
+        simulated_log, cache, monkeypatch, model):
+    ds, veh = _dataset(simulated_log, f"nat-{model}", model, seed=2024)
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(model, [ds], vehicle=veh)
+    assert not list(cache.glob("*.so"))
+    monkeypatch.delenv("DRVID_NATIVE")
+    compiled = fit(model, [ds], vehicle=veh)
+    assert len(list(cache.glob("*.so"))) == 3          # Jacobian, gradient, Hessian
+    _same_fit(vm, compiled)
+
+
+@needs_compiler
+def test_one_compilation_serves_every_log_of_the_structure(simulated_log, cache):
+    first, veh = _dataset(simulated_log, "nat-a", LAG, seed=31)
+    second, _ = _dataset(simulated_log, "nat-b", LAG, seed=32)
+    fit(LAG, [first], vehicle=veh)
+    libs = sorted(p.name for p in cache.glob("*.so"))
+    assert len(libs) == 3
+    fit(LAG, [second], vehicle=veh)
+    assert sorted(p.name for p in cache.glob("*.so")) == libs
+
+
+@needs_compiler
+def test_a_structure_is_compiled_once_its_virtual_machine_time_would_pay_for_it(
+        simulated_log, cache, monkeypatch):
+    ds, veh = _dataset(simulated_log, "nat-rent", LAG, seed=77)
+    from driveline_id.estimate.shooting import NODE_SPACING_S
+    n_intervals = (len(ds.t) - 1) // max(1, int(round(NODE_SPACING_S / ds.dt)))
+    # a compilation priced at two and a half fits' virtual-machine time
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION",
+                        2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION)
+    for expected in (0, 0, 3, 3):
+        fit(LAG, [ds], vehicle=veh)
+        assert len(list(cache.glob("*.so"))) == expected
+
+
+def test_without_a_compiler_the_virtual_machine_fits(simulated_log, cache, monkeypatch):
+    ds, veh = _dataset(simulated_log, "nat-none", LAG, seed=5)
+    monkeypatch.setenv("CC", "no-such-compiler-drvid")
+    assert native.compiler() is None and not native.native_enabled()
+    res = fit(LAG, [ds], vehicle=veh)
+    assert res.iterations > 0 and not cache.exists()
+
+
+@needs_compiler
+def test_a_failing_compiler_leaves_no_library_and_the_same_fit(
+        simulated_log, cache, monkeypatch, tmp_path):
+    ds, veh = _dataset(simulated_log, "nat-fail", LAG, seed=6)
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(LAG, [ds], vehicle=veh)
+    monkeypatch.delenv("DRVID_NATIVE")
+    broken = tmp_path / "cc"
+    broken.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    monkeypatch.setenv("CC", str(broken))
+    res = fit(LAG, [ds], vehicle=veh)
+    assert not list(cache.glob("*.so")) and not list(cache.glob(".*.so"))
+    _same_fit(vm, res)
