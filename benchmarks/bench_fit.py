@@ -4,7 +4,9 @@ Run by hand: ``python benchmarks/bench_fit.py [--quick]``. In one run, on the
 same synthetic log (model1+transmission_sensor_lag, gear 1, realistic sensors)
 and from the same start, it fits with
 
-* drvid: CasADi multiple shooting, RK4, Gauss-Newton Hessian (NLP build + solve);
+* drvid: CasADi multiple shooting, RK4, Gauss-Newton Hessian (NLP build + solve), its
+  interval blocks in CasADi's virtual machine and compiled (once while compiling into an
+  empty cache, then from the cache; the same parameters bit for bit);
 * scipy.optimize.least_squares on single shooting with a numpy RK4 simulation and
   a finite-difference Jacobian;
 * the same with the exact zero-order-hold discretisation of the linear model
@@ -124,6 +126,27 @@ def drvid_fit(ds, truth, start, model=MODEL):
     return wall, r
 
 
+def drvid_fits(ds, truth, start) -> list[tuple[str, float, object]]:
+    """The 60 s fit four ways: (row name, wall s, result)."""
+    from driveline_id.estimate import native
+
+    rows = []
+    os.environ["DRVID_NATIVE"] = "0"
+    for label in ("virtual machine, first fit of the process", "virtual machine"):
+        w, r = drvid_fit(ds, truth, start)
+        rows.append((f"drvid, {label}", w, r))
+    os.environ.pop("DRVID_NATIVE")
+    if native.native_enabled():
+        price = native.COMPILE_S_PER_INSTRUCTION
+        native.COMPILE_S_PER_INSTRUCTION = 0.0      # compile on first use
+        w, r = drvid_fit(ds, truth, start)
+        native.COMPILE_S_PER_INSTRUCTION = price
+        rows.append(("drvid, compiled, compiling", w, r))
+        w, r = drvid_fit(ds, truth, start)
+        rows.append(("drvid, compiled, cached", w, r))
+    return rows
+
+
 def whole_process_fit(duration: float, seed: int) -> tuple[float, float]:
     """``drvid fit`` of a simulated log in a fresh process: wall time [s], peak RSS [MB]
     (the log's simulation at 1 kHz, done here, is not counted)."""
@@ -155,23 +178,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 10x and model3 cases")
     args = ap.parse_args()
+    # compiled blocks into an empty cache of this run's own (the processes below too)
+    cache = tempfile.TemporaryDirectory(prefix="drvid-bench-cache-")
+    os.environ["DRVID_CACHE_DIR"] = cache.name
     ds, truth = make_dataset(60.0, seed=42)
     start = start_values(truth)
-    w_d, r = drvid_fit(ds, truth, start)
-    e_d = rel_errors(r.theta, truth)
+    fits = drvid_fits(ds, truth, start)
+    name_d, w_d, r = fits[-1]
+    w_vm = fits[1][1]
     w_rk, it_rk, e_rk, calls_rk = baseline(ds, truth, start, "rk4")
     w_zoh, it_zoh, e_zoh, calls_zoh = baseline(ds, truth, start, "zoh")
     print(f"60 s log at 100 Hz ({len(ds.t)} samples), {MODEL}, start 30 % off")
-    print(f"{'method':<34} {'wall s':>8} {'iter':>6}  {'err J1':>7} {'err J2':>7} "
+    print(f"{'method':<44} {'wall s':>8} {'iter':>6}  {'err J1':>7} {'err J2':>7} "
           f"{'err k':>7} {'err alpha':>9}")
-    rows = [(f"drvid multiple shooting (build {r.build_s:.2f} s)", w_d, r.iterations, e_d),
-            ("least_squares + numpy RK4", w_rk, it_rk, e_rk),
-            ("least_squares + exact ZOH (expm)", w_zoh, it_zoh, e_zoh)]
+    rows = [(f"{name} (build {res.build_s:.2f} s)", w, res.iterations,
+             rel_errors(res.theta, truth)) for name, w, res in fits]
+    rows += [("least_squares + numpy RK4", w_rk, it_rk, e_rk),
+             ("least_squares + exact ZOH (expm)", w_zoh, it_zoh, e_zoh)]
     for name, w, it, e in rows:
-        print(f"{name:<34} {w:8.2f} {it:6d}  {e['J1']:7.2%} {e['J2']:7.2%} {e['k']:7.2%} "
+        print(f"{name:<44} {w:8.2f} {it:6d}  {e['J1']:7.2%} {e['J2']:7.2%} {e['k']:7.2%} "
               f"{e['alpha']:9.2%}")
-    print(f"ratio numpy-RK4 baseline / drvid: {w_rk / w_d:.1f}x;  "
-          f"ZOH baseline / drvid: {w_zoh / w_d:.2f}x")
+    same = all(res.theta == r.theta and res.theta_std == r.theta_std for _, _, res in fits)
+    print(f"the drvid fits' parameters and standard deviations equal bit for bit: "
+          f"{'yes' if same else 'NO'}")
+    print(f"ratio numpy-RK4 baseline / {name_d}: {w_rk / w_d:.1f}x;  "
+          f"/ drvid, virtual machine: {w_rk / w_vm:.1f}x;  "
+          f"ZOH baseline / {name_d}: {w_zoh / w_d:.2f}x;  "
+          f"compiled / virtual machine: {w_d / w_vm:.2f}")
     if args.quick:
         return
     ds10, truth10 = make_dataset(600.0, seed=43)
