@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import SolverError
+from .estimate.native import native_functions
 from .models import OUTPUT_NAMES, DrivelineModel
 from .preprocess import RawSamples, cog_sensor_delay, cog_shifted_times
 from .simulate import discrete_step, stable_substeps
@@ -419,6 +420,10 @@ KF_STEP = 0.02
 #: prediction: its error tau^2/2 d2y/dt2 is below a thousandth of a rad/s on a torque
 #: ramp of 3000 Nm/s at 5 ms
 KF_STEP_NONLINEAR = 0.005
+#: evaluations of the filter a noise fit makes (L-BFGS-B's likelihoods and their reverse
+#: sweeps, about three passes each, and the predictions): only the decision to compile
+#: the filter's step depends on it
+KF_EXPECTED_CALLS = 25
 
 
 class _Predictor:
@@ -427,7 +432,7 @@ class _Predictor:
 
     def __init__(self, model: DrivelineModel, p: np.ndarray, x0: np.ndarray, P0: np.ndarray,
                  events: Events, t0: float, used: np.ndarray, raw_t: np.ndarray,
-                 raw_u: np.ndarray):
+                 raw_u: np.ndarray, calls: int = 1):
         self.events = events
         n = model.n_states
         m = len(events)
@@ -480,7 +485,17 @@ class _Predictor:
         body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
                                     ji, mi, lq],
                            [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
-        acc = body.expand().mapaccum("kalman", J)
+        step_sx = body.expand()
+        # compiled with its reverse sweep where a compiler is found (the same numbers;
+        # driveline_id.estimate.native), else in CasADi's virtual machine
+        native = native_functions([step_sx], J, calls, reverse=True)[0]
+        if native is not None:
+            # its constants held in a wrapper: a mapaccum of the library's function
+            # itself is several times slower to build
+            args = [ca.MX.sym(step_sx.name_in(j), step_sx.sparsity_in(j))
+                    for j in range(step_sx.n_in())]
+            step_sx = ca.Function("kalman_body", args, native[0](*args, ca.DM(native[1])))
+        acc = step_sx.mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
         _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
@@ -565,7 +580,7 @@ def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSa
     p = model.parameter_vector(values)
     used = sim.used
     pr = _Predictor(model, p, np.asarray(x0, float), _initial_covariance(model, x0), ev, t0,
-                    used, raw.t, raw.u)
+                    used, raw.t, raw.u, calls=1 if noise is not None else KF_EXPECTED_CALLS)
     if noise is None:
         noise = _fit_noise(pr, noise_start or _noise_start(sim, model))
     lq = np.log(np.maximum(noise.vector(), 1e-30))

@@ -134,3 +134,28 @@ def test_a_failing_compiler_leaves_no_library_and_the_same_fit(
     res = fit(LAG, [ds], vehicle=veh)
     assert not list(cache.glob("*.so")) and not list(cache.glob(".*.so"))
     _same_fit(vm, res)
+
+
+@needs_compiler
+def test_the_compiled_kalman_predictor_gives_the_same_noise_fit_bit_for_bit(
+        simulated_log, cache, monkeypatch):
+    """The predictor's step and its reverse sweep compiled: the noise intensities found
+    by maximum likelihood, the predictions and their variances all equal."""
+    from driveline_id.validate import logged_readings
+
+    path, truth = simulated_log("nat-kf", model=LAG, gear=1, duration=20.0, seed=909)
+    veh = load_vehicle()
+    prep = prepare_logs([path], Settings(model=LAG), veh)[0]
+    res = fit(LAG, [dataset(prep.estimation)], vehicle=veh)
+    ratios = {"i_t": res.models[0].i_t, "i_f": res.models[0].i_f}
+    x0 = res.states[0][-1]
+    libs = len(list(cache.glob("*.so")))
+    runs = []
+    for setting in ("0", "1"):
+        monkeypatch.setenv("DRVID_NATIVE", setting)
+        runs.append(logged_readings(LAG, res.values[0], prep.validation, x0, veh, ratios))
+    vm, compiled = runs
+    assert len(list(cache.glob("*.so"))) > libs          # the predictor's step
+    assert np.array_equal(vm.noise.vector(), compiled.noise.vector())
+    assert np.array_equal(vm.prediction, compiled.prediction)
+    assert np.array_equal(vm.variance, compiled.variance)

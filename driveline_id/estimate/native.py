@@ -153,7 +153,7 @@ def lift_constants(fn: ca.Function, alg: _Algorithm | None = None) -> ca.Functio
 
 
 def native_functions(fns: Sequence[ca.Function], n_intervals: int,
-                     calls: int = EXPECTED_CALLS
+                     calls: int = EXPECTED_CALLS, reverse: bool = False
                      ) -> list[tuple[ca.Function, np.ndarray] | None]:
     """Per SX function of ``fns``: its compiled lifted form and the constants to pass as
     its last input, or None where the virtual machine evaluates it (compiled blocks
@@ -163,17 +163,22 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     Each function is to be evaluated ``calls`` times over ``n_intervals`` intervals.
     One not in the cache is compiled when the virtual-machine time spent on its
     structure so far, this use included, reaches its compilation time (module
-    docstring); those compiled run in parallel.
+    docstring); those compiled run in parallel. With ``reverse`` each is compiled with
+    its reverse derivative (one adjoint; :func:`_with_reverse`), which CasADi then uses
+    to differentiate it.
     """
     out: list[tuple[ca.Function, np.ndarray] | None] = [None] * len(fns)
     if not native_enabled():
         return out
-    todo: list[tuple[int, str, ca.Function, np.ndarray]] = []
+    todo: list[tuple[int, str, list[ca.Function], np.ndarray]] = []
     for i, fn in enumerate(fns):
         if fn.n_instructions() < MIN_INSTRUCTIONS:
             continue
-        alg = _Algorithm(fn)
-        key = alg.key(fn)
+        parts = [fn, fn.reverse(1)] if reverse else [fn]
+        algs = [_Algorithm(f) for f in parts]
+        key = hashlib.sha256("".join(a.key(f) for a, f in zip(algs, parts, strict=True))
+                             .encode()).hexdigest()[:32]
+        constants = np.concatenate([a.constants for a in algs])
         if key in _failed:
             continue
         with _lock:
@@ -181,18 +186,52 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         if ext is None:
             ext = _load(key, fn.name())
         if ext is not None:
-            out[i] = (ext, alg.constants)
+            out[i] = (ext, constants)
             continue
-        n = fn.n_instructions()
+        n = sum(f.n_instructions() for f in parts)
         rent = _add_rent(key, calls * n_intervals * n * VM_S_PER_INSTRUCTION)
         if rent >= n * COMPILE_S_PER_INSTRUCTION:
-            todo.append((i, key, lift_constants(fn, alg), alg.constants))
+            try:
+                lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
+                todo.append((i, key, _with_reverse(*lifted) if reverse else lifted,
+                             constants))
+            except ValueError as exc:         # not an algorithm this rewrite knows
+                _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
+                _failed.add(key)
     if todo:
-        compiled = _compile([(key, lifted) for _, key, lifted, _ in todo])
+        compiled = _compile([(key, lib, fns[i].name()) for i, key, lib, _ in todo])
         for (i, _, _, consts), ext in zip(todo, compiled, strict=True):
             if ext is not None:
                 out[i] = (ext, consts)
     return out
+
+
+def _with_reverse(lifted: ca.Function, lifted_reverse: ca.Function) -> list[ca.Function]:
+    """A lifted function F(x, c) and ``adj1_F``, its reverse derivative as CasADi looks
+    for it in a library: c holds the constants of F and then those of F's own reverse
+    derivative (``lifted_reverse``, lifted from the reverse CasADi builds for the
+    original function), so that the reverse sweep too performs the original's
+    operations, bit for bit; the adjoint of c is zero (the constants are data)."""
+    n_in, n_out = lifted.n_in() - 1, lifted.n_out()
+    c_f = lifted.sparsity_in(n_in).nnz()
+    c_r = lifted_reverse.sparsity_in(lifted_reverse.n_in() - 1).nnz()
+    ins = [ca.SX.sym(lifted.name_in(j), lifted.sparsity_in(j)) for j in range(n_in)]
+    c = ca.SX.sym("c", c_f + c_r)
+    fwd = ca.Function(lifted.name(), [*ins, c], lifted(*ins, c[:c_f]),
+                      [*lifted.name_in()], lifted.name_out())
+    tmpl = fwd.reverse(1)
+    args = [ca.SX.sym(tmpl.name_in(j), tmpl.sparsity_in(j)) for j in range(tmpl.n_in())]
+    # the template's inputs: F's inputs, c, F's outputs, their adjoint seeds; the
+    # original's reverse takes the same without c
+    orig_args = [*args[:n_in], *args[n_in + 1: n_in + 1 + 2 * n_out]]
+    for j, a in enumerate(orig_args):
+        if a.sparsity() != lifted_reverse.sparsity_in(j):
+            raise ValueError(f"{lifted.name()}: reverse input {j} has another shape")
+    adj = lifted_reverse(*orig_args, args[n_in][c_f:])
+    adj = adj if isinstance(adj, (list, tuple)) else [adj]
+    outs = [*adj, ca.SX(tmpl.sparsity_out(n_in))]
+    rev = ca.Function(tmpl.name(), args, outs, tmpl.name_in(), tmpl.name_out())
+    return [fwd, rev]
 
 
 def _library(key: str) -> Path:
@@ -236,8 +275,10 @@ def _load(key: str, name: str) -> ca.Function | None:
     return ext
 
 
-def _compile(items: Sequence[tuple[str, ca.Function]]) -> list[ca.Function | None]:
-    """Compile each lifted function into the cache, the compilers running at once."""
+def _compile(items: Sequence[tuple[str, list[ca.Function], str]]
+             ) -> list[ca.Function | None]:
+    """Compile each library (key, its lifted functions, the name of the one returned)
+    into the cache, the compilers running at once."""
     cc = compiler()
     folder = cache_dir()
     try:
@@ -249,18 +290,19 @@ def _compile(items: Sequence[tuple[str, ca.Function]]) -> list[ca.Function | Non
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="drvid-cc-") as tmp:
         jobs = []
-        for key, fn in items:
+        for key, functions, name in items:
             src = Path(tmp) / f"drvid_{key}.c"
             gen = ca.CodeGenerator(src.name, {"with_header": False})
-            gen.add(fn)
+            for fn in functions:
+                gen.add(fn)
             src.write_text(gen.dump())
             # written beside its final name, then renamed: a reader never sees half a file
             part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
             proc = subprocess.Popen([cc, *CFLAGS, "-o", str(part), str(src), "-lm"],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-            jobs.append((key, fn, part, proc))
+            jobs.append((key, name, part, proc))
         results: list[ca.Function | None] = []
-        for key, fn, part, proc in jobs:
+        for key, name, part, proc in jobs:
             try:
                 _, err = proc.communicate(timeout=COMPILE_TIMEOUT_S)
                 ok = proc.returncode == 0
@@ -272,14 +314,14 @@ def _compile(items: Sequence[tuple[str, ca.Function]]) -> list[ca.Function | Non
             if ok:
                 try:
                     os.replace(part, _library(key))
-                    ext = _load(key, fn.name())
+                    ext = _load(key, name)
                 except OSError as exc:
                     err = str(exc).encode()
             if ext is None:
                 part.unlink(missing_ok=True)
                 _failed.add(key)
                 _log.info("compiling %s failed (%s); the virtual machine evaluates it",
-                          fn.name(), err.decode(errors="replace").strip()[:200])
+                          name, err.decode(errors="replace").strip()[:200])
             results.append(ext)
     _log.info("compiled %d interval blocks in %.2f s", len(items), time.perf_counter() - t0)
     return results
