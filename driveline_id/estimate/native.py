@@ -1,9 +1,11 @@
-"""The shooting intervals' derivative blocks as compiled C.
+"""SX functions evaluated many times as compiled C: the shooting intervals' derivative
+blocks and the Kalman predictor's step.
 
 CasADi evaluates an SX function in its virtual machine at about 5 ns per instruction;
 the same algorithm compiled by a C compiler runs several times faster. A fit evaluates
 the interval Jacobian, gradient and Gauss-Newton Hessian once per IPOPT iteration over
-every interval, so these three are compiled when a C compiler is found.
+every interval, and a noise fit the predictor's step and its reverse sweep once per
+likelihood over every grid step, so these are compiled when a C compiler is found.
 
 A compiled function is reused for every log whose interval has the same algorithm: each
 numeric constant of the algorithm (the log's scales and weights, the gear ratios, the
