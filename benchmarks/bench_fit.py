@@ -137,10 +137,11 @@ def drvid_fits(ds, truth, start) -> list[tuple[str, float, object]]:
         rows.append((f"drvid, {label}", w, r))
     os.environ.pop("DRVID_NATIVE")
     if native.native_enabled():
-        price = native.COMPILE_S_PER_INSTRUCTION
-        native.COMPILE_S_PER_INSTRUCTION = 0.0      # compile on first use
+        prices = native.COMPILE_S_PER_INSTRUCTION, native.COMPILE_S_PER_INSTRUCTION_UNOPTIMISED
+        # compile on first use
+        native.COMPILE_S_PER_INSTRUCTION = native.COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 0.0
         w, r = drvid_fit(ds, truth, start)
-        native.COMPILE_S_PER_INSTRUCTION = price
+        native.COMPILE_S_PER_INSTRUCTION, native.COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = prices
         rows.append(("drvid, compiled, compiling", w, r))
         w, r = drvid_fit(ds, truth, start)
         rows.append(("drvid, compiled, cached", w, r))

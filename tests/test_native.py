@@ -24,6 +24,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("DRVID_CACHE_DIR", str(tmp_path / "native"))
     monkeypatch.delenv("DRVID_NATIVE", raising=False)
     monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", 0.0)
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION_UNOPTIMISED", 0.0)
     monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setattr(native, "_failed", set())
     monkeypatch.setattr(native, "_rent", {})

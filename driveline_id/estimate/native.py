@@ -16,8 +16,10 @@ samples per interval) and is compiled once per structure, then cached on disk
 and the compiler is told not to fuse or reorder floating-point operations, so a fit gives
 the same result bit for bit as in the virtual machine.
 
-A compilation costs far more than one evaluation (about 0.15 ms per instruction against
-5 ns per instruction and interval), so a structure is compiled once the virtual-machine
+A library is optimised (-O2) when its functions are small enough for the optimiser to be
+quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), else compiled unoptimised. A compilation
+costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns per
+instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
 paid for its compilation: a renting-or-buying rule that never spends more than twice the
 better of the two. A 60 s log at 100 Hz compiles on its structure's second fit, a
@@ -46,18 +48,25 @@ import numpy as np
 
 _log = logging.getLogger(__name__)
 
-#: the compiler's flags: optimised, position independent, and no floating-point
-#: contraction (an FMA rounds once where the virtual machine rounds twice)
-CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: the compiler's flags: position independent, and no floating-point contraction (an FMA
+#: rounds once where the virtual machine rounds twice) ...
+BASE_FLAGS = ("-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: ... optimised for a library whose largest function has at most this many
+#: instructions, else not: the optimiser's time grows faster than the function (at -O2
+#: model1 with the sensor lag's Hessian block, 6 847 instructions, compiled in 0.9 s and
+#: runs 5x faster than the virtual machine; the propeller shaft's Jacobian, 46 755, took
+#: 65 s, at -O0 4.1 s, and then runs 2-3x faster)
+OPTIMISE_MAX_INSTRUCTIONS = 8000
 #: a compilation that takes longer is abandoned (the virtual machine is used) [s]
 COMPILE_TIMEOUT_S = 300.0
 #: functions with fewer instructions stay in the virtual machine: too small to gain
 MIN_INSTRUCTIONS = 500
-#: the virtual machine's time per SX instruction and the compiler's per instruction of
-#: the function compiled [s] (measured with CFLAGS; they time a compilation against the
-#: evaluations it saves, and change no result)
+#: the virtual machine's time per SX instruction, and the compiler's per instruction of
+#: the functions compiled, optimised and not [s] (measured; they time a compilation
+#: against the evaluations it saves, and change no result)
 VM_S_PER_INSTRUCTION = 5e-9
 COMPILE_S_PER_INSTRUCTION = 1.5e-4
+COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 6e-5
 #: block evaluations a fit is expected to make (one per IPOPT iteration)
 EXPECTED_CALLS = 15
 
@@ -108,7 +117,7 @@ class _Algorithm:
     def key(self, fn: ca.Function) -> str:
         """A digest of everything the lifted function's C code depends on."""
         h = hashlib.sha256()
-        for part in (ca.__version__, platform.machine(), " ".join(CFLAGS), fn.name(),
+        for part in (ca.__version__, platform.machine(), " ".join(BASE_FLAGS), fn.name(),
                      str(fn.sz_w())):
             h.update(part.encode())
         for i in range(fn.n_in()):
@@ -172,14 +181,16 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     out: list[tuple[ca.Function, np.ndarray] | None] = [None] * len(fns)
     if not native_enabled():
         return out
-    todo: list[tuple[int, str, list[ca.Function], np.ndarray]] = []
+    todo: list[tuple[int, str, list[ca.Function], np.ndarray, bool]] = []
     for i, fn in enumerate(fns):
         if fn.n_instructions() < MIN_INSTRUCTIONS:
             continue
         parts = [fn, fn.reverse(1)] if reverse else [fn]
         algs = [_Algorithm(f) for f in parts]
-        key = hashlib.sha256("".join(a.key(f) for a, f in zip(algs, parts, strict=True))
-                             .encode()).hexdigest()[:32]
+        n = sum(f.n_instructions() for f in parts)
+        optimise = max(f.n_instructions() for f in parts) <= OPTIMISE_MAX_INSTRUCTIONS
+        digest = "".join(a.key(f) for a, f in zip(algs, parts, strict=True))
+        key = hashlib.sha256(f"{digest}{optimise}".encode()).hexdigest()[:32]
         constants = np.concatenate([a.constants for a in algs])
         if key in _failed:
             continue
@@ -190,19 +201,20 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         if ext is not None:
             out[i] = (ext, constants)
             continue
-        n = sum(f.n_instructions() for f in parts)
+        price = n * (COMPILE_S_PER_INSTRUCTION if optimise
+                     else COMPILE_S_PER_INSTRUCTION_UNOPTIMISED)
         rent = _add_rent(key, calls * n_intervals * n * VM_S_PER_INSTRUCTION)
-        if rent >= n * COMPILE_S_PER_INSTRUCTION:
+        if rent >= price:
             try:
                 lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
                 todo.append((i, key, _with_reverse(*lifted) if reverse else lifted,
-                             constants))
+                             constants, optimise))
             except ValueError as exc:         # not an algorithm this rewrite knows
                 _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
                 _failed.add(key)
     if todo:
-        compiled = _compile([(key, lib, fns[i].name()) for i, key, lib, _ in todo])
-        for (i, _, _, consts), ext in zip(todo, compiled, strict=True):
+        compiled = _compile([(key, lib, fns[i].name(), opt) for i, key, lib, _, opt in todo])
+        for (i, _, _, consts, _), ext in zip(todo, compiled, strict=True):
             if ext is not None:
                 out[i] = (ext, consts)
     return out
@@ -277,10 +289,10 @@ def _load(key: str, name: str) -> ca.Function | None:
     return ext
 
 
-def _compile(items: Sequence[tuple[str, list[ca.Function], str]]
+def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool]]
              ) -> list[ca.Function | None]:
-    """Compile each library (key, its lifted functions, the name of the one returned)
-    into the cache, the compilers running at once."""
+    """Compile each library (key, its lifted functions, the name of the one returned,
+    optimised or not) into the cache, the compilers running at once."""
     cc = compiler()
     folder = cache_dir()
     try:
@@ -292,7 +304,7 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str]]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="drvid-cc-") as tmp:
         jobs = []
-        for key, functions, name in items:
+        for key, functions, name, optimise in items:
             src = Path(tmp) / f"drvid_{key}.c"
             gen = ca.CodeGenerator(src.name, {"with_header": False})
             for fn in functions:
@@ -300,7 +312,8 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str]]
             src.write_text(gen.dump())
             # written beside its final name, then renamed: a reader never sees half a file
             part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
-            proc = subprocess.Popen([cc, *CFLAGS, "-o", str(part), str(src), "-lm"],
+            flags = ("-O2" if optimise else "-O0", *BASE_FLAGS)
+            proc = subprocess.Popen([cc, *flags, "-o", str(part), str(src), "-lm"],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             jobs.append((key, name, part, proc))
         results: list[ca.Function | None] = []
