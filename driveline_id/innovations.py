@@ -420,10 +420,10 @@ KF_STEP = 0.02
 #: prediction: its error tau^2/2 d2y/dt2 is below a thousandth of a rad/s on a torque
 #: ramp of 3000 Nm/s at 5 ms
 KF_STEP_NONLINEAR = 0.005
-#: evaluations of the filter a noise fit makes (L-BFGS-B's likelihoods and their reverse
-#: sweeps, about three passes each, and the predictions): only the decision to compile
-#: the filter's step depends on it
-KF_EXPECTED_CALLS = 25
+#: passes of the filter, forward and reverse, a noise fit makes (L-BFGS-B's likelihoods
+#: with their gradients: 6.4 on average over the sample diagnosis's 24 noise fits; and
+#: the predictions): only the decision to compile the filter's step depends on it
+KF_EXPECTED_CALLS = 8
 
 
 class _Predictor:
