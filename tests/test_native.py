@@ -160,3 +160,29 @@ def test_the_compiled_kalman_predictor_gives_the_same_noise_fit_bit_for_bit(
     assert np.array_equal(vm.noise.vector(), compiled.noise.vector())
     assert np.array_equal(vm.prediction, compiled.prediction)
     assert np.array_equal(vm.variance, compiled.variance)
+
+
+@needs_compiler
+def test_a_library_whose_numbers_differ_is_not_cached(simulated_log, cache, monkeypatch):
+    """Each library is checked against the virtual machine before it enters the cache."""
+    ds, veh = _dataset(simulated_log, "nat-check", LAG, seed=8)
+    checked = []
+
+    def differs(fn, constants, reverse, compiled):
+        checked.append(fn.name())
+        return False
+
+    monkeypatch.setattr(native, "_agrees", differs)
+    res = fit(LAG, [ds], vehicle=veh)
+    assert sorted(checked) == ["interval_grad", "interval_hess", "interval_jac"]
+    assert not list(cache.glob("*.so")) and not list(cache.glob(".*.so"))
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    _same_fit(fit(LAG, [ds], vehicle=veh), res)
+
+
+def test_the_check_tells_a_different_function():
+    a, b = _function(1.5, 0.3), _function(1.5, 0.30000000000000004)
+    alg = native._Algorithm(a)
+    lifted = native.lift_constants(a, alg)
+    assert native._agrees(a, alg.constants, False, lifted)
+    assert not native._agrees(b, alg.constants, False, lifted)

@@ -14,7 +14,8 @@ only on the sequence of operations (the model's structure, its integrator sub-st
 samples per interval) and is compiled once per structure, then cached on disk
 (:func:`cache_dir`). The lifted function performs the same operations in the same order,
 and the compiler is told not to fuse or reorder floating-point operations, so a fit gives
-the same result bit for bit as in the virtual machine.
+the same result bit for bit as in the virtual machine; a library enters the cache only
+after giving the virtual machine's numbers bit for bit at a test point (:func:`_agrees`).
 
 A library is optimised (-O2) when its functions are small enough for the optimiser to be
 quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), else compiled unoptimised. A compilation
@@ -41,7 +42,8 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 
 import casadi as ca
@@ -214,11 +216,33 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
                 _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
                 _failed.add(key)
     if todo:
-        compiled = _compile([(key, lib, fns[i].name(), opt) for i, key, lib, _, opt in todo])
+        compiled = _compile([(key, lib, fns[i].name(), opt,
+                              partial(_agrees, fns[i], consts, reverse))
+                             for i, key, lib, consts, opt in todo])
         for (i, _, _, consts, _), ext in zip(todo, compiled, strict=True):
             if ext is not None:
                 out[i] = (ext, consts)
     return out
+
+
+def _agrees(fn: ca.Function, constants: np.ndarray, reverse: bool,
+            compiled: ca.Function) -> bool:
+    """Whether ``compiled`` (its constants last) gives ``fn``'s outputs, and with
+    ``reverse`` its reverse derivative's, bit for bit at a point of random inputs."""
+    rng = np.random.default_rng(2024)
+    args = [ca.DM(fn.sparsity_in(j), rng.uniform(0.5, 1.5, fn.nnz_in(j)))
+            for j in range(fn.n_in())]
+    c = ca.DM(constants)
+    ref = fn.call(args)
+    got = compiled.call([*args, c])
+    if reverse:
+        seeds = [ca.DM(fn.sparsity_out(j), rng.uniform(0.5, 1.5, fn.nnz_out(j)))
+                 for j in range(fn.n_out())]
+        ref = [*ref, *fn.reverse(1).call([*args, *ref, *seeds])]
+        got = [*got, *compiled.reverse(1).call([*args, c, *got, *seeds])[:fn.n_in()]]
+    return len(ref) == len(got) and all(
+        np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()), equal_nan=True)
+        for a, b in zip(ref, got, strict=True))
 
 
 def _with_reverse(lifted: ca.Function, lifted_reverse: ca.Function) -> list[ca.Function]:
@@ -290,22 +314,25 @@ def _load(key: str, name: str) -> ca.Function | None:
     return ext
 
 
-def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool]]
+def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool,
+                                   Callable[[ca.Function], bool]]]
              ) -> list[ca.Function | None]:
     """Compile each library (key, its lifted functions, the name of the one returned,
-    optimised or not) into the cache, the compilers running at once."""
+    optimised or not, the check it must pass) into the cache, the compilers running at
+    once. A library enters the cache only once its function has given the original's
+    numbers bit for bit (:func:`_agrees`)."""
     cc = compiler()
     folder = cache_dir()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         _log.info("no compiled blocks: cannot create %s (%s)", folder, exc)
-        _failed.update(k for k, _ in items)
+        _failed.update(k for k, *_ in items)
         return [None] * len(items)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="drvid-cc-") as tmp:
         jobs = []
-        for key, functions, name, optimise in items:
+        for key, functions, name, optimise, check in items:
             src = Path(tmp) / f"drvid_{key}.c"
             gen = ca.CodeGenerator(src.name, {"with_header": False})
             for fn in functions:
@@ -316,9 +343,9 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool]]
             flags = ("-O2" if optimise else "-O0", *BASE_FLAGS)
             proc = subprocess.Popen([cc, *flags, "-o", str(part), str(src), "-lm"],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-            jobs.append((key, name, part, proc))
+            jobs.append((key, name, part, proc, check))
         results: list[ca.Function | None] = []
-        for key, name, part, proc in jobs:
+        for key, name, part, proc, check in jobs:
             try:
                 _, err = proc.communicate(timeout=COMPILE_TIMEOUT_S)
                 ok = proc.returncode == 0
@@ -329,10 +356,15 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool]]
             ext = None
             if ok:
                 try:
-                    os.replace(part, _library(key))
-                    ext = _load(key, name)
-                except OSError as exc:
-                    err = str(exc).encode()
+                    ext = ca.external(name, str(part))
+                    if check(ext):
+                        os.replace(part, _library(key))
+                        with _lock:
+                            _loaded[key] = ext
+                    else:
+                        ext, err = None, b"its numbers differ from the virtual machine's"
+                except (OSError, RuntimeError) as exc:
+                    ext, err = None, str(exc).encode()
             if ext is None:
                 part.unlink(missing_ok=True)
                 _failed.add(key)
