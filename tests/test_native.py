@@ -186,3 +186,16 @@ def test_the_check_tells_a_different_function():
     lifted = native.lift_constants(a, alg)
     assert native._agrees(a, alg.constants, False, lifted)
     assert not native._agrees(b, alg.constants, False, lifted)
+
+
+@needs_compiler
+def test_a_cache_that_cannot_be_created_leaves_the_fit_to_the_virtual_machine(
+        simulated_log, cache, monkeypatch, tmp_path):
+    ds, veh = _dataset(simulated_log, "nat-nodir", LAG, seed=9)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("DRVID_CACHE_DIR", str(blocker / "native"))
+    res = fit(LAG, [ds], vehicle=veh)
+    assert blocker.read_text() == "not a folder"
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    _same_fit(fit(LAG, [ds], vehicle=veh), res)
