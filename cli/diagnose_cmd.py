@@ -102,8 +102,7 @@ def _is_params(path: str) -> bool:
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
              time_limit, alpha_level, sensors, jobs, one_way, out, out_params, plot_dir,
-             no_plots,
-             report_dir, no_report, no_cog, quiet, j1939, dbc):
+             no_plots, report_dir, no_report, no_cog, quiet, j1939, dbc):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
     Locates where the model disagrees with the validation part of each log

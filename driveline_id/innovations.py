@@ -485,17 +485,16 @@ class _Predictor:
         body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
                                     ji, mi, lq],
                            [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
-        step_sx = body.expand()
+        step = body.expand()
         # compiled with its reverse sweep where a compiler is found (the same numbers;
         # driveline_id.estimate.native), else in CasADi's virtual machine
-        native = native_functions([step_sx], J, calls, reverse=True)[0]
+        native = native_functions([step], J, calls, reverse=True)[0]
         if native is not None:
             # its constants held in a wrapper: a mapaccum of the library's function
             # itself is several times slower to build
-            args = [ca.MX.sym(step_sx.name_in(j), step_sx.sparsity_in(j))
-                    for j in range(step_sx.n_in())]
-            step_sx = ca.Function("kalman_body", args, native[0](*args, ca.DM(native[1])))
-        acc = step_sx.mapaccum("kalman", J)
+            args = [ca.MX.sym(step.name_in(j), step.sparsity_in(j)) for j in range(step.n_in())]
+            step = ca.Function("kalman_body", args, native[0](*args, ca.DM(native[1])))
+        acc = step.mapaccum("kalman", J)
         z0 = np.concatenate([x0, P0.ravel(order="F")])
         lq_sym = ca.MX.sym("log_noise", 5)
         _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),

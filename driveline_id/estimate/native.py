@@ -371,5 +371,5 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool,
                 _log.info("compiling %s failed (%s); the virtual machine evaluates it",
                           name, err.decode(errors="replace").strip()[:200])
             results.append(ext)
-    _log.info("compiled %d interval blocks in %.2f s", len(items), time.perf_counter() - t0)
+    _log.info("compiled %d libraries in %.2f s", len(items), time.perf_counter() - t0)
     return results
