@@ -84,7 +84,8 @@ def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
     assert not list(cache.glob("*.so"))
     monkeypatch.delenv("DRVID_NATIVE")
     compiled = fit(model, [ds], vehicle=veh)
-    assert len(list(cache.glob("*.so"))) == 3          # Jacobian, gradient, Hessian
+    # the intervals' evaluation, Jacobian, gradient and Hessian
+    assert len(list(cache.glob("*.so"))) == 4
     _same_fit(vm, compiled)
 
 
@@ -94,7 +95,7 @@ def test_one_compilation_serves_every_log_of_the_structure(simulated_log, cache)
     second, _ = _dataset(simulated_log, "nat-b", LAG, seed=32)
     fit(LAG, [first], vehicle=veh)
     libs = sorted(p.name for p in cache.glob("*.so"))
-    assert len(libs) == 3
+    assert len(libs) == 4
     fit(LAG, [second], vehicle=veh)
     assert sorted(p.name for p in cache.glob("*.so")) == libs
 
@@ -105,10 +106,11 @@ def test_a_structure_is_compiled_once_its_virtual_machine_time_would_pay_for_it(
     ds, veh = _dataset(simulated_log, "nat-rent", LAG, seed=77)
     from driveline_id.estimate.shooting import NODE_SPACING_S
     n_intervals = (len(ds.t) - 1) // max(1, int(round(NODE_SPACING_S / ds.dt)))
-    # a compilation priced at two and a half fits' virtual-machine time
+    # a compilation priced at two and a half fits' virtual-machine time of a derivative
+    # block: the evaluation, used twice per iteration, pays for itself on the second fit
     monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION",
                         2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION)
-    for expected in (0, 0, 3, 3):
+    for expected in (0, 1, 4, 4):
         fit(LAG, [ds], vehicle=veh)
         assert len(list(cache.glob("*.so"))) == expected
 
@@ -174,7 +176,7 @@ def test_a_library_whose_numbers_differ_is_not_cached(simulated_log, cache, monk
 
     monkeypatch.setattr(native, "_agrees", differs)
     res = fit(LAG, [ds], vehicle=veh)
-    assert sorted(checked) == ["interval_grad", "interval_hess", "interval_jac"]
+    assert sorted(checked) == ["interval_eval", "interval_grad", "interval_hess", "interval_jac"]
     assert not list(cache.glob("*.so")) and not list(cache.glob(".*.so"))
     monkeypatch.setenv("DRVID_NATIVE", "0")
     _same_fit(fit(LAG, [ds], vehicle=veh), res)

@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from .layout import LogSlots, NlpLayout
-from .native import native_functions
+from .native import EXPECTED_CALLS, native_functions
 from .parameters import FreeParameters
 from .shooting import ShootingLog, Unknowns, map_intervals
 
@@ -151,11 +151,14 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     # columns kM..kM+M-1 belong to interval k; a missing speed has weight 0
     Y = ca.DM(np.nan_to_num(log.data.y[:K * M]).T)
     args = (nodes[:, :-1], U, Y, theta, load_arg)
-    Xn, R = map_intervals(fns.evaluate, K)(*args)
     final_sq, final_grad = fns.final(nodes[:, -1], theta, load_arg)
     final_hess = fns.final_hessian(nodes[:, -1], theta, load_arg, lam_f)
-    # evaluated once per iteration over every interval: compiled where possible
-    nat_jac, nat_grad, nat_hess = native_functions([fns.jacobian, fns.gradient, fns.hessian], K)
+    # evaluated once per iteration over every interval (the intervals themselves twice:
+    # for the objective and for the constraints): compiled where possible
+    nat_jac, nat_grad, nat_hess, nat_eval = native_functions(
+        [fns.jacobian, fns.gradient, fns.hessian, fns.evaluate], K,
+        calls=[EXPECTED_CALLS] * 3 + [2 * EXPECTED_CALLS])
+    Xn, R = map_intervals(fns.evaluate, K, nat_eval)(*args)
     Xn_jac, jac = map_intervals(fns.jacobian, K, nat_jac)(*args)
     R_grad, grad = map_intervals(fns.gradient, K, nat_grad)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)

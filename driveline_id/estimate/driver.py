@@ -215,7 +215,11 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
         "mu_init": 1e-3,
         **opts.ipopt,
     }
-    solver_opts = {"ipopt": ipopt_opts, "print_time": False, **deriv_opts}
+    solver_opts = {"ipopt": ipopt_opts, "print_time": False,
+                   # the fit needs only x: no multipliers recomputed after the solve, and
+                   # so no derivative of (f, g) built, which compiled intervals lack
+                   "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
+                   "calc_f": False, "calc_g": False, **deriv_opts}
     w0, lbw, ubw = start_bounds
     flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best)
     # the callback must outlive the solve: IPOPT calls it through CasADi

@@ -167,14 +167,15 @@ def lift_constants(fn: ca.Function, alg: _Algorithm | None = None) -> ca.Functio
 
 
 def native_functions(fns: Sequence[ca.Function], n_intervals: int,
-                     calls: int = EXPECTED_CALLS, reverse: bool = False
+                     calls: int | Sequence[int] = EXPECTED_CALLS, reverse: bool = False
                      ) -> list[tuple[ca.Function, np.ndarray] | None]:
     """Per SX function of ``fns``: its compiled lifted form and the constants to pass as
     its last input, or None where the virtual machine evaluates it (compiled blocks
     disabled or unavailable, the function too small or not yet worth compiling, its
     compilation failed).
 
-    Each function is to be evaluated ``calls`` times over ``n_intervals`` intervals.
+    Each function is to be evaluated ``calls`` times (one count, or one per function)
+    over ``n_intervals`` intervals.
     One not in the cache is compiled when the virtual-machine time spent on its
     structure so far, this use included, reaches its compilation time (module
     docstring); those compiled run in parallel. With ``reverse`` each is compiled with
@@ -185,6 +186,7 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     if not native_enabled():
         return out
     todo: list[tuple[int, str, list[ca.Function], np.ndarray, bool]] = []
+    per_fn = [calls] * len(fns) if isinstance(calls, int) else list(calls)
     for i, fn in enumerate(fns):
         if fn.n_instructions() < MIN_INSTRUCTIONS:
             continue
@@ -206,7 +208,7 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
             continue
         price = n * (COMPILE_S_PER_INSTRUCTION if optimise
                      else COMPILE_S_PER_INSTRUCTION_UNOPTIMISED)
-        rent = _add_rent(key, calls * n_intervals * n * VM_S_PER_INSTRUCTION)
+        rent = _add_rent(key, per_fn[i] * n_intervals * n * VM_S_PER_INSTRUCTION)
         if rent >= price:
             try:
                 lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
