@@ -58,6 +58,14 @@ def test_the_key_names_the_structure_not_the_constants():
     p = ca.SX.sym("p")
     other = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
     assert native._Algorithm(other).key(other) != key_a
+    # the same operations on other operands: another key
+    swapped = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[1] * p, x[0], x[2], x[0], x[1])])
+    same_ops = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
+    alg_swapped, alg_same = native._Algorithm(swapped), native._Algorithm(same_ops)
+    assert alg_swapped.ops == alg_same.ops
+    assert alg_swapped.key(swapped) != alg_same.key(same_ops)
+    # ... read from the algorithm's printout, not instruction by instruction
+    assert alg_swapped._operands is None and alg_same._operands is None
 
 
 def _dataset(simulated_log, name: str, model: str, seed: int, duration: float = 20.0):

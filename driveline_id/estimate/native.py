@@ -107,15 +107,49 @@ def cache_dir() -> Path:
 
 class _Algorithm:
     """An SX function's instructions: operation codes, operands and results, and the
-    numeric constants in the order they occur."""
+    numeric constants in the order they occur.
+
+    The operands are read only when the function is compiled (:func:`lift_constants`):
+    reading them instruction by instruction costs about 2 us each, while the cache key
+    takes them from CasADi's printout of the algorithm, written in one call."""
 
     def __init__(self, fn: ca.Function) -> None:
+        self._fn = fn
         n = fn.n_instructions()
         self.ops = [fn.instruction_id(k) for k in range(n)]
-        self.args = [fn.instruction_input(k) for k in range(n)]
-        self.res = [fn.instruction_output(k) for k in range(n)]
-        self.constants = np.array([fn.instruction_constant(k) for k in range(n)
-                                   if self.ops[k] == ca.OP_CONST], dtype=float)
+        self.constant_at = [k for k, op in enumerate(self.ops) if op == ca.OP_CONST]
+        self.constants = np.array([fn.instruction_constant(k) for k in self.constant_at],
+                                  dtype=float)
+        self._operands: tuple[list, list] | None = None
+
+    @property
+    def args(self) -> list:
+        return self._read_operands()[0]
+
+    @property
+    def res(self) -> list:
+        return self._read_operands()[1]
+
+    def _read_operands(self) -> tuple[list, list]:
+        if self._operands is None:
+            fn, n = self._fn, len(self.ops)
+            self._operands = ([fn.instruction_input(k) for k in range(n)],
+                              [fn.instruction_output(k) for k in range(n)])
+        return self._operands
+
+    def _structure(self, fn: ca.Function) -> bytes:
+        """The algorithm without its constants' values: CasADi's printout (one line per
+        instruction after the header, its work-vector operands and results), each
+        constant's line emptied; the instruction-by-instruction operands where the
+        printout does not have one line per instruction."""
+        lines = fn.str(True).splitlines()
+        head = lines.index("Algorithm:") + 1 if "Algorithm:" in lines else -1
+        body = lines[head:] if head > 0 else []
+        if len(body) != len(self.ops):
+            return repr((self.args, self.res)).encode()
+        for k in self.constant_at:
+            body[k] = ""
+        return "\n".join(body).encode()
 
     def key(self, fn: ca.Function) -> str:
         """A digest of everything the lifted function's C code depends on."""
@@ -128,7 +162,7 @@ class _Algorithm:
         for i in range(fn.n_out()):
             h.update(fn.sparsity_out(i).serialize().encode())
         h.update(np.asarray(self.ops, dtype=np.int64).tobytes())
-        h.update(repr((self.args, self.res)).encode())
+        h.update(self._structure(fn))
         return h.hexdigest()[:32]
 
 
