@@ -62,10 +62,33 @@ def test_the_key_names_the_structure_not_the_constants():
     swapped = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[1] * p, x[0], x[2], x[0], x[1])])
     same_ops = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
     alg_swapped, alg_same = native._Algorithm(swapped), native._Algorithm(same_ops)
-    assert alg_swapped.ops == alg_same.ops
     assert alg_swapped.key(swapped) != alg_same.key(same_ops)
     # ... read from the algorithm's printout, not instruction by instruction
-    assert alg_swapped._operands is None and alg_same._operands is None
+    assert all(a._ops is None and a._operands is None for a in (alg_swapped, alg_same))
+    assert alg_swapped.ops == alg_same.ops
+    assert alg_same.constant_at == [k for k, op in enumerate(alg_same.ops)
+                                    if op == ca.OP_CONST]
+
+
+def test_every_operation_prints_apart():
+    """The cache key reads operations from the algorithm's printout: two operations
+    printed alike would share a compiled library."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    printed: dict[str, tuple[int, ...]] = {}
+    n_ops = 0
+    for name in dir(ca):
+        if not name.startswith("OP_"):
+            continue
+        for make in (lambda op: ca.SX.unary(op, x), lambda op: ca.SX.binary(op, x, y)):
+            try:
+                fn = ca.Function("f", [x, y], [make(getattr(ca, name))])
+                body = "|".join(fn.str(True).splitlines()[2:])
+            except RuntimeError:
+                continue
+            ops = tuple(fn.instruction_id(k) for k in range(fn.n_instructions()))
+            assert printed.setdefault(body, ops) == ops, (name, body)
+            n_ops += 1
+    assert n_ops > 40
 
 
 def _dataset(simulated_log, name: str, model: str, seed: int, duration: float = 20.0):

@@ -37,6 +37,7 @@ import hashlib
 import logging
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -105,22 +106,48 @@ def cache_dir() -> Path:
     return Path(base) / "drvid" / "native"
 
 
+#: a line of CasADi's printout of an SX algorithm that sets a constant ("@3 = 0.25;"),
+#: not an input ("@1 = input[0][2];")
+_CONSTANT_LINE = re.compile(r"@\d+ = [^@\[\]]*;")
+
+
 class _Algorithm:
     """An SX function's instructions: operation codes, operands and results, and the
     numeric constants in the order they occur.
 
-    The operands are read only when the function is compiled (:func:`lift_constants`):
-    reading them instruction by instruction costs about 2 us each, while the cache key
-    takes them from CasADi's printout of the algorithm, written in one call."""
+    The cache key and the constants come from CasADi's printout of the algorithm (one
+    call, one line per instruction naming its operation and operands): reading the
+    instructions one by one costs about 1 us per call, three calls per instruction, a
+    diagnosis about 4 million. The instructions are read one by one only to compile
+    (:func:`lift_constants`), which checks that the printout placed the constants where
+    the instructions have them."""
 
     def __init__(self, fn: ca.Function) -> None:
         self._fn = fn
-        n = fn.n_instructions()
-        self.ops = [fn.instruction_id(k) for k in range(n)]
-        self.constant_at = [k for k, op in enumerate(self.ops) if op == ca.OP_CONST]
+        self._ops: list[int] | None = None
+        self._operands: tuple[list, list] | None = None
+        lines = fn.str(True).splitlines()
+        head = lines.index("Algorithm:") + 1 if "Algorithm:" in lines else 0
+        body = lines[head:] if head else []
+        if len(body) == fn.n_instructions():
+            # (the string tests first: they pass over most lines faster than the pattern)
+            self.constant_at = [k for k, line in enumerate(body)
+                                if "[" not in line and line.count("@") == 1
+                                and _CONSTANT_LINE.fullmatch(line)]
+            for k in self.constant_at:
+                body[k] = ""
+            self._structure = "\n".join(body).encode()
+        else:                    # a printout of another form: the instructions themselves
+            self.constant_at = [k for k, op in enumerate(self.ops) if op == ca.OP_CONST]
+            self._structure = repr((self.ops, self.args, self.res)).encode()
         self.constants = np.array([fn.instruction_constant(k) for k in self.constant_at],
                                   dtype=float)
-        self._operands: tuple[list, list] | None = None
+
+    @property
+    def ops(self) -> list[int]:
+        if self._ops is None:
+            self._ops = [self._fn.instruction_id(k) for k in range(self._fn.n_instructions())]
+        return self._ops
 
     @property
     def args(self) -> list:
@@ -132,37 +159,24 @@ class _Algorithm:
 
     def _read_operands(self) -> tuple[list, list]:
         if self._operands is None:
-            fn, n = self._fn, len(self.ops)
+            fn = self._fn
+            n = fn.n_instructions()
             self._operands = ([fn.instruction_input(k) for k in range(n)],
                               [fn.instruction_output(k) for k in range(n)])
         return self._operands
 
-    def _structure(self, fn: ca.Function) -> bytes:
-        """The algorithm without its constants' values: CasADi's printout (one line per
-        instruction after the header, its work-vector operands and results), each
-        constant's line emptied; the instruction-by-instruction operands where the
-        printout does not have one line per instruction."""
-        lines = fn.str(True).splitlines()
-        head = lines.index("Algorithm:") + 1 if "Algorithm:" in lines else -1
-        body = lines[head:] if head > 0 else []
-        if len(body) != len(self.ops):
-            return repr((self.args, self.res)).encode()
-        for k in self.constant_at:
-            body[k] = ""
-        return "\n".join(body).encode()
-
     def key(self, fn: ca.Function) -> str:
-        """A digest of everything the lifted function's C code depends on."""
+        """A digest of everything the lifted function's C code depends on: the algorithm
+        without its constants' values (the printout, each constant's line emptied)."""
         h = hashlib.sha256()
         for part in (ca.__version__, platform.machine(), " ".join(BASE_FLAGS), fn.name(),
-                     str(fn.sz_w())):
+                     str(fn.sz_w()), str(fn.n_instructions())):
             h.update(part.encode())
         for i in range(fn.n_in()):
             h.update(fn.sparsity_in(i).serialize().encode())
         for i in range(fn.n_out()):
             h.update(fn.sparsity_out(i).serialize().encode())
-        h.update(np.asarray(self.ops, dtype=np.int64).tobytes())
-        h.update(self._structure(fn))
+        h.update(self._structure)
         return h.hexdigest()[:32]
 
 
@@ -173,9 +187,13 @@ def lift_constants(fn: ca.Function, alg: _Algorithm | None = None) -> ca.Functio
     Raises
     ------
     ValueError
-        An instruction this rewrite does not know (more than two operands).
+        An instruction this rewrite does not know (more than two operands), or the
+        printout's constants are not where the instructions have them.
     """
     alg = alg or _Algorithm(fn)
+    if alg.constant_at != [k for k, op in enumerate(alg.ops) if op == ca.OP_CONST]:
+        raise ValueError(f"{fn.name()}: its printout does not show the constants where "
+                         "its instructions have them")
     c = ca.SX.sym("c", len(alg.constants))
     ins = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
     outs = [[ca.SX(0.0)] * fn.nnz_out(i) for i in range(fn.n_out())]
