@@ -6,7 +6,8 @@ and from the same start, it fits with
 
 * drvid: CasADi multiple shooting, RK4, Gauss-Newton Hessian (NLP build + solve), its
   interval blocks in CasADi's virtual machine and compiled (once while compiling into an
-  empty cache, then from the cache; the same parameters bit for bit);
+  empty cache, then from the cache; the same parameters bit for bit; the fits after a
+  process's or a cache's first are timed as the median of five);
 * scipy.optimize.least_squares on single shooting with a numpy RK4 simulation and
   a finite-difference Jacobian;
 * the same with the exact zero-order-hold discretisation of the linear model
@@ -126,15 +127,32 @@ def drvid_fit(ds, truth, start, model=MODEL):
     return wall, r
 
 
+#: fits timed for a row "again" or "cached" (its median): one fit of 0.5-1 s varies by
+#: a third on a shared machine
+REPEATS = 5
+
+
+def drvid_fit_median(ds, truth, start):
+    """The median wall time [s] of :data:`REPEATS` fits, and the last fit's result (all
+    the same bit for bit)."""
+    walls, res = [], None
+    for _ in range(REPEATS):
+        w, res = drvid_fit(ds, truth, start)
+        walls.append(w)
+    return float(np.median(walls)), res
+
+
 def drvid_fits(ds, truth, start) -> list[tuple[str, float, object]]:
-    """The 60 s fit four ways: (row name, wall s, result)."""
+    """The 60 s fit four ways: (row name, wall s, result); the rows after a process's or
+    a cache's first fit are medians of :data:`REPEATS`."""
     from driveline_id.estimate import native
 
     rows = []
     os.environ["DRVID_NATIVE"] = "0"
-    for label in ("virtual machine, first fit of the process", "virtual machine"):
-        w, r = drvid_fit(ds, truth, start)
-        rows.append((f"drvid, {label}", w, r))
+    w, r = drvid_fit(ds, truth, start)
+    rows.append(("drvid, virtual machine, first fit of the process", w, r))
+    w, r = drvid_fit_median(ds, truth, start)
+    rows.append((f"drvid, virtual machine, median of {REPEATS}", w, r))
     os.environ.pop("DRVID_NATIVE")
     if native.native_enabled():
         prices = native.COMPILE_S_PER_INSTRUCTION, native.COMPILE_S_PER_INSTRUCTION_UNOPTIMISED
@@ -143,8 +161,8 @@ def drvid_fits(ds, truth, start) -> list[tuple[str, float, object]]:
         w, r = drvid_fit(ds, truth, start)
         native.COMPILE_S_PER_INSTRUCTION, native.COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = prices
         rows.append(("drvid, compiled, compiling", w, r))
-        w, r = drvid_fit(ds, truth, start)
-        rows.append(("drvid, compiled, cached", w, r))
+        w, r = drvid_fit_median(ds, truth, start)
+        rows.append((f"drvid, compiled, cached, median of {REPEATS}", w, r))
     return rows
 
 
@@ -190,20 +208,20 @@ def main() -> None:
     w_rk, it_rk, e_rk, calls_rk = baseline(ds, truth, start, "rk4")
     w_zoh, it_zoh, e_zoh, calls_zoh = baseline(ds, truth, start, "zoh")
     print(f"60 s log at 100 Hz ({len(ds.t)} samples), {MODEL}, start 30 % off")
-    print(f"{'method':<44} {'wall s':>8} {'iter':>6}  {'err J1':>7} {'err J2':>7} "
+    print(f"{'method':<56} {'wall s':>8} {'iter':>6}  {'err J1':>7} {'err J2':>7} "
           f"{'err k':>7} {'err alpha':>9}")
     rows = [(f"{name} (build {res.build_s:.2f} s)", w, res.iterations,
              rel_errors(res.theta, truth)) for name, w, res in fits]
     rows += [("least_squares + numpy RK4", w_rk, it_rk, e_rk),
              ("least_squares + exact ZOH (expm)", w_zoh, it_zoh, e_zoh)]
     for name, w, it, e in rows:
-        print(f"{name:<44} {w:8.2f} {it:6d}  {e['J1']:7.2%} {e['J2']:7.2%} {e['k']:7.2%} "
+        print(f"{name:<56} {w:8.2f} {it:6d}  {e['J1']:7.2%} {e['J2']:7.2%} {e['k']:7.2%} "
               f"{e['alpha']:9.2%}")
     same = all(res.theta == r.theta and res.theta_std == r.theta_std for _, _, res in fits)
     print(f"the drvid fits' parameters and standard deviations equal bit for bit: "
           f"{'yes' if same else 'NO'}")
     print(f"ratio numpy-RK4 baseline / {name_d}: {w_rk / w_d:.1f}x;  "
-          f"/ drvid, virtual machine: {w_rk / w_vm:.1f}x;  "
+          f"/ {fits[1][0]}: {w_rk / w_vm:.1f}x;  "
           f"ZOH baseline / {name_d}: {w_zoh / w_d:.2f}x;  "
           f"compiled / virtual machine: {w_d / w_vm:.2f}")
     if args.quick:
