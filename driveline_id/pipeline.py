@@ -269,7 +269,7 @@ def evaluate(model_name: str, values: dict[str, float], ds: Dataset, *, vehicle:
     fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
     opts = FitOptions(discretisation=discretisation, fix=fix, estimate_load=estimate_load,
-                      fixed_loads=None if estimate_load else [load])
+                      fixed_loads=None if estimate_load else [load], covariance=False)
     try:
         res = fit(model_name, [ds], vehicle=vehicle, options=opts,
                   ratios=[ratios] if ratios else None)

@@ -220,6 +220,30 @@ def test_threaded_interval_evaluation_gives_the_serial_fit_bit_for_bit(simulated
         assert threaded.theta_std[n] == serial.theta_std[n], n
 
 
+def test_a_fit_without_covariance_has_the_same_optimum_and_no_error_bars(simulated_log):
+    """The simulations with given parameters skip the covariance: nothing else changes."""
+    from driveline_id.pipeline import evaluate
+
+    path, truth = simulated_log("nocov", model=LAG, gear=1, duration=20.0, seed=1414)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    full = fit(LAG, [ds], vehicle=veh)
+    bare = fit(LAG, [ds], vehicle=veh, options=FitOptions(covariance=False))
+    assert bare.iterations == full.iterations and bare.cost == full.cost
+    assert np.array_equal(bare.states[0], full.states[0])
+    for n in full.free_names:
+        assert bare.theta[n] == full.theta[n], n
+        assert np.isfinite(full.theta_std[n]) and np.isnan(bare.theta_std[n]), n
+    # a simulation with every parameter given (as `drvid validate` runs it) gives the
+    # states of the fit with the covariance
+    values = {**full.values[0]}
+    ev = evaluate(LAG, values, ds, vehicle=veh)
+    fix = {k: v for k, v in values.items() if k != "l"}
+    ref = fit(LAG, [ds], vehicle=veh, options=FitOptions(fix=fix, estimate_load=False,
+                                                          fixed_loads=[values["l"]]))
+    assert np.array_equal(ev.states, ref.states[0]) and ev.cost == ref.cost_per_log[0]
+
+
 def test_block_derivatives_equal_automatic_differentiation_at_any_point(
         simulated_log, monkeypatch):
     """The constraint Jacobian, the cost's gradient and the Gauss-Newton Hessian (with the

@@ -429,7 +429,7 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
     fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
                     cog_passes=2,
                     fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
-                    max_iter=VALIDATION_MAX_ITER)
+                    max_iter=VALIDATION_MAX_ITER, covariance=False)
     try:
         with contextlib.redirect_stderr(io.StringIO()):
             res = fit(model_name, [ds], vehicle=vehicle, options=fo,

@@ -165,7 +165,10 @@ def _fit_pass(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle 
     theta_s = sol.decision[layout.theta]
     traj = _trajectories(params, logs, layout, sol.decision, theta_s)
     # uncertainty (Gauss-Newton at the optimum)
-    if opts.derivatives == "blocks":
+    if not opts.covariance:
+        n_cov = len(layout.covariance_index())
+        cov, kappa = np.full((n_cov, n_cov), np.nan), float("nan")
+    elif opts.derivatives == "blocks":
         cov, kappa = kkt_covariance(deriv_opts, sol.decision, layout, logs, traj.y_hat)
     else:
         cov, kappa = ad_covariance(params, logs, theta_s, traj.states, traj.loads, opts,

@@ -36,6 +36,10 @@ class FitOptions:
     #: compared with the model they extend (progress._FlatCost)
     settle_on_best: bool = False
     cog_passes: int = 4                  # most fits of the sensor-timing alternation
+    #: compute the covariance (standard deviations, correlations) at the optimum; False
+    #: for a simulation whose parameters are all given, which uses only the states: its
+    #: standard deviations are then NaN (fixed parameters' 0)
+    covariance: bool = True
 
 
 def state_curvature_of(setting: bool | None, model) -> bool:
