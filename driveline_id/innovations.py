@@ -427,13 +427,15 @@ KF_EXPECTED_CALLS = 8
 
 
 class _Predictor:
-    """The Kalman predictor of one model on one set of events, as CasADi functions of
-    the log-noise vector (so that its likelihood has an exact gradient)."""
+    """The Kalman predictor of one model on one set of events, started at ``x0``, as
+    CasADi functions of the log-noise vector (so that its likelihood has an exact
+    gradient) and of the initial covariance (zero: the simulation)."""
 
-    def __init__(self, model: DrivelineModel, p: np.ndarray, x0: np.ndarray, P0: np.ndarray,
+    def __init__(self, model: DrivelineModel, p: np.ndarray, x0: np.ndarray,
                  events: Events, t0: float, used: np.ndarray, raw_t: np.ndarray,
                  raw_u: np.ndarray, calls: int = 1):
         self.events = events
+        self.x0 = np.asarray(x0, dtype=float)
         n = model.n_states
         m = len(events)
         # a step short enough that few readings share it (and, for a nonlinear model,
@@ -495,9 +497,10 @@ class _Predictor:
             args = [ca.MX.sym(step.name_in(j), step.sparsity_in(j)) for j in range(step.n_in())]
             step = ca.Function("kalman_body", args, native[0](*args, ca.DM(native[1])))
         acc = step.mapaccum("kalman", J)
-        z0 = np.concatenate([x0, P0.ravel(order="F")])
+        P0_sym = ca.MX.sym("P0", n, n)
         lq_sym = ca.MX.sym("log_noise", 5)
-        _, out = acc(ca.DM(z0), ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
+        z0 = ca.vertcat(ca.DM(self.x0), ca.vec(P0_sym))
+        _, out = acc(z0, ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
                      ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(Jt), ca.DM(M),
                      ca.repmat(lq_sym, 1, J))
         # the prediction and variance of each event, from its cell and slot
@@ -507,18 +510,21 @@ class _Predictor:
         e = ca.DM(events.value) - pred_all
         w = ca.DM(used.astype(float))
         nll = 0.5 * ca.sum1(w * (ca.log(2 * math.pi * S_all) + e * e / S_all))
-        self.run = ca.Function("predict", [lq_sym], [pred_all, S_all])
-        self._nll = (lq_sym, nll)
+        #: (log noise, initial covariance P0) -> (predictions, their variances)
+        self.run = ca.Function("predict", [lq_sym, P0_sym], [pred_all, S_all])
+        self._nll = (lq_sym, P0_sym, nll)
         self._nll_fn: ca.Function | None = None
 
-    def nll(self, log_noise: np.ndarray) -> tuple:
+    def nll(self, log_noise: np.ndarray, P0: np.ndarray) -> tuple:
         """The negative log-likelihood of the used readings and its gradient in the log
-        noise (built on first use: a simulation never asks for it, and the gradient
-        through the filter costs a third of a second to build)."""
+        noise, the filter started with covariance ``P0`` (built on first use: a
+        simulation never asks for it, and the gradient through the filter costs a third
+        of a second to build)."""
         if self._nll_fn is None:
-            lq_sym, nll = self._nll
-            self._nll_fn = ca.Function("nll", [lq_sym], [nll, ca.gradient(nll, lq_sym)])
-        return self._nll_fn(log_noise)
+            lq_sym, P0_sym, nll = self._nll
+            self._nll_fn = ca.Function("nll", [lq_sym, P0_sym],
+                                       [nll, ca.gradient(nll, lq_sym)])
+        return self._nll_fn(log_noise, P0)
 
 
 def _initial_covariance(model: DrivelineModel, x0: np.ndarray) -> np.ndarray:
@@ -534,17 +540,26 @@ def simulate_readings(model: DrivelineModel, values: dict[str, float], raw: RawS
                       measurement_var: np.ndarray | None = None) -> Readings:
     """The model simulated from ``x0`` at ``t0`` (parameters fixed, no disturbance) and
     read at the logging instants in ``[t0, t1]`` (module docstring)."""
+    return _simulation(model, values, raw, x0, t0, t1, data_cogs, measurement_var)[0]
+
+
+def _simulation(model: DrivelineModel, values: dict[str, float], raw: RawSamples,
+                x0: np.ndarray, t0: float, t1: float, data_cogs: dict[str, float] | None,
+                measurement_var: np.ndarray | None, calls: int = 1
+                ) -> tuple[Readings, _Predictor]:
+    """:func:`simulate_readings`, and the predictor that simulated it (the Kalman
+    predictor with zero initial covariance and no disturbance), to be evaluated
+    ``calls`` times in all."""
     p = model.parameter_vector(values)
     cogs = reading_cogs(model, values, data_cogs)
     ev = measurement_events(raw, cogs, t0, t1)
     if len(ev) < 3:
         raise SolverError(f"fewer than 3 logged readings between {t0:.2f} and {t1:.2f} s")
     used = ev.logged >= t0 + BURN_IN_S
-    pr = _Predictor(model, p, np.asarray(x0, float), np.zeros((model.n_states,) * 2), ev,
-                    t0, used, raw.t, raw.u)
+    pr = _Predictor(model, p, x0, ev, t0, used, raw.t, raw.u, calls)
     var = np.ones(3) if measurement_var is None else np.asarray(measurement_var, float)
     lq = np.log(np.concatenate([[1e-30, 1e-30], var]))
-    pred, _ = pr.run(lq)
+    pred, _ = pr.run(lq, np.zeros((model.n_states,) * 2))
     pred = np.asarray(pred).ravel()
     if not np.all(np.isfinite(pred)):
         raise SolverError(f"simulation of {model.name} at the logging instants diverged")
@@ -556,7 +571,7 @@ def simulate_readings(model: DrivelineModel, values: dict[str, float], raw: RawS
             m = out.used & (ev.channel == c)
             if m.any():
                 out.variance[ev.channel == c] = max(float(np.mean(r[m] ** 2)), 1e-12)
-    return out
+    return out, pr
 
 
 def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSamples,
@@ -574,16 +589,15 @@ def predict_readings(model: DrivelineModel, values: dict[str, float], raw: RawSa
     SolverError
         Too few readings, or the predictor diverged.
     """
-    sim = simulate_readings(model, values, raw, x0, t0, t1, data_cogs)
+    # the simulation's predictor is the Kalman predictor's, another initial covariance
+    sim, pr = _simulation(model, values, raw, x0, t0, t1, data_cogs, None,
+                          calls=2 if noise is not None else 1 + KF_EXPECTED_CALLS)
     ev = sim.events
-    p = model.parameter_vector(values)
-    used = sim.used
-    pr = _Predictor(model, p, np.asarray(x0, float), _initial_covariance(model, x0), ev, t0,
-                    used, raw.t, raw.u, calls=1 if noise is not None else KF_EXPECTED_CALLS)
+    P0 = _initial_covariance(model, x0)
     if noise is None:
-        noise = _fit_noise(pr, noise_start or _noise_start(sim, model))
+        noise = _fit_noise(pr, noise_start or _noise_start(sim, model), P0)
     lq = np.log(np.maximum(noise.vector(), 1e-30))
-    pred, S = pr.run(lq)
+    pred, S = pr.run(lq, P0)
     pred, S = np.asarray(pred).ravel(), np.asarray(S).ravel()
     if not (np.all(np.isfinite(pred)) and np.all(S > 0)):
         raise SolverError(f"the Kalman predictor of {model.name} diverged")
@@ -603,8 +617,9 @@ def _noise_start(sim: Readings, model: DrivelineModel) -> NoiseModel:
     return NoiseModel(0.1, 0.1 * model.i_t * model.i_f, r)
 
 
-def _fit_noise(pr: _Predictor, start: NoiseModel) -> NoiseModel:
-    """Maximum likelihood of the noise intensities (L-BFGS-B in their logarithms)."""
+def _fit_noise(pr: _Predictor, start: NoiseModel, P0: np.ndarray) -> NoiseModel:
+    """Maximum likelihood of the noise intensities (L-BFGS-B in their logarithms), the
+    predictor started with covariance ``P0``."""
     from scipy.optimize import minimize
 
     z0 = np.log(np.maximum(start.vector(), 1e-30))
@@ -612,7 +627,7 @@ def _fit_noise(pr: _Predictor, start: NoiseModel) -> NoiseModel:
     bounds = [(z - span, z + span) for z in z0]
 
     def fun(z):
-        f, g = pr.nll(z)
+        f, g = pr.nll(z, P0)
         f = float(f)
         if not np.isfinite(f):
             return 1e300, np.zeros_like(z)
