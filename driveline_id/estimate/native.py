@@ -23,8 +23,9 @@ costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns pe
 instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
 paid for its compilation: a renting-or-buying rule that never spends more than twice the
-better of the two (given the costs' estimates). A 60 s log at 100 Hz compiles on its
-structure's second fit, a 600 s log on its first; a diagnosis, which refits each
+better of the two (given the costs' estimates). A 60 s log at 100 Hz compiles its
+derivative blocks on its structure's second fit (its simulation, evaluated twice per
+iteration, on the first), a 600 s log on its first; a diagnosis, which refits each
 candidate many times, early.
 
 Without a compiler (or with ``DRVID_NATIVE=0``), or when a compilation fails, the virtual
