@@ -435,7 +435,7 @@ class _Predictor:
                  events: Events, t0: float, used: np.ndarray, raw_t: np.ndarray,
                  raw_u: np.ndarray, calls: int = 1):
         self.events = events
-        self.x0 = np.asarray(x0, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
         n = model.n_states
         m = len(events)
         # a step short enough that few readings share it (and, for a nonlinear model,
@@ -499,7 +499,7 @@ class _Predictor:
         acc = step.mapaccum("kalman", J)
         P0_sym = ca.MX.sym("P0", n, n)
         lq_sym = ca.MX.sym("log_noise", 5)
-        z0 = ca.vertcat(ca.DM(self.x0), ca.vec(P0_sym))
+        z0 = ca.vertcat(ca.DM(x0), ca.vec(P0_sym))
         _, out = acc(z0, ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
                      ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(Jt), ca.DM(M),
                      ca.repmat(lq_sym, 1, J))

@@ -52,17 +52,17 @@ def test_lifted_constants_give_the_function_bit_for_bit():
 
 def test_the_key_names_the_structure_not_the_constants():
     a, b = _function(1.5, 0.3), _function(2.5, 0.7)
-    key_a = native._Algorithm(a).key(a)
-    assert key_a == native._Algorithm(b).key(b)
+    key_a = native._Algorithm(a).key()
+    assert key_a == native._Algorithm(b).key()
     x = ca.SX.sym("x", 3)
     p = ca.SX.sym("p")
     other = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
-    assert native._Algorithm(other).key(other) != key_a
+    assert native._Algorithm(other).key() != key_a
     # the same operations on other operands: another key
     swapped = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[1] * p, x[0], x[2], x[0], x[1])])
     same_ops = ca.Function("blk", [x, p], [ca.vertcat(1.5 * x[0] * p, x[1], x[2], x[0], x[1])])
     alg_swapped, alg_same = native._Algorithm(swapped), native._Algorithm(same_ops)
-    assert alg_swapped.key(swapped) != alg_same.key(same_ops)
+    assert alg_swapped.key() != alg_same.key()
     # ... read from the algorithm's printout, not instruction by instruction
     assert all(a._ops is None and a._operands is None for a in (alg_swapped, alg_same))
     assert alg_swapped.ops == alg_same.ops

@@ -166,9 +166,10 @@ class _Algorithm:
                               [fn.instruction_output(k) for k in range(n)])
         return self._operands
 
-    def key(self, fn: ca.Function) -> str:
+    def key(self) -> str:
         """A digest of everything the lifted function's C code depends on: the algorithm
         without its constants' values (the printout, each constant's line emptied)."""
+        fn = self._fn
         h = hashlib.sha256()
         for part in (ca.__version__, platform.machine(), " ".join(BASE_FLAGS), fn.name(),
                      str(fn.sz_w()), str(fn.n_instructions())):
@@ -247,7 +248,7 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         algs = [_Algorithm(f) for f in parts]
         n = sum(f.n_instructions() for f in parts)
         optimise = max(f.n_instructions() for f in parts) <= OPTIMISE_MAX_INSTRUCTIONS
-        digest = "".join(a.key(f) for a, f in zip(algs, parts, strict=True))
+        digest = "".join(a.key() for a in algs)
         key = hashlib.sha256(f"{digest}{optimise}".encode()).hexdigest()[:32]
         constants = np.concatenate([a.constants for a in algs])
         if key in _failed:
