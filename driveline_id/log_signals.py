@@ -9,13 +9,16 @@ empty cells are bridged by linear interpolation (:func:`_bridge`, the gap policy
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from .errors import InputError, plain, shorten
 from .log_columns import TORQUES
 from .vehicle import UNITS, ColumnSpec, Vehicle
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 MAX_BRIDGE_ROWS = 3        # longest run of empty cells bridged by interpolation
 MAX_BRIDGE_SECONDS = 0.5   # s, longest interval (good sample to good sample) bridged
@@ -56,9 +59,17 @@ class _Where:
         return f"rows {i + 1}-{j + 1}" + (f" ({', '.join(extra)})" if extra else "")
 
 
-def _numeric(series: pd.Series, name: str, column: str, where: _Where,
+def _numeric(series: pd.Series | np.ndarray, name: str, column: str, where: _Where,
              hint: str = "Fix or delete that cell") -> np.ndarray:
-    """Column as float64 with NaN for empty cells; non-numeric cells are an error."""
+    """Column as float64 with NaN for empty cells; non-numeric cells are an error.
+
+    ``series`` is a column of a pandas DataFrame, or the float64 array of a plain CSV
+    log's (:class:`~driveline_id.log_table.PlainColumns`).
+    """
+    if isinstance(series, np.ndarray):
+        return _finite(series.astype(np.float64, copy=False), series, name, column, where)
+    import pandas as pd
+
     if pd.api.types.is_bool_dtype(series.dtype):
         raise InputError(f"{name}, column {column!r}: holds true/false values, expected numbers")
     if pd.api.types.is_numeric_dtype(series.dtype):
@@ -83,10 +94,16 @@ def _numeric(series: pd.Series, name: str, column: str, where: _Where,
             f"{name}, column {column!r}: has type {series.dtype}, expected numbers "
             f"(time in s or ms, speeds, torques)"
         )
+    return _finite(values, series, name, column, where)
+
+
+def _finite(values: np.ndarray, cells: pd.Series | np.ndarray, name: str, column: str,
+            where: _Where) -> np.ndarray:
+    """``values`` (a column as float64) unless a cell is infinite, which is an error."""
     inf = np.flatnonzero(np.isinf(values))
     if inf.size:
         i = int(inf[0])
-        cell = series.iloc[i]
+        cell = cells[i] if isinstance(cells, np.ndarray) else cells.iloc[i]
         shown = f"'{shorten(cell)}'" if isinstance(cell, str) else plain(cell)
         raise InputError(
             f"{name}, column {column!r}, {where.row(i)}: value {shown} is not a "

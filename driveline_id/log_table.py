@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import os
 import stat
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from .errors import InputError, shorten
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: reading limits: a log is a table of numbers, so a longer header or line, a bigger
 #: file or more rows is no log (or needs cutting) and must not exhaust the memory
@@ -26,6 +31,12 @@ MAX_HEADER_BYTES = 1 << 20     # 1 MiB: about 20000 column names
 MAX_LINE_BYTES = 1 << 20       # 1 MiB per data line
 MAX_LOG_BYTES = 512 << 20      # 512 MiB per file
 MAX_LOG_ROWS = 2_000_000       # 55 h at the thesis's 10 Hz logging
+
+#: a CSV log up to this size whose data hold only plain numbers is read without pandas
+#: (whose import alone takes longer than reading a 60 s log); larger or other logs by pandas
+PLAIN_CSV_MAX_BYTES = 64 << 20
+#: the bytes of a plain number's cell, besides the delimiter: digits, sign, point, exponent
+_PLAIN_BYTES = b"0123456789+-.eE \r\n"
 
 _PARQUET_MAGIC = b"PAR1"
 _GZIP_MAGIC = b"\x1f\x8b"
@@ -251,13 +262,76 @@ def _quoted_fields(text: str, sep: str, unquoted: int) -> int:
         return unquoted
 
 
+class PlainColumns:
+    """The columns of a CSV log of plain numbers, by header name (float64 arrays).
+
+    The part of a pandas DataFrame that the signal checks read: ``len`` (data rows),
+    ``columns`` and ``frame[name]``.
+    """
+
+    def __init__(self, names: Sequence[str], values: np.ndarray) -> None:
+        self.columns = list(names)
+        self._values = {c: np.ascontiguousarray(values[:, k])
+                        for k, c in enumerate(self.columns)}
+        self._rows = values.shape[0]
+
+    def __len__(self) -> int:
+        return self._rows
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._values[name]
+
+
+def _read_plain_csv(path: Path, sep: str, header: list[str], idx: list[int]
+                    ) -> PlainColumns | None:
+    """The columns ``idx`` of a CSV log whose data lines hold only plain numbers, or
+    None when the log is anything else (text, empty cells, quotes, blank lines, ``\\r``
+    line ends, more than :data:`PLAIN_CSV_MAX_BYTES`): those are read by pandas, whose
+    reading the checks' messages describe.
+
+    The values are the correctly rounded float64 of each cell; every data line must
+    give a row (a blank line or an empty cell makes the log not plain).
+    """
+    try:
+        if os.stat(path).st_size > PLAIN_CSV_MAX_BYTES:
+            return None
+        data = path.read_bytes()
+    except OSError:
+        return None
+    start = data.find(b"\n") + 1
+    body = data[start:].rstrip(b" \t\r\n")
+    if not start or not body:
+        return None
+    allowed = np.zeros(256, dtype=bool)
+    allowed[np.frombuffer(_PLAIN_BYTES + sep.encode(), dtype=np.uint8)] = True
+    if not allowed[np.frombuffer(body, dtype=np.uint8)].all():
+        return None
+    if body.count(b"\r") != body.count(b"\r\n"):
+        return None
+    rows = body.count(b"\n") + 1
+    try:
+        values = np.loadtxt(io.StringIO(body.decode("ascii")), delimiter=sep,
+                            usecols=idx, ndmin=2, comments=None, dtype=np.float64)
+    except ValueError:
+        return None
+    if values.shape[0] != rows:            # a blank line skipped
+        return None
+    return PlainColumns([header[i] for i in idx], values)
+
+
 def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str,
-                use: list[str]) -> pd.DataFrame:
+                use: list[str]) -> pd.DataFrame | PlainColumns:
     """Read the columns ``use`` (all present in ``header``) of a CSV or Parquet log."""
+    # read by position so that header names with stray spaces still match
+    idx = sorted(header.index(c) for c in use) if is_csv else []
+    if is_csv:
+        plain = _read_plain_csv(path, sep, header, idx)
+        if plain is not None:
+            return plain
+    import pandas as pd
+
     try:
         if is_csv:
-            # read by position so that header names with stray spaces still match
-            idx = sorted(header.index(c) for c in use)
             df = pd.read_csv(
                 path, sep=sep, header=0, usecols=idx, encoding="utf-8-sig",
                 skipinitialspace=True, skip_blank_lines=False, low_memory=False,

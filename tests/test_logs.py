@@ -239,3 +239,82 @@ def test_an_hour_at_20_hz_loads(tmp_path):
     log = read_log(path)
     assert len(log) == len(df) > 60000
     np.testing.assert_allclose(log.time, df["time"].to_numpy(), rtol=0, atol=1e-9)
+
+
+def _signals(log: Log) -> dict[str, np.ndarray]:
+    return {s: getattr(log, s) for s in ("time", "engine_speed", "transmission_speed",
+                                         "wheel_speed", "engine_torque", "friction_torque")}
+
+
+@pytest.mark.parametrize("variant", ["text column", "quoted cell", "blank line",
+                                     "empty cell", "mac line ends", "semicolons",
+                                     "trailing blank lines"])
+def test_plain_csv_reads_as_pandas_does(tmp_path, frame, variant):
+    """A CSV of plain numbers is read without pandas; any other CSV (text, quotes, blank
+    lines, empty cells, \\r line ends) by pandas: the same cells give the same signals
+    bit for bit, and the other log really takes the other route."""
+    from driveline_id.log_table import PlainColumns, _open_table, _read_frame
+
+    plain = write_log(tmp_path / "plain.csv", frame)
+    text = plain.read_text()
+    lines = text.splitlines()
+    if variant == "text column":
+        other = write_log(tmp_path / "other.csv", frame.assign(comment="dry road"))
+    elif variant == "quoted cell":
+        lines[5] = lines[5].replace(",", ',"', 1).replace(",", '",', 2).replace('",', ",", 1)
+        other = write_text(tmp_path / "other.csv", "\n".join(lines) + "\n")
+    elif variant == "blank line":
+        lines.insert(200, "")
+        other = write_text(tmp_path / "other.csv", "\n".join(lines) + "\n")
+    elif variant == "trailing blank lines":
+        other = write_text(tmp_path / "other.csv", text + "\n \n\n")
+    elif variant == "empty cell":
+        cells = lines[300].split(",")
+        cells[1] = ""
+        lines[300] = ",".join(cells)
+        other = write_text(tmp_path / "other.csv", "\n".join(lines) + "\n")
+    elif variant == "mac line ends":
+        other = write_text(tmp_path / "other.csv", "\r".join(lines) + "\r")
+    else:
+        other = write_text(tmp_path / "other.csv", text.replace(",", ";"))
+    # the delimiter and blank lines after the data do not make a log less plain
+    still_plain = variant in ("semicolons", "trailing blank lines")
+    for path, kind in ((plain, PlainColumns),
+                       (other, PlainColumns if still_plain else pd.DataFrame)):
+        is_csv, header, sep = _open_table(path, str(path))
+        assert isinstance(_read_frame(path, str(path), is_csv, header, sep, header[:2]), kind)
+    a = read_log(plain)
+    if variant == "blank line":
+        with pytest.raises(InputError, match="row 200"):
+            read_log(other)
+        return
+    b = read_log(other)
+    for sig, values in _signals(a).items():
+        if variant == "empty cell" and sig == "engine_speed":
+            assert b.engine_speed[299] == pytest.approx(np.interp(        # bridged
+                a.time[299], a.time[[298, 300]], a.engine_speed[[298, 300]]), rel=1e-12)
+            values = np.delete(values, 299)
+            np.testing.assert_array_equal(np.delete(b.engine_speed, 299), values)
+            continue
+        np.testing.assert_array_equal(getattr(b, sig), values, err_msg=sig)
+
+
+def test_fit_of_a_plain_csv_never_imports_pandas(tmp_path):
+    """`drvid fit` on a CSV log of numbers reads, fits and writes without importing pandas
+    (its import takes longer than the whole fit of a 60 s log)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = tmp_path / "trial.csv"
+    shutil.copy(Path(__file__).resolve().parents[1] / "data" / "trial1.csv", path)
+    code = ("import sys; from cli.main import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit as e:\n    assert not e.code, e\n"
+            "print('pandas' in sys.modules, 'pyarrow' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, "fit", str(path), "-q",
+                          "--out", str(tmp_path / "p.yaml")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == ["False", "False"]
+    assert (tmp_path / "p.yaml").is_file()

@@ -11,13 +11,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import pandas as pd
-
 from ..errors import UsageError
 from ..params import ParamsFile, write_yaml_atomic
 from .model import SPEEDS, Model
 
 if TYPE_CHECKING:
+    import pandas as pd
     from matplotlib.figure import Figure
 
     from ..diagnose import Diagnosis as DiagnosisRun
@@ -61,12 +60,16 @@ class Validation:
     def fit_percent(self) -> pd.DataFrame:
         """Fit % of the output-error simulation per model (index: its label, the params
         file's name) and speed (columns), pooled over the logs."""
+        import pandas as pd
+
         return pd.DataFrame({mv.label: mv.fit_percent for mv in self.result.models}).T
 
     @property
     def prediction_fit_percent(self) -> pd.DataFrame | None:
         """Fit % of the K-step-ahead predictions (``horizon``), as :attr:`fit_percent`;
         None without a horizon."""
+        import pandas as pd
+
         if not self.result.horizon:
             return None
         return pd.DataFrame({mv.label: mv.prediction_fit_percent
@@ -75,11 +78,15 @@ class Validation:
     @property
     def rms(self) -> pd.DataFrame:
         """RMS error of the simulation per model and speed [rad/s]."""
+        import pandas as pd
+
         return pd.DataFrame({mv.label: mv.rms for mv in self.result.models}).T
 
     @property
     def cost_per_sample(self) -> pd.Series:
         """The cost (3.2) per sample of each model's simulation."""
+        import pandas as pd
+
         return pd.Series({mv.label: mv.cost_per_sample for mv in self.result.models},
                          name="cost_per_sample")
 
@@ -87,6 +94,8 @@ class Validation:
     def verdicts(self) -> pd.DataFrame:
         """``pass``/``fail``/``n/a`` per model and speed (index) and test (columns
         ``whiteness``, ``independence``): a test passes only if it passes on every log."""
+        import pandas as pd
+
         rows = {(mv.label, ch): mv.verdicts[ch] for mv in self.result.models for ch in SPEEDS}
         df = pd.DataFrame.from_dict(rows, orient="index")
         df.index = pd.MultiIndex.from_tuples(df.index, names=["model", "speed"])
@@ -97,6 +106,8 @@ class Validation:
         """Every residual test: one row per model, log, speed and test (``whiteness``:
         Ljung-Box at lags 1..L; ``independence``: cross-correlation with the prewhitened
         u at lags -L..L) with verdict, p-value, statistic, dof and samples."""
+        import pandas as pd
+
         rows = []
         for mv in self.result.models:
             for lv in mv.logs:
@@ -219,6 +230,8 @@ class Diagnosis:
     def findings(self) -> pd.DataFrame:
         """One row per effect added: effect, alternatives, gap before and after
         (validation cost (3.2) per sample), reduction [%] and the test's p-value."""
+        import pandas as pd
+
         cols = ["effect", "alternatives", "gap_before", "gap_after", "reduction_percent",
                 "p_value"]
         rows = [{k: f.get(k) for k in cols[:-1]} | {"p_value": (f.get("test") or {}).get(

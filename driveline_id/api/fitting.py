@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ..errors import UsageError
 from ..models.gears import SPLIT_NAMES
@@ -22,6 +21,7 @@ from ..pipeline import Settings
 from .model import SPEEDS, Model
 
 if TYPE_CHECKING:
+    import pandas as pd
     from matplotlib.figure import Figure
 
     from ..estimate import FitResult
@@ -60,6 +60,8 @@ class Fit(Model):
     def correlation(self) -> pd.DataFrame:
         """Correlations between the free parameters at full precision (the file keeps
         four digits)."""
+        import pandas as pd
+
         names = list(self.result.free_names)
         return pd.DataFrame(np.asarray(self.result.correlation, dtype=float).reshape(
             len(names), len(names)), index=names, columns=names)

@@ -14,13 +14,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ..errors import ConfigError, UsageError
 from ..params import ParamsFile, entry_value, params_from_document, write_yaml_atomic
 
 if TYPE_CHECKING:
     import control
+    import pandas as pd
 
     from ..models import DrivelineModel
     from ..vehicle import Vehicle
@@ -150,6 +150,8 @@ class Model:
     def correlation(self) -> pd.DataFrame:
         """Correlations between the estimated parameters (Gauss-Newton, at the optimum);
         empty for a document without them (a params file written by hand)."""
+        import pandas as pd
+
         corr = self.document.get("correlation") or {}
         names = list(corr.get("names") or [])
         matrix = np.asarray(corr.get("matrix") or np.zeros((0, 0)), dtype=float)
@@ -167,6 +169,8 @@ class Model:
     def fit_percent(self) -> pd.DataFrame:
         """Fit % 100 (1 - ||y - y_hat|| / ||y - mean y||) per speed, and the cost (3.2)
         per sample, of every log and part (index: ``file``, ``part``)."""
+        import pandas as pd
+
         doc = self.document
         trials = doc.get("trials") or [{"file": (doc.get("data") or {}).get("files", [""])[0],
                                         "fit": doc.get("fit") or {}}]
@@ -293,6 +297,7 @@ class Model:
 
 def _table(entries: dict, specs: dict) -> pd.DataFrame:
     """A parameters DataFrame from a document's ``parameters:`` (or ``physical:``)."""
+    import pandas as pd
     rows = {}
     for name, e in entries.items():
         e = e if isinstance(e, dict) else {"value": e}

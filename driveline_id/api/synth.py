@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ..errors import ConfigError
 from ..params import ParamsFile, write_yaml_atomic
@@ -20,6 +19,7 @@ from .model import Model, read_params
 
 if TYPE_CHECKING:
     import control
+    import pandas as pd
 
 #: the header ``drvid synth`` writes above a controller document
 HEADER = "drvid controller (README, drvid synth); u in Nm, speeds in rad/s"
@@ -83,6 +83,8 @@ class Controller:
     @property
     def simulations(self) -> pd.DataFrame:
         """The figures of the simulated examples, one row per plant and run."""
+        import pandas as pd
+
         sims = self.document["figures"]["simulations"]
         rows = {(pl, n): {k: v for k, v in f.items() if k != "description"}
                 for pl, rr in sims.items() for n, f in rr.items()}
