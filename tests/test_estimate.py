@@ -256,6 +256,9 @@ def test_block_derivatives_equal_automatic_differentiation_at_any_point(
 
     path, _ = simulated_log("hess", model=LAG + "+drive_shaft_backlash", gear=1,
                             duration=10.0, seed=1313)
+    # AD of the NLP's objective needs its intervals in the virtual machine: a cache that
+    # has compiled their evaluation (after two runs of this test) has no derivative
+    monkeypatch.setenv("DRVID_NATIVE", "0")
     veh = load_vehicle()
     ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
     built = {}
@@ -450,3 +453,38 @@ def test_a_refit_keeps_its_converged_cog_pass_when_the_next_pass_fails(gear1, mo
     with pytest.raises(SolverError):
         fit(model, ds, vehicle=load_vehicle(), options=FitOptions())
     assert len(calls) == 2
+
+
+def test_covariance_block_equals_a_dense_solve_of_the_kkt_matrix(simulated_log, monkeypatch):
+    """The parameters' block of the inverse KKT matrix, by the constraints' null space,
+    equals numpy's pivoted LU of the whole matrix [[H, A^T], [A, 0]] at the optimum."""
+    import casadi as ca
+
+    import driveline_id.estimate.driver as driver
+    from driveline_id.estimate.covariance import _reduced_inverse
+
+    path, _ = simulated_log("cov", model=LAG, gear=3, duration=8.0, seed=1414)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    seen = {}
+    kkt_covariance = driver.kkt_covariance
+
+    def keep(deriv, wopt, layout, logs, yhat):
+        seen.update(deriv=deriv, w=np.asarray(wopt).copy(), layout=layout)
+        return kkt_covariance(deriv, wopt, layout, logs, yhat)
+
+    monkeypatch.setattr(driver, "kkt_covariance", keep)
+    assert fit(LAG, [ds], vehicle=veh).success
+    deriv, w, layout = seen["deriv"], seen["w"], seen["layout"]
+    n_w, n_g = layout.n_w, layout.n_g
+    Hu = deriv["hess_lag"](w, [], 1.0, np.zeros(n_g))
+    H = np.asarray(ca.densify(Hu + Hu.T - ca.diag(ca.diag(Hu))))
+    A = np.asarray(ca.densify(deriv["jac_g"](w, [])[1]))
+    K = np.block([[H, A.T], [A, np.zeros((n_g, n_g))]])
+    idx = layout.covariance_index()
+    rhs = np.zeros((n_w + n_g, len(idx)))
+    rhs[idx, np.arange(len(idx))] = 1.0
+    dense = np.linalg.solve(K, rhs)[idx, :]
+    C = _reduced_inverse(deriv, w, n_g, idx)
+    assert C.shape == (len(idx), len(idx)) == (layout.n_theta + 5, layout.n_theta + 5)
+    np.testing.assert_allclose(C, dense, rtol=1e-7, atol=1e-9 * np.max(np.abs(dense)))

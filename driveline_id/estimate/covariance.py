@@ -51,11 +51,10 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
     For least squares under the continuity constraints, the Gauss-Newton covariance
     of the decision variables is s^2 times the (1,1) block of the inverse of
     [[J_r^T J_r, A^T], [A, 0]] (A the constraint Jacobian): the parameter
-    uncertainty with the states eliminated, without re-simulating. Returned in the
-    order of :meth:`NlpLayout.covariance_index`: theta scaled, x0 and loads physical.
+    uncertainty with the states eliminated, without re-simulating
+    (:func:`_reduced_inverse`). Returned in the order of
+    :meth:`NlpLayout.covariance_index`: theta scaled, x0 and loads physical.
     """
-    n_w, n_g = wopt.size, layout.n_g
-    KKT = _kkt_matrix(deriv, wopt, n_g)
     idx = layout.covariance_index()
     # physical scale of each variable of interest
     scale = [1.0] * layout.n_theta
@@ -63,18 +62,7 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
         scale += list(log.state_scale)
         if slots.load is not None:
             scale.append(log.load_scale)
-    rhs = np.zeros((n_w + n_g, len(idx)))
-    rhs[idx, np.arange(len(idx))] = 1.0
-    try:
-        # CasADi's sparse LDL^T (its own fill-reducing order): the matrix stays in
-        # CasADi and scipy.sparse (0.24 s to import) out of the fit; on the sample
-        # fit equal to a scipy LU solve to 3e-14
-        lin = ca.Linsol("kkt", "ldl", KKT.sparsity())
-        C = np.asarray(lin.solve(KKT, ca.DM(rhs)))[idx, :]
-        if not np.all(np.isfinite(C)):
-            raise RuntimeError("singular KKT matrix")
-    except RuntimeError:
-        C = np.full((len(idx), len(idx)), np.nan)
+    C = _reduced_inverse(deriv, wopt, layout.n_g, idx)
     datasets = [log.data for log in logs]
     s2, kappa = _residual_variance([log.model for log in logs], datasets, yhat_all, len(idx))
     N_total = sum(len(ds.t) for ds in datasets)
@@ -83,15 +71,42 @@ def kkt_covariance(deriv: dict, wopt: np.ndarray, layout: NlpLayout,
     return cov, kappa
 
 
-def _kkt_matrix(deriv: dict, wopt: np.ndarray, n_g: int) -> ca.DM:
-    """[[H, A^T], [A, 0]] at ``wopt`` (H the Gauss-Newton Hessian, A the constraint
-    Jacobian), lightly regularised, as a sparse CasADi matrix."""
+def _reduced_inverse(deriv: dict, wopt: np.ndarray, n_g: int, free: Sequence[int]
+                     ) -> np.ndarray:
+    """The block ``free`` x ``free`` of the inverse of [[H, A^T], [A, 0]] at ``wopt`` (H the
+    Gauss-Newton Hessian, A the continuity constraints' Jacobian), NaN if singular.
+
+    The free variables (theta, each log's first node and load) are those the constraints
+    leave free: every other node follows from them by x_{k+1} = F(x_k), so the columns
+    A_x of those nodes are square, block bidiagonal with unit diagonal blocks, and the
+    null space of A is Z = [I; -A_x^{-1} A_free]. The block is then (Z^T H Z)^{-1}, an
+    n_free x n_free inverse: on the 60 s benchmark fit equal to a dense pivoted LU of
+    the whole KKT matrix to 1e-9, where an unpivoted LDL^T of it, regularised, was off
+    by 1.5e-5 (and took twice as long).
+    """
     n_w = wopt.size
-    Hu = deriv["hess_lag"](wopt, [], 1.0, np.zeros(n_g))   # its upper triangle
-    H = Hu + Hu.T - ca.diag(ca.diag(Hu))
+    is_free = np.zeros(n_w, dtype=bool)
+    is_free[list(free)] = True
+    nodes = np.flatnonzero(~is_free).tolist()
+    if len(nodes) != n_g:
+        raise ValueError(f"{len(nodes)} node variables for {n_g} continuity constraints")
+    Hu = deriv["hess_lag"](wopt, [], 1.0, np.zeros(n_g))   # its upper triangle U
     A = deriv["jac_g"](wopt, [])[1]
-    reg = 1e-12 * max(1.0, float(np.max(np.abs(np.asarray(ca.diag(H))))))
-    return ca.blockcat([[H + reg * ca.DM.eye(n_w), A.T], [A, -reg * ca.DM.eye(n_g)]])
+    A_x = A[:, nodes]
+    Z = np.zeros((n_w, len(free)))
+    Z[list(free), np.arange(len(free))] = 1.0
+    # CasADi's sparse LU: scipy.sparse (0.24 s to import) stays out of the fit
+    lin = ca.Linsol("continuity", "csparse", A_x.sparsity())
+    Z[nodes] = np.asarray(lin.solve(A_x, -A[:, list(free)]))
+    # Z^T H Z with H = U + U^T - diag(U)
+    ZUZ = Z.T @ np.asarray(ca.mtimes(Hu, ca.DM(Z)))
+    d = np.asarray(ca.diag(Hu)).ravel()
+    reduced = ZUZ + ZUZ.T - (Z * d[:, None]).T @ Z
+    try:
+        C = np.linalg.inv(reduced)
+    except np.linalg.LinAlgError:
+        C = np.full(reduced.shape, np.nan)
+    return C if np.all(np.isfinite(C)) else np.full(reduced.shape, np.nan)
 
 
 def _residual_variance(models: Sequence[DrivelineModel], datasets: Sequence[Dataset],
