@@ -5,6 +5,12 @@ header) or Parquet (recognised by its ``PAR1`` magic). The reading limits keep a
 file that is no log (a device, a compressed or binary file, a huge line) from
 exhausting the memory or blocking; each is an :class:`~driveline_id.errors.InputError`
 naming the file and the line.
+
+A log whose used columns hold only numbers (a CSV of plain decimal numbers, a Parquet
+file of integer and float columns) is read by numpy or pyarrow into
+:class:`PlainColumns`; any other (text cells, empty CSV cells, quotes, other column
+types) by pandas, whose import alone takes longer than the fit of a 60 s log. Both
+routes give the same values bit for bit.
 """
 
 from __future__ import annotations
@@ -263,17 +269,18 @@ def _quoted_fields(text: str, sep: str, unquoted: int) -> int:
 
 
 class PlainColumns:
-    """The columns of a CSV log of plain numbers, by header name (float64 arrays).
+    """The columns of a log of plain numbers, by header name (float64 arrays, NaN for an
+    empty cell).
 
     The part of a pandas DataFrame that the signal checks read: ``len`` (data rows),
     ``columns`` and ``frame[name]``.
     """
 
-    def __init__(self, names: Sequence[str], values: np.ndarray) -> None:
+    def __init__(self, names: Sequence[str], values: Sequence[np.ndarray]) -> None:
         self.columns = list(names)
-        self._values = {c: np.ascontiguousarray(values[:, k])
-                        for k, c in enumerate(self.columns)}
-        self._rows = values.shape[0]
+        self._values = {c: np.ascontiguousarray(v, dtype=np.float64)
+                        for c, v in zip(self.columns, values, strict=True)}
+        self._rows = len(values[0]) if len(values) else 0
 
     def __len__(self) -> int:
         return self._rows
@@ -316,7 +323,48 @@ def _read_plain_csv(path: Path, sep: str, header: list[str], idx: list[int]
         return None
     if values.shape[0] != rows:            # a blank line skipped
         return None
-    return PlainColumns([header[i] for i in idx], values)
+    return PlainColumns([header[i] for i in idx], list(values.T))
+
+
+def _read_plain_parquet(path: Path, use: list[str]) -> PlainColumns | None:
+    """The columns ``use`` of a Parquet log if every one holds integers or floats (nulls
+    as NaN), else None: other types (text, true/false, time stamps) are read by pandas,
+    whose types the checks' messages name."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.ParquetFile(path).read(columns=use)
+        columns = [table.column(c) for c in use]
+    except (OSError, ValueError, KeyError, pa.ArrowException):
+        return None
+    if not all(pa.types.is_integer(c.type) or pa.types.is_floating(c.type) for c in columns):
+        return None
+    return PlainColumns(use, [_chunked_values(c) for c in columns])
+
+
+def _chunked_values(column) -> np.ndarray:
+    """A pyarrow integer or float column as float64, NaN for a null, from its buffers
+    (pyarrow's own conversions import pandas)."""
+    import pyarrow as pa
+
+    t = column.type
+    kind = "f" if pa.types.is_floating(t) else "i" if pa.types.is_signed_integer(t) else "u"
+    dtype = np.dtype(f"{kind}{t.bit_width // 8}")
+    parts = []
+    for chunk in column.chunks:
+        validity, data = chunk.buffers()[:2]
+        n, off = len(chunk), chunk.offset
+        if data is None:                   # no values at all: every cell null
+            parts.append(np.full(n, np.nan))
+            continue
+        values = np.frombuffer(data, dtype=dtype, count=n, offset=off * dtype.itemsize)
+        values = values.astype(np.float64)
+        if chunk.null_count:
+            bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+            values[bits[off:off + n] == 0] = np.nan
+        parts.append(values)
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str,
@@ -324,10 +372,10 @@ def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str
     """Read the columns ``use`` (all present in ``header``) of a CSV or Parquet log."""
     # read by position so that header names with stray spaces still match
     idx = sorted(header.index(c) for c in use) if is_csv else []
-    if is_csv:
-        plain = _read_plain_csv(path, sep, header, idx)
-        if plain is not None:
-            return plain
+    plain = (_read_plain_csv(path, sep, header, idx) if is_csv else
+             _read_plain_parquet(path, use))
+    if plain is not None:
+        return plain
     import pandas as pd
 
     try:

@@ -318,3 +318,47 @@ def test_fit_of_a_plain_csv_never_imports_pandas(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[-2:] == ["False", "False"]
     assert (tmp_path / "p.yaml").is_file()
+
+
+def test_parquet_of_numbers_reads_without_pandas_as_pandas_does(tmp_path, frame):
+    """A Parquet log of float and integer columns (nulls included) is read by pyarrow
+    alone; one with a text column in use by pandas; the signals are the same."""
+    from driveline_id.log_table import PlainColumns, _open_table, _read_frame
+
+    holes = frame.copy()
+    holes.loc[100, "engine_speed"] = np.nan       # a null, bridged
+    holes["gear"] = holes["gear"].astype("int32")
+    texts = holes.assign(time=holes["time"].map(repr))
+    routes = {}
+    for tag, df in (("numbers", holes), ("text", texts)):
+        path = write_log(tmp_path / f"{tag}.parquet", df)
+        is_csv, header, _ = _open_table(path, str(path))
+        routes[tag] = type(_read_frame(path, str(path), is_csv, header, "", header))
+        routes[tag + " log"] = read_log(path)
+    assert routes["numbers"] is PlainColumns and routes["text"] is pd.DataFrame
+    a, b = routes["numbers log"], routes["text log"]
+    assert a.gear == b.gear == 1
+    for sig, values in _signals(a).items():
+        np.testing.assert_array_equal(getattr(b, sig), values, err_msg=sig)
+    assert np.isfinite(a.engine_speed).all()
+
+
+def test_arrow_columns_become_floats_with_nan_for_nulls():
+    """Sliced and several chunks, nulls, signed, unsigned and float types: the values of
+    pyarrow's own conversion."""
+    import pyarrow as pa
+
+    from driveline_id.log_table import _chunked_values
+
+    columns = [
+        pa.chunked_array([pa.array([1, None, 3, 4], pa.int64()).slice(1),
+                          pa.array([None, None], pa.int64()), pa.array([7], pa.int64())]),
+        pa.chunked_array([pa.array([1.5, 2.5, None, 1.0], pa.float32())]),
+        pa.chunked_array([pa.array([5, 6, 70000], pa.uint32()).slice(1, 2)]),
+        pa.chunked_array([pa.array([-5, None, 8, 9], pa.int8()).slice(1)]),
+    ]
+    for col in columns:
+        want = np.array([np.nan if v is None else v for v in col.to_pylist()], dtype=float)
+        got = _chunked_values(col)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)
