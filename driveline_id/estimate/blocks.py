@@ -336,7 +336,10 @@ def _assemble(vals: list, rows: list, cols: list, nrow: int, ncol: int) -> ca.MX
     r = np.concatenate([np.asarray(x, dtype=np.int64).ravel() for x in rows])
     c = np.concatenate([np.asarray(x, dtype=np.int64).ravel() for x in cols])
     order = np.lexsort((r, c))             # column-compressed order
-    sp = ca.Sparsity.triplet(nrow, ncol, r[order].tolist(), c[order].tolist())
-    if sp.nnz() != len(r):
+    rs, cs = r[order], c[order]
+    if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):
         raise RuntimeError("duplicate entries in an assembled derivative")
+    # the compressed columns directly: CasADi's triplet constructor sorts again
+    colind = np.concatenate(([0], np.cumsum(np.bincount(cs, minlength=ncol))))
+    sp = ca.Sparsity(nrow, ncol, colind.tolist(), rs.tolist())
     return ca.MX(sp, v[order.tolist()])

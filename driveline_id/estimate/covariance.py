@@ -98,10 +98,12 @@ def _reduced_inverse(deriv: dict, wopt: np.ndarray, n_g: int, free: Sequence[int
     # CasADi's sparse LU: scipy.sparse (0.24 s to import) stays out of the fit
     lin = ca.Linsol("continuity", "csparse", A_x.sparsity())
     Z[nodes] = np.asarray(lin.solve(A_x, -A[:, list(free)]))
-    # Z^T H Z with H = U + U^T - diag(U)
-    ZUZ = Z.T @ np.asarray(ca.mtimes(Hu, ca.DM(Z)))
-    d = np.asarray(ca.diag(Hu)).ravel()
-    reduced = ZUZ + ZUZ.T - (Z * d[:, None]).T @ Z
+    # Z^T H Z with H = U + U^T - diag(U), the products in CasADi (converting the n_w x
+    # n_free matrices costs more than multiplying them)
+    Zc = ca.DM(Z)
+    ZUZ = np.asarray(ca.mtimes(Zc.T, ca.mtimes(Hu, Zc)))
+    ZDZ = np.asarray(ca.mtimes(Zc.T, ca.mtimes(Hu * ca.DM.eye(n_w), Zc)))
+    reduced = ZUZ + ZUZ.T - ZDZ
     try:
         C = np.linalg.inv(reduced)
     except np.linalg.LinAlgError:
