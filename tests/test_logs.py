@@ -248,7 +248,8 @@ def _signals(log: Log) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("variant", ["text column", "quoted cell", "blank line",
                                      "empty cell", "mac line ends", "semicolons",
-                                     "trailing blank lines"])
+                                     "trailing blank lines", "windows line ends",
+                                     "byte order mark"])
 def test_plain_csv_reads_as_pandas_does(tmp_path, frame, variant):
     """A CSV of plain numbers is read without pandas; any other CSV (text, quotes, blank
     lines, empty cells, \\r line ends) by pandas: the same cells give the same signals
@@ -275,10 +276,16 @@ def test_plain_csv_reads_as_pandas_does(tmp_path, frame, variant):
         other = write_text(tmp_path / "other.csv", "\n".join(lines) + "\n")
     elif variant == "mac line ends":
         other = write_text(tmp_path / "other.csv", "\r".join(lines) + "\r")
+    elif variant == "windows line ends":
+        other = write_text(tmp_path / "other.csv", "\r\n".join(lines) + "\r\n")
+    elif variant == "byte order mark":
+        other = write_text(tmp_path / "other.csv", "\ufeff" + text)
     else:
         other = write_text(tmp_path / "other.csv", text.replace(",", ";"))
-    # the delimiter and blank lines after the data do not make a log less plain
-    still_plain = variant in ("semicolons", "trailing blank lines")
+    # the delimiter, line ends, a byte order mark and blank lines after the data do not
+    # make a log less plain
+    still_plain = variant in ("semicolons", "trailing blank lines", "windows line ends",
+                              "byte order mark")
     for path, kind in ((plain, PlainColumns),
                        (other, PlainColumns if still_plain else pd.DataFrame)):
         is_csv, header, sep = _open_table(path, str(path))
