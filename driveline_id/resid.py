@@ -206,8 +206,11 @@ def independence_test(e: np.ndarray, u: np.ndarray, lags: int,
 
 
 def _chi2_sf(q: float, dof: int) -> float:
-    from scipy.stats import chi2
-    return float(chi2.sf(q, dof))
+    """P(chi^2_dof > q): ``scipy.stats.chi2.sf``'s own function, without importing
+    scipy.stats (1 s)."""
+    from scipy.special import chdtrc
+
+    return float(chdtrc(dof, max(q, 0.0)))
 
 
 @dataclass

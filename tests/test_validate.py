@@ -473,3 +473,21 @@ def test_kalman_reading_update_equals_the_joseph_form():
         x = x + K * (y[k] - pred[k])
         IKH = np.eye(n) - np.outer(K, H)
         P = IKH @ P @ IKH.T + r[k] * np.outer(K, K)
+
+
+def test_chi_square_and_t_tails_are_scipy_stats_own():
+    """The residual tests' chi-square tail and the diagnosis's t-test p-value, computed
+    without importing scipy.stats, equal scipy.stats' values exactly."""
+    from scipy import stats
+
+    from driveline_id.diagnose.statistics import gain_t_test
+    from driveline_id.resid import _chi2_sf
+
+    rng = np.random.default_rng(11)
+    for dof in (1, 2, 7, 25, 41, 101):
+        for q in (0.0, *rng.uniform(0.0, 3.0 * dof, 20)):
+            assert _chi2_sf(q, dof) == float(stats.chi2.sf(q, dof)), (q, dof)
+    for n in (12, 30, 58):
+        w = rng.normal(0.3, 1.0, n)
+        t, p = gain_t_test(w)
+        assert p == float(stats.t.sf(t, n - 1)) and 0.0 < p < 1.0

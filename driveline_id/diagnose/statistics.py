@@ -146,7 +146,8 @@ def window_gains(current: Stage, candidate: Stage, window_s: float
 
 def gain_t_test(window_sums: np.ndarray) -> tuple[float, float]:
     """One-sided t-test that the mean window gain is above zero: (t, p)."""
-    from scipy import stats
+    # P(T_dof > t), scipy.stats.t.sf's own function, without importing scipy.stats (1 s)
+    from scipy.special import stdtr
 
     w = np.asarray(window_sums, dtype=float)
     if w.size < MIN_WINDOWS:
@@ -156,7 +157,7 @@ def gain_t_test(window_sums: np.ndarray) -> tuple[float, float]:
     if sd <= 1e-12 * max(1.0, abs(mean)):
         return (float("inf"), 0.0) if mean > 0 else (0.0, 1.0)
     t = mean / (sd / math.sqrt(w.size))
-    return float(t), float(stats.t.sf(t, w.size - 1))
+    return float(t), float(stdtr(w.size - 1, -t))
 
 
 def delta_bic(c0: float, c1: float, q: int, n_eff: float) -> float:

@@ -104,9 +104,6 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     return res
 
 
-
-
-
 def _cog_timing_settled(res: FitResult, cogs: dict[str, float]) -> bool:
     """Whether the data of ``res`` were prepared with (about) the cogs it found."""
     names = res.models[0].cog_parameters
