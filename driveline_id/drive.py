@@ -317,7 +317,8 @@ def read_drive(path: str, vehicle: Vehicle, columns: dict, recording=None) -> Dr
     sha = _scan_csv(p, name, sep, len(header))[0] if is_csv else _sha256(p)
     if is_long_header(header):
         long_cols = [h for h in header if h.strip().lower() in LONG_COLUMNS]
-        frame = _read_frame(p, name, is_csv, header, sep, long_cols)
+        # the signal column names signals, which may be numbers (CAN ids)
+        frame = _read_frame(p, name, is_csv, header, sep, long_cols, text=True)
         return read_long_table(name, columns, sha256=sha, frame=frame)
     wanted = {s: columns[s] for s in ("time", *LOG_SIGNALS, "gear", "brake")
               if s in columns and columns[s].column in header}

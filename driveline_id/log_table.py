@@ -368,11 +368,12 @@ def _chunked_values(column) -> np.ndarray:
 
 
 def _read_frame(path: Path, name: str, is_csv: bool, header: list[str], sep: str,
-                use: list[str]) -> pd.DataFrame | PlainColumns:
-    """Read the columns ``use`` (all present in ``header``) of a CSV or Parquet log."""
+                use: list[str], text: bool = False) -> pd.DataFrame | PlainColumns:
+    """Read the columns ``use`` (all present in ``header``) of a CSV or Parquet log;
+    ``text``: a column is read as text even if its cells are numbers (a DataFrame)."""
     # read by position so that header names with stray spaces still match
     idx = sorted(header.index(c) for c in use) if is_csv else []
-    plain = (_read_plain_csv(path, sep, header, idx) if is_csv else
+    plain = (None if text else _read_plain_csv(path, sep, header, idx) if is_csv else
              _read_plain_parquet(path, use))
     if plain is not None:
         return plain

@@ -135,6 +135,11 @@ def test_a_long_table_without_the_signals_names_what_it_has(tmp_path):
     r = CliRunner().invoke(main, ["fit", str(p), "--out", str(tmp_path / "p.yaml")])
     assert r.exit_code == 1 and "no engine speed" in r.output
     assert "signals not used: M_eng, n_eng" in r.output and "Traceback" not in r.output
+    # signals named by numbers (CAN ids): still names, not a table of numbers
+    p.write_text("time,signal,value\n0,190,1\n0.1,190,2\n0.2,513,5\n")
+    r = CliRunner().invoke(main, ["fit", str(p), "--out", str(tmp_path / "p.yaml")])
+    assert r.exit_code == 1 and "no engine speed" in r.output
+    assert "signals not used: 190, 513" in r.output and "Traceback" not in r.output
     p.write_text("time,signal,value\n0,engine_speed,fast\n")
     r = CliRunner().invoke(main, ["fit", str(p), "--out", str(tmp_path / "p.yaml")])
     assert r.exit_code == 1 and "column 'value', row 1" in r.output and "'fast'" in r.output
