@@ -298,6 +298,7 @@ class Model:
 def _table(entries: dict, specs: dict) -> pd.DataFrame:
     """A parameters DataFrame from a document's ``parameters:`` (or ``physical:``)."""
     import pandas as pd
+
     rows = {}
     for name, e in entries.items():
         e = e if isinstance(e, dict) else {"value": e}

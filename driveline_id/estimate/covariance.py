@@ -84,9 +84,9 @@ def _reduced_inverse(deriv: dict, wopt: np.ndarray, n_g: int, free: Sequence[int
     the whole KKT matrix to 1e-9, where an unpivoted LDL^T of it, regularised, was off
     by 1.5e-5 (and took twice as long).
     """
-    n_w = wopt.size
+    n_w, free = wopt.size, list(free)
     is_free = np.zeros(n_w, dtype=bool)
-    is_free[list(free)] = True
+    is_free[free] = True
     nodes = np.flatnonzero(~is_free).tolist()
     if len(nodes) != n_g:
         raise ValueError(f"{len(nodes)} node variables for {n_g} continuity constraints")
@@ -94,10 +94,10 @@ def _reduced_inverse(deriv: dict, wopt: np.ndarray, n_g: int, free: Sequence[int
     A = deriv["jac_g"](wopt, [])[1]
     A_x = A[:, nodes]
     Z = np.zeros((n_w, len(free)))
-    Z[list(free), np.arange(len(free))] = 1.0
+    Z[free, np.arange(len(free))] = 1.0
     # CasADi's sparse LU: scipy.sparse (0.24 s to import) stays out of the fit
     lin = ca.Linsol("continuity", "csparse", A_x.sparsity())
-    Z[nodes] = np.asarray(lin.solve(A_x, -A[:, list(free)]))
+    Z[nodes] = np.asarray(lin.solve(A_x, -A[:, free]))
     # Z^T H Z with H = U + U^T - diag(U), the products in CasADi (converting the n_w x
     # n_free matrices costs more than multiplying them)
     Zc = ca.DM(Z)
