@@ -121,6 +121,44 @@ def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
 
 
 @needs_compiler
+@pytest.mark.parametrize("level", ["-O0", "-O1"])
+def test_every_optimisation_level_gives_the_virtual_machines_fit_bit_for_bit(
+        simulated_log, cache, monkeypatch, level):
+    ds, veh = _dataset(simulated_log, "nat-level", LAG, seed=2024)
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(LAG, [ds], vehicle=veh)
+    monkeypatch.delenv("DRVID_NATIVE")
+    # every block of this model at the level under test
+    monkeypatch.setattr(native, "OPTIMISE_MAX_INSTRUCTIONS", 0)
+    monkeypatch.setattr(native, "LIGHT_OPTIMISE_MAX_INSTRUCTIONS",
+                        10 ** 9 if level == "-O1" else 0)
+    flags = []
+    compile_ = native._compile
+
+    def spy(items):
+        flags.extend(item[3] for item in items)
+        return compile_(items)
+
+    monkeypatch.setattr(native, "_compile", spy)
+    compiled = fit(LAG, [ds], vehicle=veh)
+    assert flags == [level] * 4 and len(list(cache.glob("*.so"))) == 4
+    _same_fit(vm, compiled)
+
+
+def test_the_optimisation_level_follows_the_size_and_names_the_cache_key():
+    assert [native.optimisation(n) for n in (500, native.OPTIMISE_MAX_INSTRUCTIONS,
+                                             native.OPTIMISE_MAX_INSTRUCTIONS + 1,
+                                             native.LIGHT_OPTIMISE_MAX_INSTRUCTIONS,
+                                             native.LIGHT_OPTIMISE_MAX_INSTRUCTIONS + 1)] \
+        == ["-O2", "-O2", "-O1", "-O1", "-O0"]
+    # each level its own library: a structure compiled at one is not loaded for another
+    assert len(set(native._LEVEL_TAG.values())) == 3
+    # -O1's price grows faster than the instructions (its register allocation)
+    n = native.LIGHT_OPTIMISE_SCALE_INSTRUCTIONS
+    assert native.compile_seconds(3 * n, "-O1") > 3 * native.compile_seconds(n, "-O1")
+
+
+@needs_compiler
 def test_one_compilation_serves_every_log_of_the_structure(simulated_log, cache):
     first, veh = _dataset(simulated_log, "nat-a", LAG, seed=31)
     second, _ = _dataset(simulated_log, "nat-b", LAG, seed=32)

@@ -18,7 +18,9 @@ the same result bit for bit as in the virtual machine; a library enters the cach
 after giving the virtual machine's numbers bit for bit at a test point (:func:`_agrees`).
 
 A library is optimised (-O2) when its functions are small enough for the optimiser to be
-quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), else compiled unoptimised. A compilation
+quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), lightly optimised (-O1) up to
+:data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, else compiled unoptimised (:func:`optimisation`).
+A compilation
 costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns per
 instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
@@ -56,12 +58,19 @@ _log = logging.getLogger(__name__)
 #: the compiler's flags: position independent, and no floating-point contraction (an FMA
 #: rounds once where the virtual machine rounds twice) ...
 BASE_FLAGS = ("-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
-#: ... optimised for a library whose largest function has at most this many
-#: instructions, else not: the optimiser's time grows faster than the function (at -O2
+#: ... optimised (-O2) for a library whose largest function has at most this many
+#: instructions: the optimiser's time grows faster than the function (at -O2
 #: model1 with the sensor lag's Hessian block, 6 847 instructions, compiled in 0.9 s and
 #: runs 5x faster than the virtual machine; the propeller shaft's Jacobian, 46 755, took
 #: 65 s, at -O0 4.1 s, and then runs 2-3x faster)
 OPTIMISE_MAX_INSTRUCTIONS = 8000
+#: ... and lightly optimised (-O1) up to this many: -O1 keeps the values in registers,
+#: which is most of -O2's gain, but its register allocation grows about quadratically
+#: with the function (measured on Hessian blocks: 12 288 instructions compiled in 2.3 s
+#: at -O1, 3.9 s at -O2, and ran 3.0x faster than at -O0, -O2 no faster than -O1;
+#: 23 642 in 4.9 s, 4.5x faster; 27 186 in 13.8 s, 3.4x; a 38 352-instruction Jacobian
+#: took 35 s, 3.5x)
+LIGHT_OPTIMISE_MAX_INSTRUCTIONS = 30000
 #: a compilation that takes longer is abandoned (the virtual machine is used) [s]
 COMPILE_TIMEOUT_S = 300.0
 #: functions with fewer instructions stay in the virtual machine: too small to gain
@@ -72,6 +81,9 @@ MIN_INSTRUCTIONS = 500
 VM_S_PER_INSTRUCTION = 5e-9
 COMPILE_S_PER_INSTRUCTION = 1.5e-4
 COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 6e-5
+#: -O1's time per instruction grows with the function: this many instructions cost
+#: :data:`COMPILE_S_PER_INSTRUCTION` each, twice as many twice as much each
+LIGHT_OPTIMISE_SCALE_INSTRUCTIONS = 10000
 #: block evaluations a fit is expected to make (one per IPOPT iteration)
 EXPECTED_CALLS = 15
 
@@ -220,6 +232,29 @@ def lift_constants(fn: ca.Function, alg: _Algorithm | None = None) -> ca.Functio
     return ca.Function(fn.name(), [*ins, c], res, [*fn.name_in(), "c"], fn.name_out())
 
 
+#: the part of a library's cache key that names its optimisation (-O2 and -O0 keep the
+#: tags they had when they were the only two, so that their cached libraries stay valid)
+_LEVEL_TAG = {"-O2": "True", "-O1": "-O1", "-O0": "False"}
+
+
+def optimisation(n_instructions: int) -> str:
+    """The compiler's optimisation flag for a library whose largest function has
+    ``n_instructions``: -O2, -O1 or -O0 (:data:`OPTIMISE_MAX_INSTRUCTIONS`,
+    :data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`)."""
+    if n_instructions <= OPTIMISE_MAX_INSTRUCTIONS:
+        return "-O2"
+    return "-O1" if n_instructions <= LIGHT_OPTIMISE_MAX_INSTRUCTIONS else "-O0"
+
+
+def compile_seconds(n_instructions: int, level: str) -> float:
+    """The estimated time [s] to compile ``n_instructions`` at optimisation ``level``."""
+    if level == "-O0":
+        return n_instructions * COMPILE_S_PER_INSTRUCTION_UNOPTIMISED
+    growth = max(1.0, n_instructions / LIGHT_OPTIMISE_SCALE_INSTRUCTIONS) if level == "-O1" \
+        else 1.0
+    return n_instructions * COMPILE_S_PER_INSTRUCTION * growth
+
+
 def native_functions(fns: Sequence[ca.Function], n_intervals: int,
                      calls: int | Sequence[int] = EXPECTED_CALLS, reverse: bool = False
                      ) -> list[tuple[ca.Function, np.ndarray] | None]:
@@ -247,9 +282,9 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         parts = [fn, fn.reverse(1)] if reverse else [fn]
         algs = [_Algorithm(f) for f in parts]
         n = sum(f.n_instructions() for f in parts)
-        optimise = max(f.n_instructions() for f in parts) <= OPTIMISE_MAX_INSTRUCTIONS
+        level = optimisation(max(f.n_instructions() for f in parts))
         digest = "".join(a.key() for a in algs)
-        key = hashlib.sha256(f"{digest}{optimise}".encode()).hexdigest()[:32]
+        key = hashlib.sha256(f"{digest}{_LEVEL_TAG[level]}".encode()).hexdigest()[:32]
         constants = np.concatenate([a.constants for a in algs])
         if key in _failed:
             continue
@@ -260,14 +295,13 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         if ext is not None:
             out[i] = (ext, constants)
             continue
-        price = n * (COMPILE_S_PER_INSTRUCTION if optimise
-                     else COMPILE_S_PER_INSTRUCTION_UNOPTIMISED)
+        price = compile_seconds(n, level)
         rent = _add_rent(key, per_fn[i] * n_intervals * n * VM_S_PER_INSTRUCTION)
         if rent >= price:
             try:
                 lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
                 todo.append((i, key, _with_reverse(*lifted) if reverse else lifted,
-                             constants, optimise))
+                             constants, level))
             except ValueError as exc:         # not an algorithm this rewrite knows
                 _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
                 _failed.add(key)
@@ -370,11 +404,11 @@ def _load(key: str, name: str) -> ca.Function | None:
     return ext
 
 
-def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool,
+def _compile(items: Sequence[tuple[str, list[ca.Function], str, str,
                                    Callable[[ca.Function], bool]]]
              ) -> list[ca.Function | None]:
     """Compile each library (key, its lifted functions, the name of the one returned,
-    optimised or not, the check it must pass) into the cache, the compilers running at
+    its optimisation flag, the check it must pass) into the cache, the compilers running at
     once. A library enters the cache only once its function has given the original's
     numbers bit for bit (:func:`_agrees`)."""
     cc = compiler()
@@ -388,7 +422,7 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool,
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="drvid-cc-") as tmp:
         jobs = []
-        for key, functions, name, optimise, check in items:
+        for key, functions, name, level, check in items:
             src = Path(tmp) / f"drvid_{key}.c"
             gen = ca.CodeGenerator(src.name, {"with_header": False})
             for fn in functions:
@@ -396,7 +430,7 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, bool,
             src.write_text(gen.dump())
             # written beside its final name, then renamed: a reader never sees half a file
             part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
-            flags = ("-O2" if optimise else "-O0", *BASE_FLAGS)
+            flags = (level, *BASE_FLAGS)
             proc = subprocess.Popen([cc, *flags, "-o", str(part), str(src), "-lm"],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             jobs.append((key, name, part, proc, check))
