@@ -444,5 +444,25 @@ def test_sample_data_start_regenerates():
 def test_sample_data_regenerates_exactly(tmp_path):
     mod = _script()
     mod.make(tmp_path, only=["trial1"])
-    for f in ("trial1.csv", "trial1.truth.yaml", "trial1.parquet"):
+    for f in ("trial1.csv", "trial1.parquet"):
         assert (tmp_path / f).read_bytes() == (ROOT / "data" / f).read_bytes(), f
+    # the truth's full-precision numbers (the initial state solves for the drive's
+    # equilibrium) may move in their last bit with the linear-algebra library
+    _assert_same_document(yaml.safe_load((tmp_path / "trial1.truth.yaml").read_text()),
+                          yaml.safe_load((ROOT / "data" / "trial1.truth.yaml").read_text()))
+
+
+def _assert_same_document(got, want, where: str = "") -> None:
+    """Equal structure and text; floats within 4 units in the last place."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), where
+        for k in want:
+            _assert_same_document(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        for i, (a, b) in enumerate(zip(got, want, strict=True)):
+            _assert_same_document(a, b, f"{where}[{i}]")
+    elif isinstance(want, float):
+        assert isinstance(got, float) and abs(got - want) <= 4 * np.spacing(abs(want)), where
+    else:
+        assert got == want, where
