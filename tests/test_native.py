@@ -132,7 +132,15 @@ def test_every_optimisation_level_gives_the_virtual_machines_fit_bit_for_bit(
     monkeypatch.setattr(native, "OPTIMISE_MAX_INSTRUCTIONS", 0)
     monkeypatch.setattr(native, "LIGHT_OPTIMISE_MAX_INSTRUCTIONS",
                         10 ** 9 if level == "-O1" else 0)
-    flags = []
+    flags = _spy_compile(monkeypatch)
+    compiled = fit(LAG, [ds], vehicle=veh)
+    assert flags == [level] * 4 and len(list(cache.glob("*.so"))) == 4
+    _same_fit(vm, compiled)
+
+
+def _spy_compile(monkeypatch) -> list[str]:
+    """The optimisation flag of every library compiled from here on."""
+    flags: list[str] = []
     compile_ = native._compile
 
     def spy(items):
@@ -140,9 +148,52 @@ def test_every_optimisation_level_gives_the_virtual_machines_fit_bit_for_bit(
         return compile_(items)
 
     monkeypatch.setattr(native, "_compile", spy)
-    compiled = fit(LAG, [ds], vehicle=veh)
-    assert flags == [level] * 4 and len(list(cache.glob("*.so"))) == 4
-    _same_fit(vm, compiled)
+    return flags
+
+
+@needs_compiler
+def test_the_unoptimised_library_serves_until_the_optimised_one_pays(
+        simulated_log, cache, monkeypatch):
+    ds, veh = _dataset(simulated_log, "nat-stage", LAG, seed=2025)
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(LAG, [ds], vehicle=veh)
+    monkeypatch.delenv("DRVID_NATIVE")
+    monkeypatch.setattr(native, "OPTIMISE_MAX_INSTRUCTIONS", 0)
+    monkeypatch.setattr(native, "LIGHT_OPTIMISE_MAX_INSTRUCTIONS", 10 ** 9)
+    flags = _spy_compile(monkeypatch)
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", 1e9)     # -O1 not yet
+    _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+    assert flags == ["-O0"] * 4
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", 0.0)     # now it pays
+    _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+    assert flags == ["-O0"] * 4 + ["-O1"] * 4
+    _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+    assert len(flags) == 8 and len(list(cache.glob("*.so"))) == 8
+
+
+@needs_compiler
+def test_a_compilation_that_timed_out_is_not_tried_again(simulated_log, cache, monkeypatch,
+                                                         tmp_path):
+    ds, veh = _dataset(simulated_log, "nat-timeout", LAG, seed=2026)
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(LAG, [ds], vehicle=veh)
+    monkeypatch.delenv("DRVID_NATIVE")
+    slow = tmp_path / "cc"
+    slow.write_text("#!/bin/sh\nsleep 30\n")
+    slow.chmod(0o755)
+    monkeypatch.setenv("CC", str(slow))
+    monkeypatch.setattr(native, "COMPILE_TIMEOUT_S", 0.2)
+    flags = _spy_compile(monkeypatch)
+    _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+    assert flags == ["-O2"] * 4
+    assert len(list(cache.glob("*.timeout"))) == 4 and not list(cache.glob("*.so"))
+    # a new process: the optimised libraries are not tried again, the unoptimised
+    # ones in their place are (and time out too), and then neither
+    for _ in range(2):
+        monkeypatch.setattr(native, "_failed", set())
+        _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+        assert flags == ["-O2"] * 4 + ["-O0"] * 4
+    assert len(list(cache.glob("*.timeout"))) == 8 and not list(cache.glob("*.so"))
 
 
 def test_the_optimisation_level_follows_the_size_and_names_the_cache_key():
@@ -177,8 +228,9 @@ def test_a_structure_is_compiled_once_its_virtual_machine_time_would_pay_for_it(
     n_intervals = (len(ds.t) - 1) // max(1, int(round(NODE_SPACING_S / ds.dt)))
     # a compilation priced at two and a half fits' virtual-machine time of a derivative
     # block: the evaluation, used twice per iteration, pays for itself on the second fit
-    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION",
-                        2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION)
+    price = 2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", price)
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION_UNOPTIMISED", price)
     for expected in (0, 1, 4, 4):
         fit(LAG, [ds], vehicle=veh)
         assert len(list(cache.glob("*.so"))) == expected

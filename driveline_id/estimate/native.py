@@ -19,8 +19,9 @@ after giving the virtual machine's numbers bit for bit at a test point (:func:`_
 
 A library is optimised (-O2) when its functions are small enough for the optimiser to be
 quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), lightly optimised (-O1) up to
-:data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, else compiled unoptimised (:func:`optimisation`).
-A compilation
+:data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, else compiled unoptimised (:func:`optimisation`);
+until an optimised library has paid for its compilation, the unoptimised one, several
+times cheaper to compile, serves in its place. A compilation
 costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns per
 instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
@@ -36,12 +37,14 @@ machine evaluates the blocks as before.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import platform
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -79,6 +82,9 @@ MIN_INSTRUCTIONS = 500
 #: the functions compiled, optimised and not [s] (measured; they time a compilation
 #: against the evaluations it saves, and change no result)
 VM_S_PER_INSTRUCTION = 5e-9
+#: ... and unoptimised compiled code's (2.0-2.6 ns measured on Hessian blocks of
+#: 12 000-64 000 instructions)
+UNOPTIMISED_S_PER_INSTRUCTION = 2.4e-9
 COMPILE_S_PER_INSTRUCTION = 1.5e-4
 COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 6e-5
 #: -O1's time per instruction grows with the function: this many instructions cost
@@ -255,6 +261,27 @@ def compile_seconds(n_instructions: int, level: str) -> float:
     return n_instructions * COMPILE_S_PER_INSTRUCTION * growth
 
 
+def _library_key(digest: str, level: str) -> str:
+    return hashlib.sha256(f"{digest}{_LEVEL_TAG[level]}".encode()).hexdigest()[:32]
+
+
+def _cached(key: str, name: str) -> ca.Function | None:
+    """The compiled function ``key``, loaded in this process or from the cache."""
+    with _lock:
+        ext = _loaded.get(key)
+    return ext if ext is not None else _load(key, name)
+
+
+def _unavailable(key: str) -> bool:
+    """Whether library ``key`` is not to be compiled: its compilation failed in this
+    process, or timed out in any (:data:`COMPILE_TIMEOUT_S`; it would again)."""
+    return key in _failed or _timeout_mark(key).is_file()
+
+
+def _timeout_mark(key: str) -> Path:
+    return cache_dir() / f"drvid_{key}.timeout"
+
+
 def native_functions(fns: Sequence[ca.Function], n_intervals: int,
                      calls: int | Sequence[int] = EXPECTED_CALLS, reverse: bool = False
                      ) -> list[tuple[ca.Function, np.ndarray] | None]:
@@ -267,14 +294,15 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     over ``n_intervals`` intervals.
     One not in the cache is compiled when the virtual-machine time spent on its
     structure so far, this use included, reaches its compilation time (module
-    docstring); those compiled run in parallel. With ``reverse`` each is compiled with
+    docstring), and an optimised one when that time, the unoptimised library's included,
+    reaches its own; those compiled run in parallel. With ``reverse`` each is compiled with
     its reverse derivative (one adjoint; :func:`_with_reverse`), which CasADi then uses
     to differentiate it.
     """
     out: list[tuple[ca.Function, np.ndarray] | None] = [None] * len(fns)
     if not native_enabled():
         return out
-    todo: list[tuple[int, str, list[ca.Function], np.ndarray, bool]] = []
+    todo: list[tuple[int, str, list[ca.Function], np.ndarray, str]] = []
     per_fn = [calls] * len(fns) if isinstance(calls, int) else list(calls)
     for i, fn in enumerate(fns):
         if fn.n_instructions() < MIN_INSTRUCTIONS:
@@ -284,27 +312,36 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         n = sum(f.n_instructions() for f in parts)
         level = optimisation(max(f.n_instructions() for f in parts))
         digest = "".join(a.key() for a in algs)
-        key = hashlib.sha256(f"{digest}{_LEVEL_TAG[level]}".encode()).hexdigest()[:32]
         constants = np.concatenate([a.constants for a in algs])
-        if key in _failed:
-            continue
-        with _lock:
-            ext = _loaded.get(key)
-        if ext is None:
-            ext = _load(key, fn.name())
+        key, key_o0 = _library_key(digest, level), _library_key(digest, "-O0")
+        ext = None if _unavailable(key) else _cached(key, fn.name())
         if ext is not None:
             out[i] = (ext, constants)
             continue
-        price = compile_seconds(n, level)
-        rent = _add_rent(key, per_fn[i] * n_intervals * n * VM_S_PER_INSTRUCTION)
-        if rent >= price:
-            try:
-                lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
-                todo.append((i, key, _with_reverse(*lifted) if reverse else lifted,
-                             constants, level))
-            except ValueError as exc:         # not an algorithm this rewrite knows
-                _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
-                _failed.add(key)
+        # until an optimised library has paid for its compilation, the unoptimised one
+        # (several times cheaper to compile) serves, and its time counts towards it
+        fallback = _cached(key_o0, fn.name()) \
+            if key_o0 != key and not _unavailable(key_o0) else None
+        uses = per_fn[i] * n_intervals * n
+        spent = uses * (UNOPTIMISED_S_PER_INSTRUCTION if fallback is not None
+                        else VM_S_PER_INSTRUCTION)
+        if not _unavailable(key) and _add_rent(key, spent) >= compile_seconds(n, level):
+            buy = (key, level)
+        elif fallback is not None:
+            out[i] = (fallback, constants)
+            continue
+        elif key_o0 != key and not _unavailable(key_o0) and \
+                _add_rent(key_o0, uses * VM_S_PER_INSTRUCTION) >= compile_seconds(n, "-O0"):
+            buy = (key_o0, "-O0")
+        else:
+            continue
+        try:
+            lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
+            todo.append((i, buy[0], _with_reverse(*lifted) if reverse else lifted,
+                         constants, buy[1]))
+        except ValueError as exc:         # not an algorithm this rewrite knows
+            _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
+            _failed.update((key, key_o0))
     if todo:
         compiled = _compile([(key, lib, fns[i].name(), opt,
                               partial(_agrees, fns[i], consts, reverse))
@@ -431,8 +468,11 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, str,
             # written beside its final name, then renamed: a reader never sees half a file
             part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
             flags = (level, *BASE_FLAGS)
+            # in a session of its own: a timed-out compiler is stopped with the compiler
+            # proper it runs (cc1), which otherwise holds the pipe open until it ends
             proc = subprocess.Popen([cc, *flags, "-o", str(part), str(src), "-lm"],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    start_new_session=True)
             jobs.append((key, name, part, proc, check))
         results: list[ca.Function | None] = []
         for key, name, part, proc, check in jobs:
@@ -440,9 +480,15 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, str,
                 _, err = proc.communicate(timeout=COMPILE_TIMEOUT_S)
                 ok = proc.returncode == 0
             except subprocess.TimeoutExpired:
-                proc.kill()
+                if hasattr(os, "killpg"):
+                    with contextlib.suppress(OSError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                else:
+                    proc.kill()
                 proc.communicate()
                 ok, err = False, b"timed out"
+                with contextlib.suppress(OSError):
+                    _timeout_mark(key).touch()
             ext = None
             if ok:
                 try:
