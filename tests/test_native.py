@@ -105,6 +105,22 @@ def _same_fit(a, b) -> None:
     assert b.cost == a.cost
 
 
+def _virtual_machine_fit(ds, veh, monkeypatch):
+    """The fit of LAG with every block in the virtual machine (the reference)."""
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    vm = fit(LAG, [ds], vehicle=veh)
+    monkeypatch.delenv("DRVID_NATIVE")
+    return vm
+
+
+def _fake_compiler(folder, monkeypatch, script: str) -> None:
+    """``CC``: a shell script of these lines instead of a compiler."""
+    cc = folder / "cc"
+    cc.write_text(f"#!/bin/sh\n{script}\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+
+
 @needs_compiler
 @pytest.mark.parametrize("model", [LAG, BACKLASH])
 def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
@@ -125,9 +141,7 @@ def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
 def test_every_optimisation_level_gives_the_virtual_machines_fit_bit_for_bit(
         simulated_log, cache, monkeypatch, level):
     ds, veh = _dataset(simulated_log, "nat-level", LAG, seed=2024)
-    monkeypatch.setenv("DRVID_NATIVE", "0")
-    vm = fit(LAG, [ds], vehicle=veh)
-    monkeypatch.delenv("DRVID_NATIVE")
+    vm = _virtual_machine_fit(ds, veh, monkeypatch)
     # every block of this model at the level under test
     monkeypatch.setattr(native, "OPTIMISE_MAX_INSTRUCTIONS", 0)
     monkeypatch.setattr(native, "LIGHT_OPTIMISE_MAX_INSTRUCTIONS",
@@ -155,9 +169,7 @@ def _spy_compile(monkeypatch) -> list[str]:
 def test_the_unoptimised_library_serves_until_the_optimised_one_pays(
         simulated_log, cache, monkeypatch):
     ds, veh = _dataset(simulated_log, "nat-stage", LAG, seed=2025)
-    monkeypatch.setenv("DRVID_NATIVE", "0")
-    vm = fit(LAG, [ds], vehicle=veh)
-    monkeypatch.delenv("DRVID_NATIVE")
+    vm = _virtual_machine_fit(ds, veh, monkeypatch)
     monkeypatch.setattr(native, "OPTIMISE_MAX_INSTRUCTIONS", 0)
     monkeypatch.setattr(native, "LIGHT_OPTIMISE_MAX_INSTRUCTIONS", 10 ** 9)
     flags = _spy_compile(monkeypatch)
@@ -175,13 +187,8 @@ def test_the_unoptimised_library_serves_until_the_optimised_one_pays(
 def test_a_compilation_that_timed_out_is_not_tried_again(simulated_log, cache, monkeypatch,
                                                          tmp_path):
     ds, veh = _dataset(simulated_log, "nat-timeout", LAG, seed=2026)
-    monkeypatch.setenv("DRVID_NATIVE", "0")
-    vm = fit(LAG, [ds], vehicle=veh)
-    monkeypatch.delenv("DRVID_NATIVE")
-    slow = tmp_path / "cc"
-    slow.write_text("#!/bin/sh\nsleep 30\n")
-    slow.chmod(0o755)
-    monkeypatch.setenv("CC", str(slow))
+    vm = _virtual_machine_fit(ds, veh, monkeypatch)
+    _fake_compiler(tmp_path, monkeypatch, "sleep 30")
     monkeypatch.setattr(native, "COMPILE_TIMEOUT_S", 0.2)
     flags = _spy_compile(monkeypatch)
     _same_fit(vm, fit(LAG, [ds], vehicle=veh))
@@ -248,13 +255,8 @@ def test_without_a_compiler_the_virtual_machine_fits(simulated_log, cache, monke
 def test_a_failing_compiler_leaves_no_library_and_the_same_fit(
         simulated_log, cache, monkeypatch, tmp_path):
     ds, veh = _dataset(simulated_log, "nat-fail", LAG, seed=6)
-    monkeypatch.setenv("DRVID_NATIVE", "0")
-    vm = fit(LAG, [ds], vehicle=veh)
-    monkeypatch.delenv("DRVID_NATIVE")
-    broken = tmp_path / "cc"
-    broken.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
-    broken.chmod(0o755)
-    monkeypatch.setenv("CC", str(broken))
+    vm = _virtual_machine_fit(ds, veh, monkeypatch)
+    _fake_compiler(tmp_path, monkeypatch, "echo 'cc: internal error' >&2\nexit 1")
     res = fit(LAG, [ds], vehicle=veh)
     assert not list(cache.glob("*.so")) and not list(cache.glob(".*.so"))
     _same_fit(vm, res)
