@@ -166,7 +166,7 @@ def _spy_compile(monkeypatch) -> list[str]:
 
 
 @needs_compiler
-def test_the_unoptimised_library_serves_until_the_optimised_one_pays(
+def test_the_unoptimised_library_serves_until_the_lightly_optimised_one_pays(
         simulated_log, cache, monkeypatch):
     ds, veh = _dataset(simulated_log, "nat-stage", LAG, seed=2025)
     vm = _virtual_machine_fit(ds, veh, monkeypatch)
@@ -194,13 +194,9 @@ def test_a_compilation_that_timed_out_is_not_tried_again(simulated_log, cache, m
     _same_fit(vm, fit(LAG, [ds], vehicle=veh))
     assert flags == ["-O2"] * 4
     assert len(list(cache.glob("*.timeout"))) == 4 and not list(cache.glob("*.so"))
-    # a new process: the optimised libraries are not tried again, the unoptimised
-    # ones in their place are (and time out too), and then neither
-    for _ in range(2):
-        monkeypatch.setattr(native, "_failed", set())
-        _same_fit(vm, fit(LAG, [ds], vehicle=veh))
-        assert flags == ["-O2"] * 4 + ["-O0"] * 4
-    assert len(list(cache.glob("*.timeout"))) == 8 and not list(cache.glob("*.so"))
+    monkeypatch.setattr(native, "_failed", set())            # a new process
+    _same_fit(vm, fit(LAG, [ds], vehicle=veh))
+    assert flags == ["-O2"] * 4
 
 
 def test_the_optimisation_level_follows_the_size_and_names_the_cache_key():
@@ -235,9 +231,8 @@ def test_a_structure_is_compiled_once_its_virtual_machine_time_would_pay_for_it(
     n_intervals = (len(ds.t) - 1) // max(1, int(round(NODE_SPACING_S / ds.dt)))
     # a compilation priced at two and a half fits' virtual-machine time of a derivative
     # block: the evaluation, used twice per iteration, pays for itself on the second fit
-    price = 2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION
-    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION", price)
-    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION_UNOPTIMISED", price)
+    monkeypatch.setattr(native, "COMPILE_S_PER_INSTRUCTION",
+                        2.5 * native.EXPECTED_CALLS * n_intervals * native.VM_S_PER_INSTRUCTION)
     for expected in (0, 1, 4, 4):
         fit(LAG, [ds], vehicle=veh)
         assert len(list(cache.glob("*.so"))) == expected

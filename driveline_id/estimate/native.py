@@ -20,8 +20,8 @@ after giving the virtual machine's numbers bit for bit at a test point (:func:`_
 A library is optimised (-O2) when its functions are small enough for the optimiser to be
 quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), lightly optimised (-O1) up to
 :data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, else compiled unoptimised (:func:`optimisation`);
-until an optimised library has paid for its compilation, the unoptimised one, several
-times cheaper to compile, serves in its place. A compilation
+until a lightly optimised library has paid for its compilation, the unoptimised one,
+several times cheaper to compile, serves in its place. A compilation
 costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns per
 instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
@@ -294,10 +294,10 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     over ``n_intervals`` intervals.
     One not in the cache is compiled when the virtual-machine time spent on its
     structure so far, this use included, reaches its compilation time (module
-    docstring), and an optimised one when that time, the unoptimised library's included,
-    reaches its own; those compiled run in parallel. With ``reverse`` each is compiled with
-    its reverse derivative (one adjoint; :func:`_with_reverse`), which CasADi then uses
-    to differentiate it.
+    docstring), and a lightly optimised one when that time, the unoptimised library's
+    included, reaches its own; those compiled run in parallel. With ``reverse`` each is
+    compiled with its reverse derivative (one adjoint; :func:`_with_reverse`), which
+    CasADi then uses to differentiate it.
     """
     out: list[tuple[ca.Function, np.ndarray] | None] = [None] * len(fns)
     if not native_enabled():
@@ -318,10 +318,11 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         if ext is not None:
             out[i] = (ext, constants)
             continue
-        # until an optimised library has paid for its compilation, the unoptimised one
-        # (several times cheaper to compile) serves, and its time counts towards it
-        fallback = _cached(key_o0, fn.name()) \
-            if key_o0 != key and not _unavailable(key_o0) else None
+        # until a lightly optimised library has paid for its compilation, the
+        # unoptimised one (several times cheaper to compile: 2-8x, against 2.5x at the
+        # sizes -O2 takes) serves, and its time counts towards it
+        staged = level == "-O1" and not _unavailable(key_o0)
+        fallback = _cached(key_o0, fn.name()) if staged else None
         uses = per_fn[i] * n_intervals * n
         spent = uses * (UNOPTIMISED_S_PER_INSTRUCTION if fallback is not None
                         else VM_S_PER_INSTRUCTION)
@@ -330,7 +331,7 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         elif fallback is not None:
             out[i] = (fallback, constants)
             continue
-        elif key_o0 != key and not _unavailable(key_o0) and \
+        elif staged and \
                 _add_rent(key_o0, uses * VM_S_PER_INSTRUCTION) >= compile_seconds(n, "-O0"):
             buy = (key_o0, "-O0")
         else:
