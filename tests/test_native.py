@@ -121,6 +121,19 @@ def _fake_compiler(folder, monkeypatch, script: str) -> None:
     monkeypatch.setenv("CC", str(cc))
 
 
+def _spy_compile(monkeypatch) -> list[str]:
+    """The optimisation flag of every library compiled from here on."""
+    flags: list[str] = []
+    compile_ = native._compile
+
+    def spy(items):
+        flags.extend(item[3] for item in items)
+        return compile_(items)
+
+    monkeypatch.setattr(native, "_compile", spy)
+    return flags
+
+
 @needs_compiler
 @pytest.mark.parametrize("model", [LAG, BACKLASH])
 def test_compiled_blocks_give_the_virtual_machines_fit_bit_for_bit(
@@ -150,19 +163,6 @@ def test_every_optimisation_level_gives_the_virtual_machines_fit_bit_for_bit(
     compiled = fit(LAG, [ds], vehicle=veh)
     assert flags == [level] * 4 and len(list(cache.glob("*.so"))) == 4
     _same_fit(vm, compiled)
-
-
-def _spy_compile(monkeypatch) -> list[str]:
-    """The optimisation flag of every library compiled from here on."""
-    flags: list[str] = []
-    compile_ = native._compile
-
-    def spy(items):
-        flags.extend(item[3] for item in items)
-        return compile_(items)
-
-    monkeypatch.setattr(native, "_compile", spy)
-    return flags
 
 
 @needs_compiler

@@ -314,7 +314,8 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         digest = "".join(a.key() for a in algs)
         constants = np.concatenate([a.constants for a in algs])
         key, key_o0 = _library_key(digest, level), _library_key(digest, "-O0")
-        ext = None if _unavailable(key) else _cached(key, fn.name())
+        blocked = _unavailable(key)
+        ext = None if blocked else _cached(key, fn.name())
         if ext is not None:
             out[i] = (ext, constants)
             continue
@@ -326,7 +327,7 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         uses = per_fn[i] * n_intervals * n
         spent = uses * (UNOPTIMISED_S_PER_INSTRUCTION if fallback is not None
                         else VM_S_PER_INSTRUCTION)
-        if not _unavailable(key) and _add_rent(key, spent) >= compile_seconds(n, level):
+        if not blocked and _add_rent(key, spent) >= compile_seconds(n, level):
             buy = (key, level)
         elif fallback is not None:
             out[i] = (fallback, constants)
