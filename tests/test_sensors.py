@@ -199,3 +199,43 @@ def test_diagnose_with_the_default_config_names_what_the_right_config_names(
     else:
         path, _ = _log(tmp_path, "clean_half", half, seed=52, duration=60.0, model="model1")
     assert _diagnose_effects(path, vehicle) == named
+
+
+def test_the_validation_simulation_prepares_the_data_with_the_fixed_cogs_in_one_pass(
+        tmp_path, monkeypatch):
+    """The cogs fixed, the validation part is prepared with them before the fit: one
+    pass, the simulation the fit's own alternation (data as prepared, a second pass with
+    the timing settled) gives."""
+    from driveline_id.diagnose.options import VALIDATION_MAX_ITER, DiagnoseOptions
+    from driveline_id.diagnose.stages import simulate_validation
+    from driveline_id.estimate import FitOptions, driver, fit
+    from driveline_id.pipeline import dataset, prepare_logs
+
+    model = "model1+transmission_sensor_lag+cog_wheel_averaging"
+    path, _ = _log(tmp_path, "val", SETS["half"], seed=5, duration=60.0)
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model=model), veh)[0]
+    est, val = dataset(lg.estimation), dataset(lg.validation)
+    values = fit(model, [est], vehicle=veh).values[0]
+    # the data were prepared with the config's cogs, the fit found others (half of them)
+    assert values["cogs_transmission"] < 0.8 * veh.sensor_cogs["transmission_speed"]
+    passes = []
+    fit_pass = driver._fit_pass
+
+    def counted(*args, **kwargs):
+        passes.append(1)
+        return fit_pass(*args, **kwargs)
+
+    monkeypatch.setattr(driver, "_fit_pass", counted)
+    ev = simulate_validation(model, values, val, veh)
+    assert len(passes) == 1
+    monkeypatch.setattr(driver, "_fit_pass", fit_pass)
+    fix = {k: v for k, v in values.items() if k != "l"}
+    two = fit(model, [val], vehicle=veh, options=FitOptions(
+        fix=fix, estimate_load=False, cog_passes=2, fixed_loads=[values["l"]],
+        state_curvature=DiagnoseOptions().state_curvature_tries[0],
+        max_iter=VALIDATION_MAX_ITER, covariance=False))
+    assert two.cog_passes == 2
+    assert ev.cost == pytest.approx(two.cost_per_log[0], rel=1e-6)
+    assert np.allclose(ev.x0, two.states[0][0], rtol=1e-4, atol=1e-6)
+    assert np.array_equal(ev.t, two.datasets[0].t)

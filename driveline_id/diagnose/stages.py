@@ -425,7 +425,11 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
                     i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
     fix = {k: float(v) for k, v in values.items() if k != "l" and k in m.param_names}
     load = float(values.get("l", vehicle.load_from_slope(0.0)))
-    # cogs fixed: one more preparation of the data with them settles the timing
+    cogs = {out: fix[name] for out, name in m.cog_parameters.items() if name in fix}
+    if cogs and ds.can_reshift:
+        # the cogs are fixed: the data prepared with them at once settle the timing (the
+        # fit's second pass, with its NLP built again, is not needed)
+        ds = ds.reshifted(cogs)
     fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
                     cog_passes=2,
                     fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
