@@ -224,6 +224,32 @@ def test_one_compilation_serves_every_log_of_the_structure(simulated_log, cache)
 
 
 @needs_compiler
+def test_a_compiled_block_is_mapped_once_per_interval_count_and_threads(
+        simulated_log, cache, monkeypatch):
+    from driveline_id.estimate import interval_threads, shooting
+
+    monkeypatch.setattr(shooting, "_mapped_native", {})
+    ds, veh = _dataset(simulated_log, "nat-map", LAG, seed=41)
+    fit(LAG, [ds], vehicle=veh)                     # compiles the four blocks
+    first = fit(LAG, [ds], vehicle=veh)
+    maps = {k: v[1] for k, v in shooting._mapped_native.items()}
+    assert len(maps) == 4
+    again = fit(LAG, [ds], vehicle=veh)
+    assert {k: v[1] for k, v in shooting._mapped_native.items()} == maps
+    assert all(shooting._mapped_native[k][1] is m for k, m in maps.items())
+    _same_fit(first, again)
+    # another number of threads maps them again, to the same fit
+    threads = interval_threads()
+    monkeypatch.setattr(shooting, "_interval_threads", 1 if threads > 1 else 2)
+    other = fit(LAG, [ds], vehicle=veh)
+    assert len(shooting._mapped_native) == 8
+    _same_fit(first, other)
+    # shorter data: other interval counts, mapped beside the others
+    fit(LAG, [ds.head(len(ds.t) // 2)], vehicle=veh)
+    assert len(shooting._mapped_native) == 12
+
+
+@needs_compiler
 def test_a_structure_is_compiled_once_its_virtual_machine_time_would_pay_for_it(
         simulated_log, cache, monkeypatch):
     ds, veh = _dataset(simulated_log, "nat-rent", LAG, seed=77)

@@ -4,6 +4,7 @@ values and scaling, and the decision vector's symbols."""
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -71,15 +72,34 @@ def map_intervals(fn: ca.Function, n_intervals: int,
 
     ``native``, ``fn`` compiled (:func:`~.native.native_functions`): that function
     mapped instead, its constants passed to every interval (the same result)."""
-    f = native[0] if native is not None else fn
-    if _interval_threads > 1 and n_intervals > 1:
-        mapped = f.map(n_intervals, "thread", min(_interval_threads, n_intervals))
-    else:
-        mapped = f.map(n_intervals, "serial")
     if native is None:
-        return mapped
+        return _mapped(fn, n_intervals)
+    key = (id(native[0]), n_intervals, _interval_threads)
+    with _mapped_lock:
+        hit = _mapped_native.pop(key, None)
+        if hit is None:
+            # a compiled function serves every fit of its structure: its map over as
+            # many intervals is built once (CasADi's map: 10-100 ms over 10 000 intervals)
+            hit = (native[0], _mapped(native[0], n_intervals))
+        _mapped_native[key] = hit                  # the most recently used last
+        while len(_mapped_native) > MAPPED_NATIVE_KEPT:
+            _mapped_native.pop(next(iter(_mapped_native)))
+    mapped = hit[1]
     constants = ca.DM(native[1])
     return lambda *args: mapped(*args, constants)
+
+
+def _mapped(f: ca.Function, n_intervals: int) -> ca.Function:
+    if _interval_threads > 1 and n_intervals > 1:
+        return f.map(n_intervals, "thread", min(_interval_threads, n_intervals))
+    return f.map(n_intervals, "serial")
+
+
+#: mapped compiled functions kept: (id of the compiled function, intervals, threads) ->
+#: (the function, kept so that its id is not reused while it is a key; its map)
+_mapped_native: dict[tuple[int, int, int], tuple[ca.Function, ca.Function]] = {}
+MAPPED_NATIVE_KEPT = 64
+_mapped_lock = threading.Lock()
 
 
 #: length of a shooting interval unless FitOptions.samples_per_node says [s]
