@@ -14,9 +14,8 @@ and from the same start, it fits with
   (scipy.linalg.expm), which exists only for linear models;
 
 and prints wall time, iterations (Jacobian evaluations), parameter errors and the
-ratios; then the 10x-samples case (600 s at 100 Hz), both lengths as whole `drvid fit`
-processes with their peak memory, and
-model3 on a 60 s log.
+ratios; then the 10x-samples case (600 s at 100 Hz, median of five), both lengths as
+whole `drvid fit` processes with their peak memory, and model3 on a 60 s log.
 """
 
 from __future__ import annotations
@@ -227,8 +226,9 @@ def main() -> None:
     if args.quick:
         return
     ds10, truth10 = make_dataset(600.0, seed=43)
-    w10, r10 = drvid_fit(ds10, truth10, start_values(truth10))
-    print(f"600 s at 100 Hz ({len(ds10.t)} samples): {w10:.2f} s "
+    # a median like the 60 s fit's: one fit of a few seconds varies by a fifth here
+    w10, r10 = drvid_fit_median(ds10, truth10, start_values(truth10))
+    print(f"600 s at 100 Hz ({len(ds10.t)} samples), median of {REPEATS}: {w10:.2f} s "
           f"({w10 / w_d:.1f}x the 60 s fit), {r10.iterations} iterations")
     for duration in (60.0, 600.0):
         wall, mb = whole_process_fit(duration, seed=43)
