@@ -426,6 +426,19 @@ KF_STEP_NONLINEAR = 0.005
 KF_EXPECTED_CALLS = 8
 
 
+#: instructions of the filter's body, several grid steps, at most (or one step): small
+#: enough for the compiler's optimiser with its reverse sweep (about twice as long)
+KF_GROUP_INSTRUCTIONS = 3000
+#: grid steps per call of the body at most
+KF_GROUP_MAX = 8
+
+
+def kalman_group(step_instructions: int) -> int:
+    """Grid steps per call of the Kalman predictor's body, for a step of
+    ``step_instructions`` SX instructions (:data:`KF_GROUP_INSTRUCTIONS`)."""
+    return max(1, min(KF_GROUP_MAX, KF_GROUP_INSTRUCTIONS // max(step_instructions, 1)))
+
+
 class _Predictor:
     """The Kalman predictor of one model on one set of events, started at ``x0``, as
     CasADi functions of the log-noise vector (so that its likelihood has an exact
@@ -474,37 +487,53 @@ class _Predictor:
             for i in range(n):
                 R[slot * n + i, cell] = rows[i]
             O[slot, cell] = offs
-        xs = ca.MX.sym("x", n)
-        Ps = ca.MX.sym("P", n, n)
+        # several grid steps per call of the filter's body: CasADi's dispatch of each
+        # call (about 5 us per step forward and back) costs more than a compiled step
+        group = kalman_group(step.n_instructions())
+        J_calls = -(-J // group)
+        pad = J_calls * group - J
+        if pad:
+            # masked steps after the last reading: they predict nothing that is read
+            Y, T, Cm, M, R, O, Jt = (np.pad(a, ((0, 0), (0, pad)))
+                                     for a in (Y, T, Cm, M, R, O, Jt))
+            Cm[0::3][M == 0] = 1.0
+            ug = np.concatenate([ug, np.full(pad, ug[-1])])
+        J_pad = J + pad
+        zs = ca.MX.sym("z", n + n * n)
         lq = ca.MX.sym("lq", 5)
-        u0i, u1i = ca.MX.sym("u0"), ca.MX.sym("u1")
-        yi, ti, mi, oi, ji = (ca.MX.sym(nm, slots)
+        u0i, u1i = ca.MX.sym("u0", 1, group), ca.MX.sym("u1", 1, group)
+        yi, ti, mi, oi, ji = (ca.MX.sym(nm, slots, group)
                               for nm in ("y", "tau", "mask", "offsets", "jitter"))
-        ci = ca.MX.sym("c", 3 * slots)
-        ri = ca.MX.sym("rows", n * slots)
-        xn, Pn, pred, S = step(xs, Ps, u0i, u1i, yi, ti, ca.reshape(ci, 3, slots),
-                               ca.reshape(ri, n, slots), oi, ji, mi, lq, ca.DM(p))
-        body = ca.Function("body", [ca.vertcat(xs, ca.vec(Ps)), u0i, u1i, yi, ti, ci, ri, oi,
-                                    ji, mi, lq],
-                           [ca.vertcat(xn, ca.vec(Pn)), ca.vertcat(pred, S)])
+        ci = ca.MX.sym("c", 3 * slots, group)
+        ri = ca.MX.sym("rows", n * slots, group)
+        z, outs = zs, []
+        for k in range(group):
+            xn, Pn, pred, S = step(z[:n], ca.reshape(z[n:], n, n), u0i[k], u1i[k], yi[:, k],
+                                   ti[:, k], ca.reshape(ci[:, k], 3, slots),
+                                   ca.reshape(ri[:, k], n, slots), oi[:, k], ji[:, k],
+                                   mi[:, k], lq, ca.DM(p))
+            z = ca.vertcat(xn, ca.vec(Pn))
+            outs.append(ca.vertcat(pred, S))
+        body = ca.Function("body", [zs, u0i, u1i, yi, ti, ci, ri, oi, ji, mi, lq],
+                           [z, ca.horzcat(*outs)])
         step = body.expand()
         # compiled with its reverse sweep where a compiler is found (the same numbers;
         # driveline_id.estimate.native), else in CasADi's virtual machine
-        native = native_functions([step], J, calls, reverse=True)[0]
+        native = native_functions([step], J_calls, calls, reverse=True)[0]
         if native is not None:
             # its constants held in a wrapper: a mapaccum of the library's function
             # itself is several times slower to build
             args = [ca.MX.sym(step.name_in(j), step.sparsity_in(j)) for j in range(step.n_in())]
             step = ca.Function("kalman_body", args, native[0](*args, ca.DM(native[1])))
-        acc = step.mapaccum("kalman", J)
+        acc = step.mapaccum("kalman", J_calls)
         P0_sym = ca.MX.sym("P0", n, n)
         lq_sym = ca.MX.sym("log_noise", 5)
         z0 = ca.vertcat(ca.DM(x0), ca.vec(P0_sym))
         _, out = acc(z0, ca.DM(ug[:-1]).T, ca.DM(ug[1:]).T, ca.DM(Y), ca.DM(T),
                      ca.DM(Cm), ca.DM(R), ca.DM(O), ca.DM(Jt), ca.DM(M),
-                     ca.repmat(lq_sym, 1, J))
+                     ca.repmat(lq_sym, 1, J_calls))
         # the prediction and variance of each event, from its cell and slot
-        flat = (slot * J + cell).tolist()
+        flat = (slot * J_pad + cell).tolist()
         pred_all = ca.vec(out[:slots, :].T)[flat]
         S_all = ca.vec(out[slots:, :].T)[flat]
         e = ca.DM(events.value) - pred_all

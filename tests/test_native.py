@@ -308,6 +308,38 @@ def test_the_compiled_kalman_predictor_gives_the_same_noise_fit_bit_for_bit(
     assert np.array_equal(vm.variance, compiled.variance)
 
 
+def test_the_predictors_grid_steps_grouped_per_call_give_the_same_predictions(
+        simulated_log, monkeypatch):
+    """Several grid steps per call of the Kalman predictor's body (the last call padded
+    with masked steps): the predictions and variances of a given noise model equal bit
+    for bit to one step per call, the noise fitted by maximum likelihood to 1e-9."""
+    from driveline_id import innovations
+
+    monkeypatch.setenv("DRVID_NATIVE", "0")
+    path, _ = simulated_log("kf-group", model=LAG, gear=1, duration=20.0, seed=911)
+    veh = load_vehicle()
+    prep = prepare_logs([path], Settings(model=LAG), veh)[0]
+    res = fit(LAG, [dataset(prep.estimation)], vehicle=veh)
+    m, raw = res.models[0], prep.validation.raw
+    t0, t1 = float(prep.validation.t[0]), float(prep.validation.t[-1])
+    x0 = res.states[0][-1]
+    steps = innovations.kalman_step(m, 0.02, 1, 1).n_instructions()
+    assert innovations.kalman_group(steps) > 1
+    runs = {}
+    for group in (1, 3, 4):
+        monkeypatch.setattr(innovations, "KF_GROUP_MAX", group)
+        fitted = innovations.predict_readings(m, res.values[0], raw, x0, t0, t1)
+        given = innovations.predict_readings(m, res.values[0], raw, x0, t0, t1,
+                                             noise=runs[1][0].noise if runs else None)
+        runs[group] = (fitted, given)
+    one = runs[1][0]
+    for group in (3, 4):
+        fitted, given = runs[group]
+        assert np.array_equal(given.prediction, one.prediction)
+        assert np.array_equal(given.variance, one.variance)
+        assert np.allclose(fitted.noise.vector(), one.noise.vector(), rtol=1e-9, atol=0)
+
+
 @needs_compiler
 def test_a_library_whose_numbers_differ_is_not_cached(simulated_log, cache, monkeypatch):
     """Each library is checked against the virtual machine before it enters the cache."""
