@@ -463,23 +463,30 @@ class _Predictor:
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         slot = np.empty(m, dtype=int)
         slot[order] = np.arange(m) - np.repeat(first, counts)
-        Y = np.zeros((slots, J))
-        T = np.zeros((slots, J))
-        Cm = np.zeros((3 * slots, J))
-        M = np.zeros((slots, J))
+        # the first two grid instants fix the RK4 sub-steps, and so the step's algorithm
+        tg = t0 + h * np.arange(2)
+        n_sub = max(MIN_SUBSTEPS, stable_substeps(model, p, float(tg[1] - tg[0]), "rk4", x0))
+        step = kalman_step(model, h, n_sub, slots, p)
+        # several grid steps per call of the filter's body: CasADi's dispatch of each
+        # call (about 5 us per step forward and back) costs more than a compiled step;
+        # the last call's steps after the last reading are masked and predict nothing read
+        group = kalman_group(step.n_instructions())
+        J_calls = -(-J // group)
+        J_pad = J_calls * group
+        Y = np.zeros((slots, J_pad))
+        T = np.zeros((slots, J_pad))
+        Cm = np.zeros((3 * slots, J_pad))
+        M = np.zeros((slots, J_pad))
         Y[slot, cell] = events.value
         T[slot, cell] = events.time - (t0 + cell * h)
         Cm[3 * slot + events.channel, cell] = 1.0
         M[slot, cell] = 1.0
         Cm[0::3][M == 0] = 1.0             # empty slots read the engine speed, masked
-        tg = t0 + h * np.arange(J + 1)
+        tg = t0 + h * np.arange(J_pad + 1)
         ug = np.interp(tg, raw_t, unsmoothed_input(raw_t, raw_u))
-        gaps = np.diff(tg[:2])
-        n_sub = max(MIN_SUBSTEPS, stable_substeps(model, p, float(gaps[0]), "rk4", x0))
-        step = kalman_step(model, h, n_sub, slots, p)
-        R = np.zeros((n * slots, J))
-        O = np.zeros((slots, J))
-        Jt = np.zeros((slots, J))
+        R = np.zeros((n * slots, J_pad))
+        O = np.zeros((slots, J_pad))
+        Jt = np.zeros((slots, J_pad))
         if events.jitter is not None:
             Jt[slot, cell] = events.jitter
         if model.is_linear:
@@ -487,18 +494,6 @@ class _Predictor:
             for i in range(n):
                 R[slot * n + i, cell] = rows[i]
             O[slot, cell] = offs
-        # several grid steps per call of the filter's body: CasADi's dispatch of each
-        # call (about 5 us per step forward and back) costs more than a compiled step
-        group = kalman_group(step.n_instructions())
-        J_calls = -(-J // group)
-        pad = J_calls * group - J
-        if pad:
-            # masked steps after the last reading: they predict nothing that is read
-            Y, T, Cm, M, R, O, Jt = (np.pad(a, ((0, 0), (0, pad)))
-                                     for a in (Y, T, Cm, M, R, O, Jt))
-            Cm[0::3][M == 0] = 1.0
-            ug = np.concatenate([ug, np.full(pad, ug[-1])])
-        J_pad = J + pad
         zs = ca.MX.sym("z", n + n * n)
         lq = ca.MX.sym("lq", 5)
         u0i, u1i = ca.MX.sym("u0", 1, group), ca.MX.sym("u1", 1, group)
