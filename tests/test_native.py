@@ -207,9 +207,11 @@ def test_the_optimisation_level_follows_the_size_and_names_the_cache_key():
         == ["-O2", "-O2", "-O1", "-O1", "-O0"]
     # each level its own library: a structure compiled at one is not loaded for another
     assert len(set(native._LEVEL_TAG.values())) == 3
-    # -O1's price grows faster than the instructions (its register allocation)
-    n = native.LIGHT_OPTIMISE_SCALE_INSTRUCTIONS
-    assert native.compile_seconds(3 * n, "-O1") > 3 * native.compile_seconds(n, "-O1")
+    # -O1 compiles in pieces: its price in proportion to the instructions, above -O0's
+    n = native.OPTIMISE_MAX_INSTRUCTIONS * 10
+    assert native.compile_seconds(3 * n, "-O1") == pytest.approx(
+        3 * native.compile_seconds(n, "-O1"))
+    assert native.compile_seconds(n, "-O1") > native.compile_seconds(n, "-O0")
 
 
 @needs_compiler

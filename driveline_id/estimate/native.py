@@ -19,9 +19,10 @@ after giving the virtual machine's numbers bit for bit at a test point (:func:`_
 
 A library is optimised (-O2) when its functions are small enough for the optimiser to be
 quick (:data:`OPTIMISE_MAX_INSTRUCTIONS`), lightly optimised (-O1) up to
-:data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, else compiled unoptimised (:func:`optimisation`);
-until a lightly optimised library has paid for its compilation, the unoptimised one,
-several times cheaper to compile, serves in its place. A compilation
+:data:`LIGHT_OPTIMISE_MAX_INSTRUCTIONS`, its functions' bodies split into pieces that
+the optimiser takes in linear time (:mod:`.codesplit`), else compiled unoptimised
+(:func:`optimisation`); until a lightly optimised library has paid for its compilation,
+the unoptimised one, two to four times cheaper to compile, serves in its place. A compilation
 costs far more than one evaluation (0.06-0.15 ms per instruction against 5 ns per
 instruction and interval), so a structure is compiled once the virtual-machine
 time spent on it, summed over the runs that used it (kept beside the cache), would have
@@ -56,6 +57,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .codesplit import split_functions
+
 _log = logging.getLogger(__name__)
 
 #: the compiler's flags: position independent, and no floating-point contraction (an FMA
@@ -67,13 +70,13 @@ BASE_FLAGS = ("-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 #: runs 5x faster than the virtual machine; the propeller shaft's Jacobian, 46 755, took
 #: 65 s, at -O0 4.1 s, and then runs 2-3x faster)
 OPTIMISE_MAX_INSTRUCTIONS = 8000
-#: ... and lightly optimised (-O1) up to this many: -O1 keeps the values in registers,
-#: which is most of -O2's gain, but its register allocation grows about quadratically
-#: with the function (measured on Hessian blocks: 12 288 instructions compiled in 2.3 s
-#: at -O1, 3.9 s at -O2, and ran 3.0x faster than at -O0, -O2 no faster than -O1;
-#: 23 642 in 4.9 s, 4.5x faster; 27 186 in 13.8 s, 3.4x; a 38 352-instruction Jacobian
-#: took 35 s, 3.5x)
-LIGHT_OPTIMISE_MAX_INSTRUCTIONS = 30000
+#: ... and lightly optimised (-O1), in pieces (:mod:`.codesplit`), up to this many: -O1
+#: keeps the values in registers, which is most of -O2's gain; in one piece its register
+#: allocation grew about quadratically with the function (12 288 instructions compiled in
+#: 2.3 s, 27 186 in 13.8 s, 77 025 in 26.5 s), in pieces linearly (77 025 in 6.6-7.0 s,
+#: 46 773 in 8.6 s, 66 413 in 7.6 s; each 2.4-3.0x faster than at -O0); beyond this
+#: many the compiler's memory, not its time, is the limit
+LIGHT_OPTIMISE_MAX_INSTRUCTIONS = 400000
 #: a compilation that takes longer is abandoned (the virtual machine is used) [s]
 COMPILE_TIMEOUT_S = 300.0
 #: functions with fewer instructions stay in the virtual machine: too small to gain
@@ -87,9 +90,6 @@ VM_S_PER_INSTRUCTION = 5e-9
 UNOPTIMISED_S_PER_INSTRUCTION = 2.4e-9
 COMPILE_S_PER_INSTRUCTION = 1.5e-4
 COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 6e-5
-#: -O1's time per instruction grows with the function: this many instructions cost
-#: :data:`COMPILE_S_PER_INSTRUCTION` each, twice as many twice as much each
-LIGHT_OPTIMISE_SCALE_INSTRUCTIONS = 10000
 #: block evaluations a fit is expected to make (one per IPOPT iteration)
 EXPECTED_CALLS = 15
 
@@ -253,12 +253,11 @@ def optimisation(n_instructions: int) -> str:
 
 
 def compile_seconds(n_instructions: int, level: str) -> float:
-    """The estimated time [s] to compile ``n_instructions`` at optimisation ``level``."""
+    """The estimated time [s] to compile ``n_instructions`` at optimisation ``level``
+    (-O1 in pieces: in proportion to the instructions, like the others)."""
     if level == "-O0":
         return n_instructions * COMPILE_S_PER_INSTRUCTION_UNOPTIMISED
-    growth = max(1.0, n_instructions / LIGHT_OPTIMISE_SCALE_INSTRUCTIONS) if level == "-O1" \
-        else 1.0
-    return n_instructions * COMPILE_S_PER_INSTRUCTION * growth
+    return n_instructions * COMPILE_S_PER_INSTRUCTION
 
 
 def _library_key(digest: str, level: str) -> str:
@@ -466,7 +465,9 @@ def _compile(items: Sequence[tuple[str, list[ca.Function], str, str,
             gen = ca.CodeGenerator(src.name, {"with_header": False})
             for fn in functions:
                 gen.add(fn)
-            src.write_text(gen.dump())
+            code = gen.dump()
+            # -O1's optimiser in linear time: the long bodies in pieces (the same numbers)
+            src.write_text(split_functions(code) if level == "-O1" else code)
             # written beside its final name, then renamed: a reader never sees half a file
             part = folder / f".drvid_{key}.{os.getpid()}.{threading.get_ident()}.so"
             flags = (level, *BASE_FLAGS)
