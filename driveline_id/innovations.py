@@ -426,9 +426,13 @@ KF_STEP_NONLINEAR = 0.005
 KF_EXPECTED_CALLS = 8
 
 
-#: instructions of the filter's body, several grid steps, at most (or one step): small
-#: enough for the compiler's optimiser with its reverse sweep (about twice as long)
-KF_GROUP_INSTRUCTIONS = 3000
+#: instructions of the filter's body, several grid steps, at most (or one step): CasADi's
+#: dispatch of each call (about 5 us per call forward and back) costs as much as a
+#: compiled nonlinear step; measured on the sample's validation part, one likelihood with
+#: its gradient: Model 3 (a step of 2 586 instructions, 11 973 steps) 0.17 s one step to
+#: a call, 0.12 s three, 0.09 s seven; the backlash model 0.16 s one, 0.08 s eight; with
+#: its reverse sweep (about twice as long) the body is compiled at -O1 in pieces
+KF_GROUP_INSTRUCTIONS = 20000
 #: grid steps per call of the body at most
 KF_GROUP_MAX = 8
 
