@@ -56,6 +56,29 @@ def discrete_step(model: DrivelineModel, method: str, h: float, substeps: int = 
     return F.expand()
 
 
+def step_matrix(step: ca.Function) -> ca.Function | None:
+    """The discrete step ``F`` of an affine model as a matrix, or None if it is not.
+
+    When the model's right-hand side is affine in the states and the input (no
+    backlash, no clutch knee, no quadratic drag), so is every Euler or RK4 step of
+    :func:`discrete_step`: ``F(x, u0, u1, p) = Phi(p) [x; u0; u1; 1]``. ``Phi`` is
+    read off ``F`` itself (its Jacobian in ``(x, u0, u1)`` and its value at zero), so
+    it is the same scheme, sub-steps included, with the arithmetic regrouped (the
+    results agree to rounding). Returns the SX function ``p -> Phi`` (n, n + 3).
+    """
+    n = step.size1_in(0)
+    x = ca.SX.sym("x", n)
+    u0, u1 = ca.SX.sym("u0"), ca.SX.sym("u1")
+    p = ca.SX.sym("p", step.size1_in(3))
+    z = ca.vertcat(x, u0, u1)
+    x_next = step(x, u0, u1, p)
+    coefficients = ca.jacobian(x_next, z)
+    if ca.depends_on(coefficients, z):
+        return None
+    offset = ca.substitute(x_next, z, ca.SX.zeros(n + 2))
+    return ca.Function("step_matrix", [p], [ca.horzcat(coefficients, offset)])
+
+
 def stable_substeps(model: DrivelineModel, p: np.ndarray, h: float, method: str,
                     x0: np.ndarray | None = None, margin: float = 0.5) -> int:
     """Sub-steps per interval that keep a fixed-step scheme stable for every mode

@@ -3,12 +3,15 @@ sensors, non-equidistant logger, pedal steps between logging instants)."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
 
 from cli.main import main
+from driveline_id.errors import SolverError
 from driveline_id.estimate import FitOptions, fit
 from driveline_id.params import read_params
 from driveline_id.pipeline import Settings, dataset, prepare_logs, run_fit
@@ -244,18 +247,24 @@ def test_a_fit_without_covariance_has_the_same_optimum_and_no_error_bars(simulat
     assert np.array_equal(ev.states, ref.states[0]) and ev.cost == ref.cost_per_log[0]
 
 
+@pytest.mark.parametrize("effect, affine", [("drive_shaft_backlash", False),
+                                            ("propeller_shaft_flexibility", True)])
 def test_block_derivatives_equal_automatic_differentiation_at_any_point(
-        simulated_log, monkeypatch):
+        simulated_log, monkeypatch, effect, affine):
     """The constraint Jacobian, the cost's gradient and the Gauss-Newton Hessian (with the
-    backlash's curvature) assembled from the interval blocks equal CasADi AD's, and the
-    Hessian does not depend on where the Jacobian was last asked for."""
+    backlash's curvature; for the affine propeller-shaft model from its step matrix and
+    that matrix's derivative) assembled from the interval blocks equal CasADi AD's of the
+    integrator itself, and the Hessian does not depend on where the Jacobian was last
+    asked for."""
     import casadi as ca
 
     import driveline_id.estimate.driver as driver
     from driveline_id.estimate.reference import ad_nlp
+    from driveline_id.simulate import step_matrix
 
-    path, _ = simulated_log("hess", model=LAG + "+drive_shaft_backlash", gear=1,
-                            duration=10.0, seed=1313)
+    model = f"{LAG}+{effect}"
+    path, _ = simulated_log(f"hess_{effect}", model=model, gear=1, duration=10.0,
+                            seed=1313)
     # AD of the NLP's objective needs its intervals in the virtual machine: a cache that
     # has compiled their evaluation (after two runs of this test) has no derivative
     monkeypatch.setenv("DRVID_NATIVE", "0")
@@ -270,10 +279,18 @@ def test_block_derivatives_equal_automatic_differentiation_at_any_point(
         return built["nlp"], built["deriv"]
 
     monkeypatch.setattr(driver, "block_nlp", keep)
-    res = fit(LAG + "+drive_shaft_backlash", [ds], vehicle=veh)
-    assert res.success
+    if affine:
+        # (in the virtual machine this fit takes 200 iterations: a few build its NLP)
+        with contextlib.suppress(SolverError):
+            fit(model, [ds], vehicle=veh, options=FitOptions(max_iter=2))
+    else:
+        assert fit(model, [ds], vehicle=veh).success
     syms, params, logs, layout, n_total, curvature = built["args"]
-    assert curvature
+    assert (step_matrix(logs[0].step) is not None) == affine
+    if affine:
+        assert logs[0].substeps > 1         # the sub-steps live in the matrix
+    else:
+        assert curvature
     _, reference = ad_nlp(syms, params, logs, n_total, curvature)
     deriv = built["deriv"]
     rng = np.random.default_rng(5)
@@ -303,6 +320,27 @@ def test_block_derivatives_equal_automatic_differentiation_at_any_point(
     assert np.allclose(np.asarray(g_b).ravel(), np.asarray(g_ref).ravel(), rtol=0, atol=1e-12)
     assert np.allclose(A_b.sparse().toarray(), A_ref.sparse().toarray(), rtol=1e-9,
                        atol=1e-12)
+
+
+def test_an_affine_model_fits_the_same_from_its_step_matrix(simulated_log, monkeypatch):
+    """Stepping with the step matrix changes only the arithmetic's order: the same
+    iterations, parameters and error bars as the blocks that integrate the step."""
+    import driveline_id.estimate.blocks as blocks
+
+    model = LAG + "+propeller_shaft_flexibility"
+    path, _ = simulated_log("phi", model=model, gear=1, duration=20.0, seed=1616)
+    veh = load_vehicle()
+    ds = dataset(prepare_logs([path], Settings(model=LAG), veh)[0].estimation)
+    fits = []
+    for as_matrix in (True, False):
+        monkeypatch.setattr(blocks, "STEP_AS_MATRIX", as_matrix)
+        fits.append(fit(model, [ds], vehicle=veh))
+    matrix, integrated = fits
+    assert matrix.success and matrix.iterations == integrated.iterations
+    for n in matrix.free_names:
+        assert matrix.theta[n] == pytest.approx(integrated.theta[n], rel=1e-8), n
+        assert matrix.theta_std[n] == pytest.approx(integrated.theta_std[n], rel=1e-6), n
+    assert matrix.cost == pytest.approx(integrated.cost, rel=1e-10)
 
 
 def test_sensor_lag_of_a_lag_free_log_stays_where_rk4_is_stable(simulated_log):

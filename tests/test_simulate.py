@@ -7,7 +7,7 @@ import pytest
 
 from driveline_id.errors import ModelError
 from driveline_id.models import build_model
-from driveline_id.simulate import discrete_step, simulate, stable_substeps
+from driveline_id.simulate import discrete_step, simulate, stable_substeps, step_matrix
 
 #: torque steps with 0.2-0.3 s ramps, kinks on every grid used below [s], [Nm]
 _T = [0.0, 1.0, 1.3, 4.0, 4.2, 7.0, 7.3, 10.0]
@@ -110,6 +110,30 @@ def test_discrete_step_matches_simulate():
     x1 = np.asarray(F(x0, 100.0, 200.0, p)).ravel()
     tr = simulate(m, v, np.array([0.0, 0.01]), np.array([100.0, 200.0]), x0, "rk4", substeps=1)
     np.testing.assert_allclose(tr.x[1], x1, rtol=1e-14)
+
+
+@pytest.mark.parametrize("method, substeps", [("rk4", 1), ("rk4", 5), ("euler", 3)])
+def test_the_step_matrix_of_an_affine_model_is_its_step(method, substeps):
+    """Phi(p) [x; u0; u1; 1] is the discrete step itself, sub-steps included."""
+    m, v, x0 = _setup("model2+transmission_sensor_lag+propeller_shaft_flexibility")
+    F = discrete_step(m, method, 0.01, substeps)
+    phi = step_matrix(F)
+    assert phi is not None
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        p = m.parameter_vector(v) * rng.uniform(0.5, 1.5, len(m.param_names))
+        x = x0 * rng.uniform(0.5, 1.5, x0.size) + rng.normal(0.0, 1.0, x0.size)
+        u0, u1 = rng.uniform(-500.0, 500.0, 2)
+        want = np.asarray(F(x, u0, u1, p)).ravel()
+        got = np.asarray(phi(p)).dot(np.r_[x, u0, u1, 1.0])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("name", ["model1+drive_shaft_backlash", "model3",
+                                  "model1+quadratic_air_drag"])
+def test_a_nonlinear_model_has_no_step_matrix(name):
+    m = build_model(name, gear=1)
+    assert step_matrix(discrete_step(m, "rk4", 0.01, 2)) is None
 
 
 def test_outputs_are_the_measured_speeds():

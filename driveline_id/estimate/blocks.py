@@ -19,10 +19,14 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..simulate import step_matrix
 from .layout import LogSlots, NlpLayout
 from .native import EXPECTED_CALLS, native_functions
 from .parameters import FreeParameters
 from .shooting import ShootingLog, Unknowns, map_intervals
+
+#: affine models step with their step matrix (:func:`~driveline_id.simulate.step_matrix`)
+STEP_AS_MATRIX = True
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,10 @@ class _IntervalFunctions:
     final: ca.Function
     final_hessian: ca.Function
     n_local: int
+    #: an affine model's (theta, load) -> (Phi, dPhi/d(theta, load)), which every block
+    #: but ``evaluate`` takes after ``load`` (with (theta, load) again), ``evaluate``
+    #: Phi only; None: the blocks integrate the step themselves
+    step_matrices: ca.Function | None = None
 
 
 def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool,
@@ -72,16 +80,31 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     lam = ca.SX.sym("lam", n)
     lam_f = ca.SX.sym("lf")
     p = p_of_theta(theta, load_s)
-    xk = ca.DM(log.state_scale) * xs
-    ys = []
-    for k in range(M):
-        ys.append(log.reading(xk, useg[k], p))
-        xk = log.step(xk, useg[k], useg[k + 1], p)
-    xnext = xk / ca.DM(log.state_scale)
-    weight = ca.DM(log.output_weight)
-    r = ca.vec((yseg - ca.horzcat(*ys)) * ca.repmat(weight, 1, M))
     v = ca.vertcat(xs, theta, load_s) if has_load else ca.vertcat(xs, theta)
     V = v.shape[0]
+    phi = step_matrix(log.step) if STEP_AS_MATRIX else None
+    if phi is None:
+        xnext, r = _interval_residuals(log, xs, useg, yseg, p, log.step)
+        xnext_eval, r_eval, extra, extra_eval, matrices = xnext, r, [], [], None
+    else:
+        # an affine model: the step is Phi(p) [x; u0; u1; 1], Phi the same for every
+        # interval, so it is computed once per evaluation (``matrices``) with its
+        # derivative in (theta, load); each interval takes both and steps with their
+        # first-order expansion about the point they were computed at, which has the
+        # step's value and first derivatives there (the propeller shaft's six RK4
+        # sub-steps: its Hessian block 17 000 instructions instead of 77 000)
+        vp = v[n:]
+        Phi = phi(p)
+        dPhi = ca.jacobian(ca.vec(Phi), vp)
+        Phi_0 = ca.SX.sym("Phi", Phi.sparsity())
+        dPhi_0 = ca.SX.sym("dPhi", dPhi.sparsity())
+        vp_0 = ca.SX.sym("vp", vp.shape[0])
+        expanded = Phi_0 + ca.reshape(ca.mtimes(dPhi_0, vp - vp_0), Phi.shape)
+        xnext, r = _interval_residuals(log, xs, useg, yseg, p, _matrix_step(expanded))
+        xnext_eval, r_eval = _interval_residuals(log, xs, useg, yseg, p, _matrix_step(Phi_0))
+        extra, extra_eval = [Phi_0, dPhi_0, vp_0], [Phi_0]
+        matrices = ca.Function("step_matrices", [theta, load_s], [Phi, dPhi])
+        curvature = False         # the continuity constraints are linear in the states
     Jg = ca.jacobian(xnext, v)
     Jr = ca.jacobian(r, v)
     grad = ca.gradient(0.5 * ca.sumsqr(r), v) / n_total     # reverse mode: cheap
@@ -94,17 +117,36 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     hess_cols, hess_rows = np.tril_indices(V)          # column-major upper triangle
     hess_tri = ca.vertcat(*[Hl[int(a), int(b)] for a, b in zip(hess_rows, hess_cols,
                                                                 strict=True)])
-    args = [xs, useg, yseg, theta, load_s]
+    args = [xs, useg, yseg, theta, load_s, *extra]
     final, final_hessian = _final_node_functions(log, p, theta, load_s, lam_f, has_load,
                                                  n_total)
     return _IntervalFunctions(
-        evaluate=ca.Function("interval_eval", args, [xnext, r]),
+        evaluate=ca.Function("interval_eval", [*args[:5], *extra_eval], [xnext_eval, r_eval]),
         jacobian=ca.Function("interval_jac", args, [xnext, ca.vec(ca.densify(-Jg))]),
         jac_mask=(ca.DM.ones(Jg.sparsity()).full() != 0).ravel(order="F"),
         gradient=ca.Function("interval_grad", args, [r, ca.densify(grad)]),
         hessian=ca.Function("interval_hess", [*args, lam, lam_f], [hess_tri]),
         hess_rows=hess_rows, hess_cols=hess_cols, final=final, final_hessian=final_hessian,
-        n_local=V)
+        n_local=V, step_matrices=matrices)
+
+
+def _interval_residuals(log: ShootingLog, xs: ca.SX, useg: ca.SX, yseg: ca.SX, p: ca.SX,
+                        step) -> tuple[ca.SX, ca.SX]:
+    """(x_{k+1} scaled, weighted residuals of (3.2)) of one interval of M grid steps of
+    ``step`` (x, u0, u1, p) -> x_next from the scaled node state ``xs``."""
+    xk = ca.DM(log.state_scale) * xs
+    ys = []
+    for k in range(log.samples_per_node):
+        ys.append(log.reading(xk, useg[k], p))
+        xk = step(xk, useg[k], useg[k + 1], p)
+    weight = ca.DM(log.output_weight)
+    r = ca.vec((yseg - ca.horzcat(*ys)) * ca.repmat(weight, 1, log.samples_per_node))
+    return xk / ca.DM(log.state_scale), r
+
+
+def _matrix_step(Phi: ca.SX):
+    """The step ``x_next = Phi [x; u0; u1; 1]`` (:func:`~driveline_id.simulate.step_matrix`)."""
+    return lambda x, u0, u1, p: ca.mtimes(Phi, ca.vertcat(x, u0, u1, 1.0))
 
 
 def _final_node_functions(log: ShootingLog, p: ca.SX, theta: ca.SX, load_s: ca.SX,
@@ -158,7 +200,16 @@ def _mapped_blocks(fns: _IntervalFunctions, log: ShootingLog, nodes: ca.MX,
     nat_jac, nat_grad, nat_hess, nat_eval = native_functions(
         [fns.jacobian, fns.gradient, fns.hessian, fns.evaluate], K,
         calls=[EXPECTED_CALLS] * 3 + [2 * EXPECTED_CALLS])
-    Xn, R = map_intervals(fns.evaluate, K, nat_eval)(*args)
+    eval_args = args
+    if fns.step_matrices is not None:
+        # Phi and its derivative once per evaluation of each NLP function, passed to
+        # every interval (in the virtual machine: the propeller shaft's 74 000
+        # instructions 0.4 ms, a tenth of one block's evaluation over the intervals)
+        Phi, dPhi = fns.step_matrices(theta, load_arg)
+        vp = ca.vertcat(theta, load) if load is not None else theta
+        eval_args = (*args, Phi)
+        args = (*args, Phi, dPhi, vp)
+    Xn, R = map_intervals(fns.evaluate, K, nat_eval)(*eval_args)
     Xn_jac, jac = map_intervals(fns.jacobian, K, nat_jac)(*args)
     R_grad, grad = map_intervals(fns.gradient, K, nat_grad)(*args)
     lam_d = ca.MX.sym(f"lam{d}", log.n_states, K)
