@@ -167,3 +167,31 @@ def zero_phase_filter(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     y = sosfilt_columns(sos, y[::-1], zi * y[-1])[::-1]
     out = y[edge:-edge]
     return out.reshape(x.shape)
+
+
+def first_order_lowpass(x: np.ndarray, a: float) -> np.ndarray:
+    """``y[n] = (1 - a) x[n] + a y[n - 1]`` from rest: the sampled filter 1/(1 + alpha s)
+    with ``a = exp(-dt / alpha)``, as ``scipy.signal.lfilter([1 - a], [1, -a], x)``
+    (equal to rounding)."""
+    sos = np.array([[1.0 - a, 0.0, 0.0, 1.0, -a, 0.0]])
+    return sosfilt_columns(sos, np.asarray(x, dtype=float)[:, None], np.zeros((1, 2, 1)))[:, 0]
+
+
+def welch_density(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Welch's power spectral density of ``x`` [unit^2/Hz] at frequencies [Hz]: periodic
+    Hann windows of ``nperseg`` samples overlapping by half, each segment's mean
+    removed, one-sided, averaged; as ``scipy.signal.welch(x, fs, nperseg=nperseg)``
+    (equal to rounding; segments that do not fit at the end are left out, as there).
+    """
+    x = np.asarray(x, dtype=float)
+    nperseg = min(int(nperseg), x.size)
+    step = nperseg - nperseg // 2
+    n_seg = (x.size - nperseg) // step + 1
+    window = 0.5 - 0.5 * np.cos(2.0 * math.pi * np.arange(nperseg) / nperseg)
+    segments = x[np.arange(n_seg)[:, None] * step + np.arange(nperseg)[None, :]]
+    segments = segments - segments.mean(axis=1, keepdims=True)
+    power = np.abs(np.fft.rfft(segments * window, axis=1)) ** 2
+    power /= fs * float(np.dot(window, window))
+    # one-sided: every frequency but zero (and the Nyquist one of an even length) twice
+    power[:, 1:nperseg // 2 + 1 if nperseg % 2 else nperseg // 2] *= 2.0
+    return np.fft.rfftfreq(nperseg, 1.0 / fs), power.mean(axis=0)

@@ -600,23 +600,33 @@ def test_workers_one_per_core_and_the_cores_shared_out(monkeypatch, cores, jobs,
 
 
 def test_candidates_start_in_the_order_of_their_expected_time():
-    """A stiff propeller shaft needs several RK4 sub-steps per grid step: its test is
-    the longest and starts first, so that the two workers finish together."""
+    """A candidate's expected time counts its starts and, for a nonlinear model, its RK4
+    sub-steps (a stiff nonlinear clutch needs several per grid step); an affine model
+    steps with its step matrix, whatever its sub-steps."""
     from types import SimpleNamespace
 
     from driveline_id.diagnose.search import REFIT_COST, expected_cost
 
     veh = load_vehicle()
-    m = build_model("model1+transmission_sensor_lag", gear=1, vehicle=veh)
+    m = build_model("model1", gear=1, vehicle=veh)
     current = SimpleNamespace(
-        model_name=m.name, model=m, values=m.default_values(),
+        model_name=m.name, model=m, values=m.default_values(), starts={},
         folds=[SimpleNamespace(fitted=[SimpleNamespace(dt=0.01)])])
     opts = dg.DiagnoseOptions()
-    cost = {e: expected_cost(e, current, veh, opts)
-            for e in ("propeller_shaft_flexibility", "drive_shaft_backlash",
-                      "clutch_flexibility")}
-    # the backlash keeps the model's one sub-step, a stiff clutch spring needs two
-    assert cost["drive_shaft_backlash"] == pytest.approx(REFIT_COST["drive_shaft_backlash"])
-    assert cost["clutch_flexibility"] == pytest.approx(2.0)
-    assert cost["propeller_shaft_flexibility"] > 2 * REFIT_COST["propeller_shaft_flexibility"]
-    assert max(cost, key=cost.get) == "propeller_shaft_flexibility"
+    effects = ("propeller_shaft_flexibility", "drive_shaft_backlash", "clutch_flexibility",
+               "clutch_nonlinearity", "transmission_sensor_lag")
+    cost = {e: expected_cost(e, current, veh, opts) for e in effects}
+    # the backlash from two starts with the model's one sub-step
+    assert cost["drive_shaft_backlash"] == pytest.approx(2 * REFIT_COST["drive_shaft_backlash"])
+    # affine: the sub-steps a stiff spring needs do not count
+    assert cost["clutch_flexibility"] == pytest.approx(1.0)
+    assert cost["propeller_shaft_flexibility"] == \
+        pytest.approx(REFIT_COST["propeller_shaft_flexibility"])
+    # Model 3's stiff clutch spring needs two sub-steps in its nonlinear step
+    assert cost["clutch_nonlinearity"] == pytest.approx(2 * REFIT_COST["clutch_nonlinearity"])
+    assert cost["transmission_sensor_lag"] == pytest.approx(REFIT_COST["transmission_sensor_lag"])
+    # the sensor-timing fit is a second start of the sensor lag
+    current.starts = {"transmission_sensor_lag": {"alpha": 0.1}}
+    assert expected_cost("transmission_sensor_lag", current, veh, opts) == \
+        pytest.approx(2 * REFIT_COST["transmission_sensor_lag"])
+    assert max(cost, key=cost.get) == "clutch_nonlinearity"

@@ -1,4 +1,5 @@
-"""The numpy Butterworth/zero-phase filter equals scipy.signal's butter + sosfiltfilt."""
+"""The numpy Butterworth/zero-phase filter equals scipy.signal's butter + sosfiltfilt,
+the first-order filter its lfilter and the spectrum its welch."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ from scipy import signal
 from driveline_id.filters import (
     butterworth_lowpass_sos,
     edge_padding,
+    first_order_lowpass,
     sosfilt_initial,
+    welch_density,
     zero_phase_filter,
 )
 from driveline_id.preprocess import lowpass
@@ -49,3 +52,23 @@ def test_lowpass_keeps_a_slow_sine_and_removes_a_fast_one():
     y = lowpass(slow + fast, 100.0, 6.0)
     inner = slice(200, -200)
     assert np.abs(y[inner] - slow[inner]).max() < 2e-3
+
+
+@pytest.mark.parametrize("a", [0.3, 0.9, 0.999])
+def test_first_order_lowpass_equals_lfilter(a):
+    x = np.random.default_rng(3).standard_normal(3001).cumsum()
+    want = signal.lfilter([1.0 - a], [1.0, -a], x)
+    np.testing.assert_allclose(first_order_lowpass(x, a), want, rtol=1e-12,
+                               atol=1e-12 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("n, nperseg, fs", [(6000, 800, 100.0), (5993, 799, 100.0),
+                                            (1000, 1000, 100.0), (50001, 20000, 2500.0),
+                                            (37, 16, 10.0)])
+def test_welch_density_equals_scipys_welch(n, nperseg, fs):
+    rng = np.random.default_rng(n)
+    x = rng.standard_normal(n) + 3.0 * np.sin(2 * np.pi * 1.3 * np.arange(n) / fs) + 0.5
+    f_ref, p_ref = signal.welch(x, fs=fs, nperseg=nperseg)
+    f, p = welch_density(x, fs, nperseg)
+    np.testing.assert_allclose(f, f_ref, rtol=1e-14)
+    np.testing.assert_allclose(p, p_ref, rtol=1e-10, atol=1e-12 * np.max(p_ref))

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
-from scipy import signal as sps
 
 from ..errors import DrvidError
 from ..estimate import cost_weights
+from ..filters import first_order_lowpass, welch_density
 from ..models import OUTPUT_NAMES, DrivelineModel
 from ..pipeline import Evaluation
 from ..vehicle import Vehicle
@@ -96,7 +96,7 @@ def _sensor_lag(y: np.ndarray, y_hat: np.ndarray, dt: float, max_s: float = 0.5)
             f = y_hat
         else:
             a = math.exp(-dt / alpha)
-            f = sps.lfilter([1.0 - a], [1.0, -a], y_hat - y0) + y0
+            f = first_order_lowpass(y_hat - y0, a) + y0
         e = y - f
         e = e - e.mean()
         return float(np.dot(e, e))
@@ -245,7 +245,7 @@ def _residual_peaks(r: np.ndarray, dt: float,
         nper = min(len(r), int(round(8.0 * fs)))
         if nper < 16:
             continue
-        f, P = sps.welch(r[:, c] - r[:, c].mean(), fs=fs, nperseg=nper)
+        f, P = welch_density(r[:, c] - r[:, c].mean(), fs, nper)
         band = (f > 0.3) & (f < top)
         if np.any(band):
             k = int(np.argmax(np.where(band, P, -1)))

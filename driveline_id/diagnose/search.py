@@ -10,8 +10,6 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Sequence
-from concurrent.futures import wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
@@ -25,7 +23,6 @@ from .locate import locate
 from .options import PROPELLER_NOTE, DiagnoseOptions
 from .options import say as _say
 from .stages import (
-    _INTERRUPT,
     Fold,
     RefitLimit,
     Stage,
@@ -33,6 +30,7 @@ from .stages import (
     distinct_curvatures,
     fit_model,
     interruptible,
+    pool_result,
     validate_fold,
 )
 from .start import (
@@ -276,46 +274,38 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
     futures = dict(zip(order, (pool.submit(test_candidate, e, current, vehicle, quiet, ratios,
                                            limit) for e in order), strict=True))
     for e in todo:
-        fut = futures[e]
-        try:
-            while not fut.done():
-                # a Ctrl-C that reached this process only stops the workers too
-                if _INTERRUPT.is_set():
-                    # the workers stopped, the pool breaks and fails every future; a
-                    # future cancelled here instead could meet the pool's own failing
-                    # of it (InvalidStateError in its manager thread, which then hung
-                    # the exit: 1 in 9 Ctrl-Cs on a loaded machine)
-                    for proc in list(getattr(pool, "_processes", {}).values()):
-                        proc.terminate()
-                    raise KeyboardInterrupt
-                wait([fut], timeout=0.2)
-            c = fut.result()
-        except BrokenProcessPool:
-            # a worker died (memory, a signal): test this candidate here instead
-            c = test_candidate(e, current, vehicle, opts, ratios,
-                               time_limit_s=_budget_left(opts, t_search))
+        c = pool_result(futures[e], pool,
+                        lambda e=e: test_candidate(e, current, vehicle, opts, ratios,
+                                                   time_limit_s=_budget_left(opts, t_search)))
         step.candidates.append(c)
         _report(opts, c)
 
 
-#: relative time of a candidate's refits per RK4 sub-step (measured on 60 s logs:
-#: backlash starts twice and is nonlinear, the nonlinear clutch adds two states)
-REFIT_COST = {"drive_shaft_backlash": 4.0, "clutch_nonlinearity": 3.0,
-              "propeller_shaft_flexibility": 2.0}
+#: relative time of one start of a candidate's refits, both folds with their validation
+#: (measured on the sample's 60 s log, a quadratic drag's 2.4 s the unit: the sensor
+#: lag 1.6 per start, the propeller shaft's six states 2.3, the backlash's refits 1.2
+#: and the nonlinear clutch's 1.3 per RK4 sub-step)
+REFIT_COST = {"transmission_sensor_lag": 1.6, "propeller_shaft_flexibility": 2.3,
+              "drive_shaft_backlash": 1.2, "clutch_nonlinearity": 1.3}
 
 
 def expected_cost(effect: str, current: Stage, vehicle: Vehicle,
                   opts: DiagnoseOptions) -> float:
-    """Relative time of testing ``effect``: :data:`REFIT_COST` times the RK4 sub-steps
-    per grid step of the extended model over the current one's (a stiff mode, such as
-    a propeller shaft's beside a small final-drive inertia, takes several: each costs a
-    whole step's arithmetic). Only the order of the tests depends on it."""
-    cost = REFIT_COST.get(effect, 1.0)
+    """Relative time of testing ``effect``: :data:`REFIT_COST` times its starts (the
+    effect's starting values, and the sensor-timing fit's for the sensor lag) and, for
+    a nonlinear extended model, its RK4 sub-steps per grid step over the current
+    model's (a stiff mode takes several, each a whole step's arithmetic; an affine
+    model steps with its step matrix whatever its sub-steps). Only the order of the
+    tests depends on it."""
+    starts = len(opts.candidate_starts.get(effect, ({},))) + bool(current.starts.get(effect))
+    cost = REFIT_COST.get(effect, 1.0) * starts
     name = extended_name(current.model_name, effect)
     try:
         ds = current.folds[0].fitted[0]
         after_m = build_model(name, gear=current.model.gear, vehicle=vehicle,
                               i_t=current.model.i_t, i_f=current.model.i_f)
+        if after_m.is_linear:
+            return cost
         values = warm_start(current.model, current.values, after_m, vehicle)
         sub = [default_substeps(m, m.parameter_vector(
                    {k: x for k, x in v.items() if k in m.param_names}), ds.dt,
@@ -430,14 +420,15 @@ def _diagnose(est: Sequence[Dataset], val: Sequence[Dataset], start_model: str,
                      i_t=ratios[0]["i_t"] if ratios else None,
                      i_f=ratios[0]["i_f"] if ratios else None)
     sp = StartPoint(start_model, est, val, search_fix(fix, m0), opts)
-    if opts.sensors == "estimate" and not m0.has_cog_sensors and \
-            all(d.can_reshift for d in (*est, *val)):
-        estimate_timing(sp, m0, vehicle, init, ratios)
-    start = fit_start(sp, m0, vehicle, init, ratios)
-    opts = sp.opts
-    t_search = time.perf_counter()
-    n_candidates = sum(extended_name(sp.model_name, e) is not None for e in opts.candidates)
+    n_candidates = sum(extended_name(start_model, e) is not None for e in opts.candidates)
+    # the pool from the start: the start model's two folds are fitted in it at once
     with _process_pool(search_jobs(opts.jobs, n_candidates)) as pool:
+        if opts.sensors == "estimate" and not m0.has_cog_sensors and \
+                all(d.can_reshift for d in (*est, *val)):
+            estimate_timing(sp, m0, vehicle, init, ratios)
+        start = fit_start(sp, m0, vehicle, init, ratios, pool)
+        opts = sp.opts
+        t_search = time.perf_counter()
         findings, steps, current = _search(start, sp.val, vehicle, opts, ratios, t_search,
                                            pool)
     drop_added_alternatives(findings)

@@ -19,8 +19,10 @@ import io
 import signal
 import threading
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -346,6 +348,26 @@ def check_interrupt() -> None:
         raise KeyboardInterrupt
 
 
+def pool_result(fut: Future, pool, fallback: Callable[[], object]):
+    """The result of ``fut``, a task of ``pool``'s worker processes, or of
+    ``fallback()`` run here if a worker died (memory, a signal). A Ctrl-C that reached
+    this process only stops the workers too (KeyboardInterrupt)."""
+    try:
+        while not fut.done():
+            if _INTERRUPT.is_set():
+                # the workers stopped, the pool breaks and fails every future; a future
+                # cancelled here instead could meet the pool's own failing of it
+                # (InvalidStateError in its manager thread, which then hung the exit: 1
+                # in 9 Ctrl-Cs on a loaded machine)
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                raise KeyboardInterrupt
+            wait([fut], timeout=0.2)
+        return fut.result()
+    except BrokenProcessPool:
+        return fallback()
+
+
 @contextlib.contextmanager
 def interruptible():
     """Within: a first Ctrl-C stops the running fits at their next iteration (inside
@@ -500,14 +522,30 @@ def _state_at_start(res: FitResult, d: int, est: Dataset, val: Dataset,
 def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], vehicle: Vehicle,
               init: dict[str, float] | None = None, options: DiagnoseOptions | None = None,
               ratios: Sequence[dict] | None = None, fix: dict[str, float] | None = None,
-              max_iter: int | None = None) -> Stage:
+              max_iter: int | None = None, pool=None) -> Stage:
     """Fit ``model_name`` on each fold's fitted parts (:func:`fit_start_model`) and
-    validate it on the others."""
+    validate it on the others; the folds at once in the worker processes of ``pool``
+    if given (the same folds: each is fitted alone)."""
     opts = options or DiagnoseOptions()
     t0 = time.perf_counter()
-    folds = []
-    for name, fitted, validated in fold_parts(est, val, opts.cross_validate):
-        res = fit_start_model(model_name, fitted, vehicle, init, opts, ratios, fix,
-                              max_iter=max_iter)
-        folds.append(validate_fold(name, res, fitted, validated, vehicle, opts))
+    tasks = [(model_name, name, fitted, validated, vehicle, init, opts, ratios, fix,
+              max_iter) for name, fitted, validated in fold_parts(est, val,
+                                                                  opts.cross_validate)]
+    if pool is None or len(tasks) < 2:
+        folds = [_fit_fold(*task) for task in tasks]
+    else:
+        quiet = replace(opts, progress=None)
+        futures = [pool.submit(_fit_fold, *task[:6], quiet, *task[7:]) for task in tasks]
+        folds = [pool_result(fut, pool, lambda task=task: _fit_fold(*task))
+                 for fut, task in zip(futures, tasks, strict=True)]
     return Stage(model_name, folds, time.perf_counter() - t0, dict(fix or {}))
+
+
+def _fit_fold(model_name: str, name: str, fitted: Sequence[Dataset],
+              validated: Sequence[Dataset], vehicle: Vehicle, init: dict[str, float] | None,
+              opts: DiagnoseOptions, ratios: Sequence[dict] | None,
+              fix: dict[str, float] | None, max_iter: int | None) -> Fold:
+    """One fold of :func:`fit_stage`: fitted on ``fitted``, validated on ``validated``."""
+    res = fit_start_model(model_name, fitted, vehicle, init, opts, ratios, fix,
+                          max_iter=max_iter)
+    return validate_fold(name, res, fitted, validated, vehicle, opts)

@@ -88,16 +88,18 @@ def estimate_timing(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: 
 
 
 def fit_start(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: dict | None,
-              ratios) -> Stage:
-    """The start model fitted and validated both ways; if the cogs free made it fail,
-    the data prepared with the estimated timing and the model without the reading
-    model fitted instead."""
+              ratios, pool=None) -> Stage:
+    """The start model fitted and validated both ways (the two folds at once in the
+    worker processes of ``pool`` if given); if the cogs free made it fail, the data
+    prepared with the estimated timing and the model without the reading model fitted
+    instead."""
     opts = sp.opts
     say(opts, f"fitting the start model {sp.model_name} ...")
     try:
         current, more = _flat_parameter_held_if_needed(
             lambda fx: fit_stage(sp.model_name, sp.est, sp.val, vehicle, init, opts, ratios,
-                                 fx, max_iter=opts.max_iter_start), m0, sp.fix, init, opts)
+                                 fx, max_iter=opts.max_iter_start, pool=pool), m0, sp.fix,
+            init, opts)
         sp.held = {**sp.held, **more}
         sp.fix = {**sp.fix, **{k: v["value"] for k, v in more.items()}}
     except DrvidError as exc:
@@ -106,7 +108,7 @@ def fit_start(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: dict |
                 or sp.cogs is None:
             raise
         check_interrupt()
-        current = _fit_with_timing_held(sp, exc, vehicle, init, ratios)
+        current = _fit_with_timing_held(sp, exc, vehicle, init, ratios, pool)
     say(opts, f"  {sp.model_name}: validation gap {current.gap:.4g} per sample "
               f"({current.wall_s:.1f} s)")
     if sp.sensor_values:
@@ -116,7 +118,7 @@ def fit_start(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: dict |
 
 
 def _fit_with_timing_held(sp: StartPoint, exc: Exception, vehicle: Vehicle,
-                          init: dict | None, ratios) -> Stage:
+                          init: dict | None, ratios, pool=None) -> Stage:
     """The cogs free made the start model's fit fail: the data prepared with the
     estimated timing, which the search then holds."""
     plain = physical_name(sp.model_name)
@@ -128,7 +130,7 @@ def _fit_with_timing_held(sp: StartPoint, exc: Exception, vehicle: Vehicle,
     sp.val = [d.reshifted(sp.cogs) for d in sp.val]
     sp.model_name = plain
     return fit_stage(sp.model_name, sp.est, sp.val, vehicle, init, sp.opts, ratios, sp.fix,
-                     max_iter=sp.opts.max_iter_start)
+                     max_iter=sp.opts.max_iter_start, pool=pool)
 
 
 #: held when the start model does not converge with it free: in the top gears the
