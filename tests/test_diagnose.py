@@ -583,6 +583,30 @@ def test_candidate_workers_evaluate_their_intervals_in_one_thread():
         set_interval_threads(before)
 
 
+def test_the_start_models_folds_fitted_at_once_in_the_workers_are_the_serial_ones(short_lag):
+    """Each fold is fitted alone: in two worker processes at once they are the same
+    fits and validations, bit for bit, as one after the other here."""
+    from driveline_id.diagnose.search import _process_pool
+    from driveline_id.diagnose.stages import fit_stage
+
+    path, _ = short_lag
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    opts = dg.DiagnoseOptions(sensors="config")
+    serial = fit_stage("model1", est, val, veh, options=opts)
+    with _process_pool(2) as pool:
+        parallel = fit_stage("model1", est, val, veh, options=opts, pool=pool)
+    assert [f.name for f in parallel.folds] == [f.name for f in serial.folds]
+    assert len(serial.folds) == 2
+    for a, b in zip(serial.folds, parallel.folds, strict=True):
+        assert a.fit.iterations == b.fit.iterations and a.fit.cost == b.fit.cost
+        assert a.fit.values[0] == b.fit.values[0]
+        assert a.validation_cost_per_sample == b.validation_cost_per_sample
+        assert np.array_equal(a.evaluations[0].y_hat, b.evaluations[0].y_hat)
+        assert np.array_equal(a.readings[0].noise.vector(), b.readings[0].noise.vector())
+
+
 @pytest.mark.parametrize("cores, jobs, workers, threads", [
     (2, None, 2, 1), (1, None, 1, 1), (16, None, 6, 2), (16, 3, 3, 4), (2, 1, 1, 2)])
 def test_workers_one_per_core_and_the_cores_shared_out(monkeypatch, cores, jobs, workers,
