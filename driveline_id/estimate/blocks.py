@@ -25,7 +25,8 @@ from .native import EXPECTED_CALLS, native_functions
 from .parameters import FreeParameters
 from .shooting import ShootingLog, Unknowns, map_intervals
 
-#: affine models step with their step matrix (:func:`~driveline_id.simulate.step_matrix`)
+#: affine models whose step takes sub-steps step with their step matrix
+#: (:func:`~driveline_id.simulate.step_matrix`)
 STEP_AS_MATRIX = True
 
 
@@ -82,17 +83,21 @@ def _interval_functions(log: ShootingLog, params: FreeParameters, has_load: bool
     p = p_of_theta(theta, load_s)
     v = ca.vertcat(xs, theta, load_s) if has_load else ca.vertcat(xs, theta)
     V = v.shape[0]
-    phi = step_matrix(log.step) if STEP_AS_MATRIX else None
+    phi = step_matrix(log.step) if STEP_AS_MATRIX and log.substeps > 1 else None
     if phi is None:
         xnext, r = _interval_residuals(log, xs, useg, yseg, p, log.step)
         xnext_eval, r_eval, extra, extra_eval, matrices = xnext, r, [], [], None
     else:
-        # an affine model: the step is Phi(p) [x; u0; u1; 1], Phi the same for every
-        # interval, so it is computed once per evaluation (``matrices``) with its
-        # derivative in (theta, load); each interval takes both and steps with their
-        # first-order expansion about the point they were computed at, which has the
-        # step's value and first derivatives there (the propeller shaft's six RK4
-        # sub-steps: its Hessian block 17 000 instructions instead of 77 000)
+        # an affine model whose step takes sub-steps: the step is Phi(p) [x; u0; u1; 1],
+        # Phi the same for every interval, so it is computed once per evaluation
+        # (``matrices``) with its derivative in (theta, load); each interval takes both
+        # and steps with their first-order expansion about the point they were computed
+        # at, which has the step's value and first derivatives there (the propeller
+        # shaft's six RK4 sub-steps: its Hessian block 17 000 instructions instead of
+        # 77 000). One sub-step gains little (Model 1 with the sensor lag's Hessian block
+        # 4 000 instead of 6 800) and keeps its integrated blocks: the regrouped
+        # arithmetic moves an ill-conditioned refit's path (a bench diagnosis's backlash
+        # refits 687 iterations against 472, the same optimum)
         vp = v[n:]
         Phi = phi(p)
         dPhi = ca.jacobian(ca.vec(Phi), vp)

@@ -80,9 +80,7 @@ LIGHT_OPTIMISE_MAX_INSTRUCTIONS = 400000
 #: a compilation that takes longer is abandoned (the virtual machine is used) [s]
 COMPILE_TIMEOUT_S = 300.0
 #: functions with fewer instructions stay in the virtual machine: too small to gain
-#: (an affine model's interval evaluation, 318 instructions over 1 199 intervals: 3.8 ms
-#: a call in the virtual machine, 1.3 ms compiled)
-MIN_INSTRUCTIONS = 200
+MIN_INSTRUCTIONS = 500
 #: the virtual machine's time per SX instruction, and the compiler's per instruction of
 #: the functions compiled, optimised and not [s] (measured; they time a compilation
 #: against the evaluations it saves, and change no result)
