@@ -528,21 +528,21 @@ def fit_stage(model_name: str, est: Sequence[Dataset], val: Sequence[Dataset], v
     if given (the same folds: each is fitted alone)."""
     opts = options or DiagnoseOptions()
     t0 = time.perf_counter()
-    tasks = [(model_name, name, fitted, validated, vehicle, init, opts, ratios, fix,
-              max_iter) for name, fitted, validated in fold_parts(est, val,
-                                                                  opts.cross_validate)]
-    if pool is None or len(tasks) < 2:
-        folds = [_fit_fold(*task) for task in tasks]
+    parts = fold_parts(est, val, opts.cross_validate)
+    common = (model_name, vehicle, init, opts, ratios, fix, max_iter)
+    if pool is None or len(parts) < 2:
+        folds = [_fit_fold(*part, *common) for part in parts]
     else:
-        quiet = replace(opts, progress=None)
-        futures = [pool.submit(_fit_fold, *task[:6], quiet, *task[7:]) for task in tasks]
-        folds = [pool_result(fut, pool, lambda task=task: _fit_fold(*task))
-                 for fut, task in zip(futures, tasks, strict=True)]
+        quiet = (model_name, vehicle, init, replace(opts, progress=None), ratios, fix,
+                 max_iter)
+        futures = [pool.submit(_fit_fold, *part, *quiet) for part in parts]
+        folds = [pool_result(fut, pool, lambda part=part: _fit_fold(*part, *common))
+                 for fut, part in zip(futures, parts, strict=True)]
     return Stage(model_name, folds, time.perf_counter() - t0, dict(fix or {}))
 
 
-def _fit_fold(model_name: str, name: str, fitted: Sequence[Dataset],
-              validated: Sequence[Dataset], vehicle: Vehicle, init: dict[str, float] | None,
+def _fit_fold(name: str, fitted: Sequence[Dataset], validated: Sequence[Dataset],
+              model_name: str, vehicle: Vehicle, init: dict[str, float] | None,
               opts: DiagnoseOptions, ratios: Sequence[dict] | None,
               fix: dict[str, float] | None, max_iter: int | None) -> Fold:
     """One fold of :func:`fit_stage`: fitted on ``fitted``, validated on ``validated``."""
