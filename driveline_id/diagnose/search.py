@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 from ..errors import DrvidError
 from ..estimate import Dataset, FitResult, available_cores, default_substeps
-from ..models import build_model, parse_model_name
+from ..models import DrivelineModel, build_model, parse_model_name
 from ..models.library import all_effects
 from ..vehicle import Vehicle
 from .candidates import plant_options
@@ -162,18 +162,24 @@ def _on_the_way(start: dict, last_start: dict, last_end: dict) -> bool:
                for k, v in start.items())
 
 
-def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
-                   ratios: Sequence[dict] | None = None,
-                   time_limit_s: float | None = None) -> Candidate:
-    """Refit ``current`` plus ``effect`` on every fold, validate it and judge the gain
-    (refits stopped after ``opts.candidate_iterations`` IPOPT iterations in all, or
-    after ``time_limit_s``, default ``opts.candidate_time_s``)."""
+@dataclass(frozen=True)
+class _CandidateSetup:
+    """What every fold of one candidate's test starts from: the extended model, its warm
+    start from the current model's fit and the parameters held."""
+
+    name: str
+    after_m: DrivelineModel
+    init: dict
+    fix: dict
+
+
+def _setup_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions
+                     ) -> _CandidateSetup | str:
+    """The extended model of ``current`` plus ``effect`` with its warm start and held
+    parameters, or the reason it cannot be tested."""
     name = extended_name(current.model_name, effect)
-    cand = Candidate(effect, name)
     if name is None:
-        cand.reason = "already in the model"
-        return cand
-    t0 = time.perf_counter()
+        return "already in the model"
     try:
         after_m = build_model(name, gear=current.model.gear, vehicle=vehicle,
                               i_t=current.model.i_t, i_f=current.model.i_f)
@@ -189,37 +195,107 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
         for n in opts.candidate_fix.get(effect, ()):
             if n in after_m.param_names:
                 fix[n] = init.get(n, d0[n])
+        return _CandidateSetup(name, after_m, init, fix)
     except DrvidError as exc:
-        cand.reason = f"cannot build the extended model: {exc}"
-        return cand
+        return f"cannot build the extended model: {exc}"
+
+
+@dataclass
+class _FoldOutcome:
+    """One fold of a candidate's test: its validated refit, or why there is none, with
+    the IPOPT iterations and seconds it took."""
+
+    fold: Fold | None
+    reason: str | None
+    iterations: int
+    wall_s: float
+
+
+def _test_fold(effect: str, current: Stage, k: int, setup: _CandidateSetup,
+               vehicle: Vehicle, opts: DiagnoseOptions, ratios, limit: RefitLimit
+               ) -> _FoldOutcome:
+    """Refit the extended model on fold ``k`` of ``current`` within ``limit`` and
+    validate it on the fold's other part."""
+    t0, used0 = time.perf_counter(), limit.used
+    fold = current.folds[k]
+    ini = setup.init if k == 0 else \
+        {**warm_start(current.model, fold.fit.values[0], setup.after_m, vehicle)}
     errors: list[str] = []
+    best = _refit_fold(setup.name, effect, fold, vehicle, opts, ini, setup.fix, setup.after_m,
+                       ratios, limit, errors, current.starts.get(effect))
+
+    def outcome(f: Fold | None, reason: str | None) -> _FoldOutcome:
+        return _FoldOutcome(f, reason, limit.used - used0, time.perf_counter() - t0)
+
+    if best is None:
+        return outcome(None, f"refit failed: {errors[-1] if errors else 'no start'}")
+    noise = [r.noise if r is not None else None for r in fold.readings]
+    try:
+        return outcome(validate_fold(fold.name, best, fold.fitted, fold.validated, vehicle,
+                                     opts, noise), None)
+    except (DrvidError, RuntimeError) as exc:
+        return outcome(None, f"simulation on the validation part failed: {exc}")
+
+
+def _candidate_limit(opts: DiagnoseOptions, time_limit_s: float | None) -> RefitLimit:
     seconds = opts.candidate_time_s if time_limit_s is None else time_limit_s
-    limit = RefitLimit(opts.candidate_iterations, t0 + seconds if seconds else None, seconds)
+    return RefitLimit(opts.candidate_iterations,
+                      time.perf_counter() + seconds if seconds else None, seconds)
+
+
+def _finish_candidate(cand: Candidate, current: Stage, setup: _CandidateSetup,
+                      outcomes: Sequence[_FoldOutcome], opts: DiagnoseOptions,
+                      setup_s: float) -> Candidate:
+    """The candidate judged from its folds' outcomes (in fold order; the first without a
+    validated refit rejects it)."""
     folds = []
-    for k, fold in enumerate(current.folds):
-        ini = {**warm_start(current.model, fold.fit.values[0], after_m, vehicle)} \
-            if fold is not current.folds[0] else init
-        limit.begin_fold(len(current.folds) - k)
-        best = _refit_fold(name, effect, fold, vehicle, opts, ini, fix, after_m, ratios,
-                           limit, errors, current.starts.get(effect))
-        if best is None:
-            cand.reason = f"refit failed: {errors[-1] if errors else 'no start'}"
-            cand.wall_s, cand.iterations = time.perf_counter() - t0, limit.used
+    cand.iterations = sum(o.iterations for o in outcomes)
+    cand.wall_s = setup_s + sum(o.wall_s for o in outcomes)
+    for o in outcomes:
+        if o.fold is None:
+            cand.reason = o.reason
             return cand
-        noise = [r.noise if r is not None else None for r in fold.readings]
-        try:
-            folds.append(validate_fold(fold.name, best, fold.fitted, fold.validated, vehicle,
-                                       opts, noise))
-        except (DrvidError, RuntimeError) as exc:
-            cand.reason = f"simulation on the validation part failed: {exc}"
-            cand.wall_s, cand.iterations = time.perf_counter() - t0, limit.used
-            return cand
-    cand.stage = Stage(name, folds, time.perf_counter() - t0, fix)
-    cand.wall_s, cand.iterations = cand.stage.wall_s, limit.used
+        folds.append(o.fold)
+    cand.stage = Stage(setup.name, folds, cand.wall_s, setup.fix)
     judge(cand, current, opts)
-    if effect == "propeller_shaft_flexibility" and not cand.significant:
+    if cand.effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
     return cand
+
+
+def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: DiagnoseOptions,
+                   ratios: Sequence[dict] | None = None,
+                   time_limit_s: float | None = None) -> Candidate:
+    """Refit ``current`` plus ``effect`` on every fold, validate it and judge the gain
+    (refits stopped after ``opts.candidate_iterations`` IPOPT iterations in all, or
+    after ``time_limit_s``, default ``opts.candidate_time_s``)."""
+    t0 = time.perf_counter()
+    setup = _setup_candidate(effect, current, vehicle, opts)
+    cand = Candidate(effect, extended_name(current.model_name, effect))
+    if isinstance(setup, str):
+        cand.reason = setup
+        return cand
+    limit = _candidate_limit(opts, time_limit_s)
+    outcomes = []
+    for k in range(len(current.folds)):
+        limit.begin_fold(len(current.folds) - k)
+        outcomes.append(_test_fold(effect, current, k, setup, vehicle, opts, ratios, limit))
+        if outcomes[-1].fold is None:
+            break
+    return _finish_candidate(cand, current, setup, outcomes, opts,
+                             time.perf_counter() - t0 - sum(o.wall_s for o in outcomes))
+
+
+def _test_fold_alone(effect: str, current: Stage, k: int, vehicle: Vehicle,
+                     opts: DiagnoseOptions, ratios, time_limit_s: float | None
+                     ) -> _FoldOutcome:
+    """Fold ``k`` of a candidate's test as a task of its own (a worker process): its
+    setup, and its equal share of the candidate's iterations (:meth:`RefitLimit.begin_fold`
+    with every fold still to come)."""
+    setup = _setup_candidate(effect, current, vehicle, opts)
+    limit = _candidate_limit(opts, time_limit_s)
+    limit.begin_fold(len(current.folds))
+    return _test_fold(effect, current, k, setup, vehicle, opts, ratios, limit)
 
 
 def _report(opts: DiagnoseOptions, c: Candidate) -> None:
@@ -269,16 +345,33 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
             step.candidates.append(_untested(e, current, opts))
             _report(opts, step.candidates[-1])
         return
-    # the slowest first, so that the workers finish together
+    # each fold its own task, the slowest candidates' first, so that the workers finish
+    # together (a candidate whose refits are long no longer runs its folds one after the
+    # other while the other worker waits)
     order = sorted(todo, key=lambda e: -expected_cost(e, current, vehicle, opts))
-    futures = dict(zip(order, (pool.submit(test_candidate, e, current, vehicle, quiet, ratios,
-                                           limit) for e in order), strict=True))
+    setups = {e: _setup_candidate(e, current, vehicle, opts) for e in todo}
+    futures = {(e, k): pool.submit(_test_fold_alone, e, current, k, vehicle, quiet, ratios,
+                                   limit)
+               for e in order if not isinstance(setups[e], str)
+               for k in range(len(current.folds))}
     for e in todo:
-        c = pool_result(futures[e], pool,
-                        lambda e=e: test_candidate(e, current, vehicle, opts, ratios,
-                                                   time_limit_s=_budget_left(opts, t_search)))
-        step.candidates.append(c)
-        _report(opts, c)
+        cand = Candidate(e, extended_name(current.model_name, e))
+        setup = setups[e]
+        if isinstance(setup, str):
+            cand.reason = setup
+        else:
+            outcomes = [pool_result(futures[e, k], pool,
+                                    lambda e=e, k=k: _test_fold_alone(
+                                        e, current, k, vehicle, opts, ratios,
+                                        _budget_left(opts, t_search)))
+                        for k in range(len(current.folds))]
+            # the first fold that failed ends the candidate, as in one process
+            failed = next((i for i, o in enumerate(outcomes) if o.fold is None), None)
+            if failed is not None:
+                outcomes = outcomes[:failed + 1]
+            cand = _finish_candidate(cand, current, setup, outcomes, opts, 0.0)
+        step.candidates.append(cand)
+        _report(opts, cand)
 
 
 #: relative time of one start of a candidate's refits, both folds with their validation
