@@ -607,6 +607,40 @@ def test_the_start_models_folds_fitted_at_once_in_the_workers_are_the_serial_one
         assert np.array_equal(a.readings[0].noise.vector(), b.readings[0].noise.vector())
 
 
+def test_a_steps_candidates_tested_fold_by_fold_in_the_workers_are_the_serial_ones(short_lag):
+    """Each fold of each candidate is a task of its own in the workers (so a long
+    candidate's two folds run at once): the candidates are the ones tested one fold after
+    the other in this process, bit for bit, and an effect the model has is skipped."""
+    import time
+
+    from driveline_id.diagnose.findings import Step
+    from driveline_id.diagnose.search import _process_pool, _test_all
+    from driveline_id.diagnose.stages import fit_stage
+
+    path, _ = short_lag
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    effects = ("quadratic_air_drag", "transmission_sensor_lag", "cog_wheel_averaging")
+    opts = dg.DiagnoseOptions(sensors="config", candidates=effects)
+    current = fit_stage("model1+cog_wheel_averaging", est, val, veh, options=opts)
+    serial = [dg.test_candidate(e, current, veh, opts) for e in effects[:2]]
+    step = Step(1, current, [], [])
+    with _process_pool(2) as pool:
+        _test_all(step, current, veh, opts, None, time.perf_counter(), pool)
+    assert [c.effect for c in step.candidates] == list(effects[:2])
+    for a, b in zip(serial, step.candidates, strict=True):
+        assert a.reason == b.reason and a.iterations == b.iterations > 0
+        assert a.gap == b.gap and a.p_value == b.p_value and a.significant == b.significant
+        assert a.channel_reduction_percent == b.channel_reduction_percent
+        for fa, fb in zip(a.stage.folds, b.stage.folds, strict=True):
+            assert fa.fit.values[0] == fb.fit.values[0]
+            assert np.array_equal(fa.evaluations[0].y_hat, fb.evaluations[0].y_hat)
+            assert np.array_equal(fa.readings[0].noise.vector(), fb.readings[0].noise.vector())
+        assert a.stage.fixed == b.stage.fixed
+    assert step.candidates[1].significant               # the hidden lag, named either way
+
+
 @pytest.mark.parametrize("cores, jobs, workers, threads", [
     (2, None, 2, 1), (1, None, 1, 1), (16, None, 6, 2), (16, 3, 3, 4), (2, 1, 1, 2)])
 def test_workers_one_per_core_and_the_cores_shared_out(monkeypatch, cores, jobs, workers,
