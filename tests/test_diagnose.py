@@ -491,8 +491,9 @@ def test_data_settings_come_from_the_params_file_unless_given(tmp_path):
 
 def test_a_candidates_refits_share_a_counted_iteration_limit_fold_by_fold():
     """The limit counts IPOPT iterations (the same on any machine); each fold gets an
-    equal share of what is left when it starts, so a first fold that runs to its share
-    leaves the second its part, and one that converges early passes the rest on."""
+    equal share, so a first fold that runs to its share leaves the second its part, and
+    one that converges early passes nothing on: a fold takes the same iterations whether
+    the folds run one after the other or at once in the workers."""
     from driveline_id.diagnose.stages import RefitLimit
 
     lim = RefitLimit(iterations=600)
@@ -501,16 +502,18 @@ def test_a_candidates_refits_share_a_counted_iteration_limit_fold_by_fold():
     assert not lim.spent()
     lim.used = 300
     assert lim.spent() and "fold's share" in lim.reason()
-    lim.begin_fold(1)
+    lim.begin_fold(2)
     assert not lim.spent()
     lim.used = 600
     assert lim.spent() and lim.reason() == "iteration limit of 600 reached"
     early = RefitLimit(iterations=600)
     early.begin_fold(2)
     early.used = 40
-    early.begin_fold(1)
-    early.used = 599
+    early.begin_fold(2)
+    early.used = 339
     assert not early.spent()
+    early.used = 340
+    assert early.spent() and "fold's share" in early.reason()
     # no iteration limit: only a deadline, if one is set
     assert not RefitLimit().spent()
     assert RefitLimit(deadline=0.0, seconds=120.0).spent()

@@ -109,15 +109,17 @@ class DiagnoseOptions:
         IPOPT iteration limit of the start model's fit.
     candidate_iterations
         IPOPT iterations one candidate's refits may take in all (both folds, every
-        start, curvature setting, staged retry and cog pass; each fold an equal
-        share of what is left when it starts; 0: no limit). A candidate stopped by
-        it is rejected with that reason. Counted in iterations rather than seconds so
-        that a log gives the same findings on a slower or busier machine (a
+        start, curvature setting, staged retry and cog pass; each fold an equal share,
+        whatever the other used, so that the folds, tested at once in the worker
+        processes, give what they give one after the other; 0: no limit). A candidate
+        stopped by it is rejected with that reason. Counted in iterations rather than
+        seconds so that a log gives the same findings on a slower or busier machine (a
         wall-clock limit of 120 s decided a gear-14 sensor-lag case on a machine that
-        ran at half the speed of another). 600 was too few for a 0.05 rad backlash
-        in gear 5 (its first fold's share ran out after five solves).
+        ran at half the speed of another). 600 was too few for a 0.05 rad backlash in
+        gear 5 (its first fold's share ran out after five solves).
     candidate_time_s
-        Wall-clock limit of one candidate's refits [s] (0: none), checked at every
+        Wall-clock limit of one candidate's refits [s] (0: none; in the worker
+        processes, which test the folds at once, of each fold's), checked at every
         IPOPT iteration; a candidate stopped by it is rejected with that reason. A
         safety net: the iterations decide in the benchmark's cases, but an iteration
         can turn pathological (a two-stage clutch refit in gear 5 took 370 s for 29

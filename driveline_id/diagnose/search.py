@@ -278,7 +278,7 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
     limit = _candidate_limit(opts, time_limit_s)
     outcomes = []
     for k in range(len(current.folds)):
-        limit.begin_fold(len(current.folds) - k)
+        limit.begin_fold(len(current.folds))
         outcomes.append(_test_fold(effect, current, k, setup, vehicle, opts, ratios, limit))
         if outcomes[-1].fold is None:
             break
@@ -290,8 +290,7 @@ def _test_fold_alone(effect: str, current: Stage, k: int, vehicle: Vehicle,
                      opts: DiagnoseOptions, ratios, time_limit_s: float | None
                      ) -> _FoldOutcome:
     """Fold ``k`` of a candidate's test as a task of its own (a worker process): its
-    setup, and its equal share of the candidate's iterations (:meth:`RefitLimit.begin_fold`
-    with every fold still to come)."""
+    setup, and its share of the candidate's iterations (:meth:`RefitLimit.begin_fold`)."""
     setup = _setup_candidate(effect, current, vehicle, opts)
     limit = _candidate_limit(opts, time_limit_s)
     limit.begin_fold(len(current.folds))

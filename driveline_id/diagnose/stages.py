@@ -309,9 +309,10 @@ class RefitLimit:
     staged retries, cog passes): IPOPT iterations, counted, so that a log gives the
     same findings on a slower machine, and, if set, wall-clock time.
 
-    Each fold gets an equal share of the iterations still left when it starts
-    (:meth:`begin_fold`), so that a first fold that does not converge leaves the
-    second its part."""
+    Each fold gets an equal share of the iterations (:meth:`begin_fold`), whatever the
+    folds before it used, so that a first fold that does not converge leaves the second
+    its part, and a fold takes the same iterations whether the folds run one after the
+    other or at once in worker processes."""
 
     iterations: int | None = None      # None or 0: no limit
     deadline: float | None = None      # a time.perf_counter() value; None: no limit
@@ -319,10 +320,10 @@ class RefitLimit:
     used: int = 0
     _fold_end: int | None = None
 
-    def begin_fold(self, folds_left: int) -> None:
-        """Share the iterations left among this fold and the ``folds_left - 1`` after it."""
+    def begin_fold(self, folds: int) -> None:
+        """Start one of ``folds`` folds: its share is an equal part of the iterations."""
         if self.iterations:
-            self._fold_end = self.used + max(1, (self.iterations - self.used) // folds_left)
+            self._fold_end = self.used + max(1, self.iterations // folds)
 
     def spent(self) -> bool:
         if self.iterations and self.used >= (self._fold_end or self.iterations):
