@@ -2,16 +2,20 @@
 
 Run by hand (not a test)::
 
-    python benchmarks/bench_diagnose_time.py            # the sample log and a clean one
+    python benchmarks/bench_diagnose_time.py            # the sample log and three 60 s logs
     python benchmarks/bench_diagnose_time.py --quick    # the sample log only
 
-Each row is a fresh ``drvid`` process on a 60 s log at 100 Hz: the baseline is
+Each row is a fresh ``drvid`` process on a log at 100 Hz: the baseline is
 ``drvid fit --model model1`` of that log (one fit of the search's start model), the
 row ``drvid diagnose --model model1 --max-steps 2`` with every candidate (target: at
-most 20 s), with its ratio to the baseline, how many candidates it refitted, their
-IPOPT iterations, and whether any stopped at its iteration or time limit (target:
-none on the sample data). Logs: ``data/trial1.csv`` (the sample, a hidden sensor
-lag) and a clean gear-8 log simulated here.
+most 20 s for a 60 s log), with its ratio to the baseline, how many candidates it
+refitted, their IPOPT iterations, and whether any stopped at its iteration or time
+limit (target: none on the sample data). Logs: ``data/trial1.csv`` (the sample: 120 s,
+a hidden sensor lag, so two steps of candidates on two 60 s folds) and three 60 s logs
+simulated here: a clean one in gear 8 (one step) and two with a hidden 0.1 s sensor lag,
+in gears 1 and 4 (two steps). The compiled blocks are built once their time in the
+virtual machine would have paid for them, so a log of a new structure takes longer
+in its first few diagnoses: run the benchmark two or three times and read the last.
 """
 
 from __future__ import annotations
@@ -43,14 +47,20 @@ def run(args: list[str], cwd: str) -> float:
     return wall
 
 
-def clean_log(folder: str) -> str:
-    """A clean 60 s gear-8 log of the synthetic truck (Model 1, the config's sensors)."""
+def simulated_log(folder: str, name: str, model: str, gear: int, seed: int) -> str:
+    """A 60 s log of the synthetic truck (the config's sensors)."""
     from driveline_id.synthetic import DriveSpec, synthesize, write_log
 
-    df, _ = synthesize(DriveSpec(model="model1", gear=8, duration=60.0, seed=8080))
-    path = Path(folder) / "clean_gear8.csv"
+    df, _ = synthesize(DriveSpec(model=model, gear=gear, duration=60.0, seed=seed))
+    path = Path(folder) / f"{name}.csv"
     write_log(path, df)
     return str(path)
+
+
+#: the 60 s logs of the full run: (label, file name, model simulated, gear, seed)
+SIMULATED = [("clean gear 8, 60 s", "clean_gear8", "model1", 8, 8080),
+             ("lag gear 1, 60 s", "lag_gear1", "model1+transmission_sensor_lag", 1, 4242),
+             ("lag gear 4, 60 s", "lag_gear4", "model1+transmission_sensor_lag", 4, 4343)]
 
 
 def measure(log: str, folder: str) -> dict:
@@ -73,9 +83,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the sample log only")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as folder:
-        logs = [("data/trial1.csv (sample)", str(ROOT / "data" / "trial1.csv"))]
+        logs = [("data/trial1.csv, 120 s", str(ROOT / "data" / "trial1.csv"))]
         if not args.quick:
-            logs.append(("clean gear 8 (simulated)", clean_log(folder)))
+            logs += [(label, simulated_log(folder, *spec)) for label, *spec in SIMULATED]
         print(f"{'log':<28}{'fit s':>8}{'diagnose s':>12}{'ratio':>8}{'refits':>8}"
               f"{'iterations':>12}  at limit / findings")
         for label, path in logs:
@@ -88,7 +98,7 @@ def main() -> None:
                   f"{r['iterations']:12d}  {limit} / {', '.join(r['findings']) or 'none'}",
                   flush=True)
         print("target: diagnose at most 20 s for a 60 s log, no candidate at its limit on "
-              "the sample data")
+              "the sample data (120 s)")
 
 
 if __name__ == "__main__":
