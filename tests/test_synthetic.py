@@ -444,8 +444,14 @@ def test_sample_data_start_regenerates():
 def test_sample_data_regenerates_exactly(tmp_path):
     mod = _script()
     mod.make(tmp_path, only=["trial1"])
-    for f in ("trial1.csv", "trial1.parquet"):
-        assert (tmp_path / f).read_bytes() == (ROOT / "data" / f).read_bytes(), f
+    assert (tmp_path / "trial1.csv").read_bytes() == (ROOT / "data" / "trial1.csv").read_bytes()
+    # the Parquet file: the same columns, types and values bit for bit (its bytes also
+    # carry the writing library's version)
+    import pyarrow.parquet as pq
+
+    got, want = (pq.read_table(d / "trial1.parquet") for d in (tmp_path, ROOT / "data"))
+    assert got.schema.names == want.schema.names and got.schema.types == want.schema.types
+    assert got.equals(want)
     # the truth's full-precision numbers (the initial state solves for the drive's
     # equilibrium) may move in their last bit with the linear-algebra library
     _assert_same_document(yaml.safe_load((tmp_path / "trial1.truth.yaml").read_text()),
