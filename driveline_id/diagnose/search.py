@@ -245,18 +245,18 @@ def _candidate_limit(opts: DiagnoseOptions, time_limit_s: float | None) -> Refit
 
 def _finish_candidate(cand: Candidate, current: Stage, setup: _CandidateSetup,
                       outcomes: Sequence[_FoldOutcome], opts: DiagnoseOptions,
-                      setup_s: float) -> Candidate:
-    """The candidate judged from its folds' outcomes (in fold order; the first without a
-    validated refit rejects it)."""
-    folds = []
-    cand.iterations = sum(o.iterations for o in outcomes)
-    cand.wall_s = setup_s + sum(o.wall_s for o in outcomes)
-    for o in outcomes:
-        if o.fold is None:
-            cand.reason = o.reason
-            return cand
-        folds.append(o.fold)
-    cand.stage = Stage(setup.name, folds, cand.wall_s, setup.fix)
+                      wall_s: float | None = None) -> Candidate:
+    """The candidate judged from its folds' outcomes in fold order: the first without a
+    validated refit rejects it, and the folds after it do not count, as in one process
+    (``wall_s``: the candidate's time, default its counted folds')."""
+    failed = next((i for i, o in enumerate(outcomes) if o.fold is None), None)
+    counted = outcomes if failed is None else outcomes[:failed + 1]
+    cand.iterations = sum(o.iterations for o in counted)
+    cand.wall_s = sum(o.wall_s for o in counted) if wall_s is None else wall_s
+    if failed is not None:
+        cand.reason = outcomes[failed].reason
+        return cand
+    cand.stage = Stage(setup.name, [o.fold for o in outcomes], cand.wall_s, setup.fix)
     judge(cand, current, opts)
     if cand.effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
@@ -282,8 +282,7 @@ def test_candidate(effect: str, current: Stage, vehicle: Vehicle, opts: Diagnose
         outcomes.append(_test_fold(effect, current, k, setup, vehicle, opts, ratios, limit))
         if outcomes[-1].fold is None:
             break
-    return _finish_candidate(cand, current, setup, outcomes, opts,
-                             time.perf_counter() - t0 - sum(o.wall_s for o in outcomes))
+    return _finish_candidate(cand, current, setup, outcomes, opts, time.perf_counter() - t0)
 
 
 def _test_fold_alone(effect: str, current: Stage, k: int, vehicle: Vehicle,
@@ -364,11 +363,7 @@ def _test_all(step: Step, current: Stage, vehicle: Vehicle, opts: DiagnoseOption
                                         e, current, k, vehicle, opts, ratios,
                                         _budget_left(opts, t_search)))
                         for k in range(len(current.folds))]
-            # the first fold that failed ends the candidate, as in one process
-            failed = next((i for i, o in enumerate(outcomes) if o.fold is None), None)
-            if failed is not None:
-                outcomes = outcomes[:failed + 1]
-            cand = _finish_candidate(cand, current, setup, outcomes, opts, 0.0)
+            cand = _finish_candidate(cand, current, setup, outcomes, opts)
         step.candidates.append(cand)
         _report(opts, cand)
 
