@@ -572,6 +572,44 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
     assert calls == [(False, 90.0, True)]
 
 
+def test_only_a_refit_that_another_curvature_setting_follows_gives_up_as_cycling(
+        monkeypatch):
+    """The backlash's exact-curvature refit, which Gauss-Newton follows, may stop where
+    its iterates cycle; the last setting, and a linear model's only one, run to their
+    own end."""
+    from types import SimpleNamespace
+
+    import driveline_id.diagnose.search as search
+    from driveline_id.diagnose.stages import RefitLimit
+    from driveline_id.errors import SolverError
+
+    veh = load_vehicle()
+    calls = []
+
+    def fake_fit(name, est, vehicle, init, o, ratios, fix, initial_states=None,
+                 max_iter=None, limit=None, state_curvature=None, cog_passes=None,
+                 settle_on_best=False, stop_cycling=False):
+        calls.append((state_curvature, stop_cycling))
+        if state_curvature:
+            raise SolverError("estimation failed: IPOPT status Stopped_Cycling")
+        return SimpleNamespace(cost=1.0, values=[{"alpha_b": 0.01}])
+
+    monkeypatch.setattr(search, "fit_model", fake_fit)
+    fold = SimpleNamespace(fit=SimpleNamespace(datasets=["part"]), fitted=["part"])
+    opts = dg.DiagnoseOptions(warm_states=False)
+    for effect, model, expected in (
+            ("drive_shaft_backlash", "model1+drive_shaft_backlash",
+             [(True, True), (False, False)] * 2),      # two starts of the width
+            ("transmission_sensor_lag", "model1+transmission_sensor_lag", [(False, False)])):
+        calls.clear()
+        errors: list[str] = []
+        best = search._refit_fold(model, effect, fold, veh, opts, {}, {},
+                                  build_model(model, gear=5, vehicle=veh), None,
+                                  RefitLimit(), errors)
+        assert best is not None and calls == expected
+        assert all("Stopped_Cycling" in e for e in errors)
+
+
 def test_candidate_workers_evaluate_their_intervals_in_one_thread():
     """Two workers already fill two cores: threads inside them would only contend."""
     from driveline_id.diagnose.search import _process_pool

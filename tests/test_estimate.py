@@ -439,6 +439,46 @@ def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settle
     assert seen == [0, 1, 2, 3, 4] and not check.reached
 
 
+def test_a_fit_that_another_setting_follows_gives_up_where_its_iterates_cycle():
+    """stop_cycling: 30 iterations with neither a tenfold smaller violation nor a better
+    feasible cost stop the fit as cycling; steady progress of either kind does not."""
+    from driveline_id.estimate import _FlatCost
+    from driveline_id.estimate.progress import CYCLING_ITERATIONS
+
+    def first_stop(costs, viols, **kw):
+        check = _FlatCost(None, 3000, **kw)
+        at = next((i for i, (c, v) in enumerate(zip(costs, viols, strict=True))
+                   if check(i, c, v, np.zeros(2))), None)
+        return at, check
+
+    n = 120
+    # a Gauss-Newton cycle as at a clutch knee: feasibility restored over 8 iterations,
+    # then the cost within 1e-4 of 0.2005 and violations between 1e-6 and 0.1
+    viols = [0.08 * 0.3 ** i for i in range(8)] + \
+        [(1e-6, 2e-4, 3e-2, 5e-5, 1e-1, 2e-6)[i % 6] for i in range(n - 8)]
+    costs = [0.1989 + 0.0016 * min(i, 8) / 8 for i in range(8)] + \
+        [0.2005 * (1 + 1e-4 * ((i * 7) % 5 - 2) / 2) for i in range(n - 8)]
+    at, check = first_stop(costs, viols, stop_cycling=True)
+    # the last progress is at iteration 8 (a violation of 1e-6 and the first feasible
+    # cost); nothing betters either afterwards
+    assert check.cycling and check.reached and at == 8 + CYCLING_ITERATIONS
+    # without the option the same cycle runs on to the iteration limit
+    assert first_stop(costs, viols)[0] is None
+    # violations falling steadily (halved per iteration) are progress (the flat-cost
+    # floor may still end such a fit, but not as cycling)
+    assert not first_stop([0.2 * (1 + 1e-3 * i) for i in range(n)],
+                          [0.1 * 0.5 ** i for i in range(n)], stop_cycling=True)[1].cycling
+    # feasible iterates whose cost falls by 1e-4 relative every 10 iterations: progress
+    # (the tolerance for 3000 samples is 6.7e-5)
+    slow = [0.2 * (1 - 1e-4 * (i // 10)) for i in range(n)]
+    assert not first_stop(slow, [1e-8] * n, stop_cycling=True)[1].cycling
+    # ... and by less than the tolerance: no progress after the first feasible iterate
+    crawl = [0.2 * (1 - 1e-6 * i) for i in range(n)]
+    at, check = first_stop(crawl, [2e-6 if i % 2 else 1e-3 for i in range(n)],
+                           stop_cycling=True)
+    assert check.cycling and at == 1 + CYCLING_ITERATIONS
+
+
 def test_the_parameter_table_flags_each_row_by_its_own_figures(tmp_path):
     """The flags match their row (a lumped b1 of 2 % is not flagged for its split's
     363 %), a value on a bound says so, huge relative stds print as >1000 %, and a
@@ -491,6 +531,21 @@ def test_a_refit_keeps_its_converged_cog_pass_when_the_next_pass_fails(gear1, mo
     with pytest.raises(SolverError):
         fit(model, ds, vehicle=load_vehicle(), options=FitOptions())
     assert len(calls) == 2
+
+
+def test_a_fit_stopped_as_cycling_fails_with_its_own_status(gear1, monkeypatch):
+    """A fit given up as cycling is a failure that names it (diagnose then tries the next
+    curvature setting), not a converged result."""
+    import driveline_id.estimate.progress as progress
+    from driveline_id.errors import SolverError
+
+    path, _ = gear1
+    lg = prepare_logs([path], Settings(model=LAG), load_vehicle())
+    ds = [dataset(lg[0].estimation)]
+    monkeypatch.setattr(progress, "CYCLING_ITERATIONS", 0)
+    with pytest.raises(SolverError, match="Stopped_Cycling"):
+        fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions(stop_cycling=True))
+    assert fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions()).success
 
 
 def test_covariance_block_equals_a_dense_solve_of_the_kkt_matrix(simulated_log, monkeypatch):

@@ -124,14 +124,16 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]
-        for curv in distinct_curvatures(
-                opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m):
+        curvatures = distinct_curvatures(
+            opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m)
+        for n_curv, curv in enumerate(curvatures):
             if limit.spent():
                 break
             try:
+                # a setting that another follows gives up where its iterates cycle
                 res = fit_model(name, fitted, vehicle, ini, opts, ratios, fix, X0,
-                                limit=limit, state_curvature=curv,
-                                settle_on_best=True)
+                                limit=limit, state_curvature=curv, settle_on_best=True,
+                                stop_cycling=n_curv < len(curvatures) - 1)
             except (DrvidError, RuntimeError) as exc:
                 check_interrupt()
                 errors.append(str(exc))

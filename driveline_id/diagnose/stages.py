@@ -170,7 +170,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               initial_states: Sequence[np.ndarray] | None = None,
               max_iter: int | None = None, limit: RefitLimit | None = None,
               state_curvature: bool | None = None, cog_passes: int | None = None,
-              settle_on_best: bool = False) -> FitResult:
+              settle_on_best: bool = False, stop_cycling: bool = False) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped where ``limit`` is spent (None: no limit; its
     iterations are counted at every IPOPT iteration).
@@ -179,7 +179,9 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     ``cog_passes`` times (default ``options.cog_passes``, :func:`driveline_id.estimate.fit`).
     ``settle_on_best``: end at the best feasible iterate where the cost stalls
     (``FitOptions.settle_on_best``; for a candidate's refit, which is only compared
-    with the model it extends).
+    with the model it extends). ``stop_cycling``: give up where the iterates cycle
+    without progress (``FitOptions.stop_cycling``; for a refit that another curvature
+    setting follows).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -217,7 +219,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                         state_curvature=state_curvature,
                         initial_states=list(states) if states else None, ipopt=ip,
                         cog_passes=cog_passes or opts.cog_passes,
-                        settle_on_best=settle_on_best)
+                        settle_on_best=settle_on_best, stop_cycling=stop_cycling)
         return fit(model_name, list(est), vehicle=vehicle, options=fo,
                    ratios=list(ratios) if ratios else None)
 

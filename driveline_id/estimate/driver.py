@@ -221,7 +221,7 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
                    "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
                    "calc_f": False, "calc_g": False, **deriv_opts}
     w0, lbw, ubw = start_bounds
-    flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best)
+    flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best, opts.stop_cycling)
     # the callback must outlive the solve: IPOPT calls it through CasADi
     progress = _Progress(nlp["x"].shape[0], nlp["g"].shape[0], flat)
     solver_opts["iteration_callback"] = progress
@@ -237,7 +237,9 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
               model_name, status, iters, build_s, solve_s)
     wopt = np.asarray(sol["x"]).ravel()
     if flat.reached and status == "User_Requested_Stop":
-        if flat.stalled_at_best:
+        if flat.cycling:
+            status = "Stopped_Cycling"
+        elif flat.stalled_at_best:
             wopt, status = flat.best_x, "Solved_To_Best_Iterate"
         else:
             status = "Solved_To_Flat_Cost"
@@ -314,6 +316,8 @@ def _advice(status: str, iters: int) -> str:
                                        "parameters with --fix",
         "Restoration_Failed": "the solver lost feasibility: try --discretisation rk4, more "
                               "sub-steps, or a better start (--init)",
+        "Stopped_Cycling": "the iterates cycled without progress; the next constraint-"
+                           "curvature setting is tried",
         "Invalid_Number_Detected": "the model produced NaN/inf: a parameter reached a "
                                    "non-physical value; fix it with --fix NAME=VALUE",
     }

@@ -35,6 +35,9 @@ class FitOptions:
     #: a converged cog pass stand when the next one fails: for refits that are only
     #: compared with the model they extend (progress._FlatCost)
     settle_on_best: bool = False
+    #: give up where the iterates cycle without progress (Stopped_Cycling, a failure):
+    #: for a fit that another setting follows (progress._FlatCost)
+    stop_cycling: bool = False
     cog_passes: int = 4                  # most fits of the sensor-timing alternation
     #: compute the covariance (standard deviations, correlations) at the optimum; False
     #: for a simulation whose parameters are all given, which uses only the states: its

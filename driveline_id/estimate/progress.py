@@ -22,6 +22,12 @@ FLAT_COST_LOGLIK = 0.1
 #: largest continuity-constraint violation of a settled iterate (IPOPT can cycle there
 #: with violations of 1e-6, a millionth of the states' scale)
 FLAT_COST_FEASIBLE = 1e-5
+#: iterations without progress after which a fit that another setting follows gives up
+#: as cycling (``stop_cycling``): progress is a constraint violation a tenth of the one
+#: at the last progress, or an iterate within FLAT_COST_FEASIBLE whose cost betters the
+#: best such cost by the flat-cost tolerance
+CYCLING_ITERATIONS = 30
+CYCLING_FEASIBILITY_GAIN = 10.0
 
 
 def flat_cost_tolerance(n_samples: int | None) -> float:
@@ -40,6 +46,14 @@ class _FlatCost:
     direction and the cost no longer changes: the point reached is a least-squares
     optimum whose undetermined combination the covariance shows; the walk is not.
 
+    With ``stop_cycling``, a fit gives up (:attr:`cycling`) when for
+    ``CYCLING_ITERATIONS`` iterations neither its constraint violation fell to a tenth of
+    the one at its last progress nor an iterate within ``FLAT_COST_FEASIBLE`` bettered the
+    best such cost by the tolerance: Gauss-Newton can cycle at the knees of a two-stage
+    clutch spring (a warm-started refit in gear 1: the cost within 1e-4 of its value,
+    violations between 1e-6 and 0.1, to the iteration limit of 100, where the exact
+    curvature converged in 26), and a fit another setting follows only delays that one.
+
     With ``settle_on_best``, a fit also stops when for ``FLAT_COST_ITERATIONS``
     iterations (half of them feasible) no iterate that meets the constraints has
     bettered the best such cost by the tolerance, and the fit ends at that best
@@ -51,11 +65,14 @@ class _FlatCost:
     """
 
     def __init__(self, report: Callable[[int, float, float], bool | None] | None,
-                 n_samples: int | None = None, settle_on_best: bool = False) -> None:
+                 n_samples: int | None = None, settle_on_best: bool = False,
+                 stop_cycling: bool = False) -> None:
         self.report = report
         self.tolerance = flat_cost_tolerance(n_samples)
         self.settle_on_best = settle_on_best
+        self.stop_cycling = stop_cycling
         self.reached = False
+        self.cycling = False
         self._reset()
 
     def _reset(self) -> None:
@@ -66,6 +83,8 @@ class _FlatCost:
         self.best_x: np.ndarray | None = None
         self._anchor: tuple[float, int] | None = None
         self.stalled_at_best = False
+        #: the violation and the feasible cost at the last progress, and its iteration
+        self._progress: tuple[float | None, float | None, int] = (None, None, 0)
 
     def __call__(self, it: int, cost: float, viol: float, x: np.ndarray | None = None) -> bool:
         stop = bool(self.report(it, cost, viol)) if self.report is not None else False
@@ -84,7 +103,21 @@ class _FlatCost:
         if self.settle_on_best and self._stalled(it, float(cost), float(viol), x, window):
             self.reached = self.stalled_at_best = True
             return True
+        if self.stop_cycling and self._cycles(it, float(cost), float(viol)):
+            self.reached = self.cycling = True
+            return True
         return False
+
+    def _cycles(self, it: int, cost: float, viol: float) -> bool:
+        v_ref, c_ref, last = self._progress
+        gained = v_ref is None or viol < v_ref / CYCLING_FEASIBILITY_GAIN
+        if gained:
+            v_ref = viol
+        if viol <= FLAT_COST_FEASIBLE and np.isfinite(cost) and \
+                (c_ref is None or cost < c_ref - self.tolerance * abs(c_ref)):
+            c_ref, gained = cost, True
+        self._progress = (v_ref, c_ref, it if gained else last)
+        return it - self._progress[2] >= CYCLING_ITERATIONS
 
     def _stalled(self, it: int, cost: float, viol: float, x: np.ndarray | None,
                  window: list[tuple[float, float]]) -> bool:
