@@ -420,6 +420,23 @@ def test_two_hidden_effects_are_found_in_two_steps(simulated_log):
         pytest.approx(0.035, rel=0.15)
 
 
+def test_a_validation_whose_single_shooting_diverges_is_a_solver_error(short_lag):
+    """The single-shooting fallback from a state whose simulation is not finite fails
+    as a SolverError (the candidate is rejected with the reason), not as scipy's
+    ValueError, which stopped a whole diagnosis (a backlash log in gear 1, step 2)."""
+    from driveline_id.diagnose.stages import simulate_single_shooting
+    from driveline_id.errors import SolverError
+
+    path, _ = short_lag
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    val = dataset(lg.validation)
+    m = build_model("model1", gear=val.gear, vehicle=veh)
+    values = m.default_values()
+    with pytest.raises(SolverError, match="diverged from its starting state"):
+        simulate_single_shooting(m, values, val, np.full(m.n_states, np.nan))
+
+
 def test_a_start_fit_that_wanders_is_retried_with_j1_held():
     """In the top gears J1 i^2 is a percent of J2: a start model that does not converge
     with J1 free is fitted with J1 held at its start value, and the account says so."""

@@ -495,8 +495,12 @@ def simulate_single_shooting(model: DrivelineModel, values: dict[str, float], ds
     def jac(z):
         return np.asarray(fr(z * scale)[1]) * scale
 
-    sol = optimize.least_squares(fun, np.asarray(x_guess, dtype=float) / scale, jac=jac,
-                                 method="lm", max_nfev=200)
+    try:
+        sol = optimize.least_squares(fun, np.asarray(x_guess, dtype=float) / scale, jac=jac,
+                                     method="lm", max_nfev=200)
+    except ValueError as exc:     # the simulation from the guess is not finite
+        raise SolverError(f"simulation of {model.name} on {ds.name} diverged from its "
+                          f"starting state ({exc})") from None
     xo = sol.x * scale
     _, _, Xs, Ys = fr(xo)
     Xs, Ys = np.asarray(Xs).T, np.asarray(Ys).T
