@@ -468,6 +468,10 @@ def test_a_fit_that_another_setting_follows_gives_up_where_its_iterates_cycle():
     # floor may still end such a fit, but not as cycling)
     assert not first_stop([0.2 * (1 + 1e-3 * i) for i in range(n)],
                           [0.1 * 0.5 ** i for i in range(n)], stop_cycling=True)[1].cycling
+    # a violation falling by 5 % per iteration under a flat cost (a slow convergence, as a
+    # gear-14 Model 3 refit ran to its flat-cost floor) jumps nowhere: not a cycle
+    assert not first_stop([0.044081] * n, [1e-4 * 0.95 ** i for i in range(n)],
+                          stop_cycling=True)[1].cycling
     # feasible iterates whose cost falls by 1e-4 relative every 10 iterations: progress
     # (the tolerance for 3000 samples is 6.7e-5)
     slow = [0.2 * (1 - 1e-4 * (i // 10)) for i in range(n)]
@@ -543,6 +547,7 @@ def test_a_fit_stopped_as_cycling_fails_with_its_own_status(gear1, monkeypatch):
     lg = prepare_logs([path], Settings(model=LAG), load_vehicle())
     ds = [dataset(lg[0].estimation)]
     monkeypatch.setattr(progress, "CYCLING_ITERATIONS", 0)
+    monkeypatch.setattr(progress, "CYCLING_JUMPS", 0)
     with pytest.raises(SolverError, match="Stopped_Cycling"):
         fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions(stop_cycling=True))
     assert fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions()).success

@@ -30,6 +30,12 @@ FLAT_COST_FEASIBLE = 1e-5
 #: backlash refit that settled at its 98th iteration was given up at its 93rd
 CYCLING_ITERATIONS = 40
 CYCLING_FEASIBILITY_GAIN = 10.0
+#: ... and a cycle, not a slow convergence, only where at least this many of those
+#: iterations raised the violation tenfold over the one before (the traces of 17
+#: diagnoses: 207 first settings that ended as converged or settled; the rule without
+#: this condition had given up 3 of them, slowly converging, with it 1; it gave up 18
+#: that ran to their iteration limit 335 iterations before it)
+CYCLING_JUMPS = 3
 
 
 def flat_cost_tolerance(n_samples: int | None) -> float:
@@ -51,10 +57,12 @@ class _FlatCost:
     With ``stop_cycling``, a fit gives up (:attr:`cycling`) when for
     ``CYCLING_ITERATIONS`` iterations neither its constraint violation fell to a tenth of
     the one at its last progress nor an iterate within ``FLAT_COST_FEASIBLE`` bettered the
-    best such cost by the tolerance: Gauss-Newton can cycle at the knees of a two-stage
-    clutch spring (a warm-started refit in gear 1: the cost within 1e-4 of its value,
-    violations between 1e-6 and 0.1, to the iteration limit of 100, where the exact
-    curvature converged in 26), and a fit another setting follows only delays that one.
+    best such cost by the tolerance, and the violation jumped tenfold in at least
+    ``CYCLING_JUMPS`` of them (a cycle, not a slow convergence): Gauss-Newton can cycle
+    at the knees of a two-stage clutch spring (a warm-started refit in gear 1: the cost
+    within 1e-4 of its value, violations between 1e-6 and 0.1, to the iteration limit
+    of 100, where the exact curvature converged in 26), and a fit another setting
+    follows only delays that one.
 
     With ``settle_on_best``, a fit also stops when for ``FLAT_COST_ITERATIONS``
     iterations (half of them feasible) no iterate that meets the constraints has
@@ -119,7 +127,12 @@ class _FlatCost:
                 (c_ref is None or cost < c_ref - self.tolerance * abs(c_ref)):
             c_ref, gained = cost, True
         self._progress = (v_ref, c_ref, it if gained else last)
-        return it - self._progress[2] >= CYCLING_ITERATIONS
+        if it - self._progress[2] < CYCLING_ITERATIONS:
+            return False
+        viols = [v for _, v in self.history[-CYCLING_ITERATIONS - 1:]]
+        jumps = sum(b > CYCLING_FEASIBILITY_GAIN * a
+                    for a, b in zip(viols[:-1], viols[1:], strict=True))
+        return jumps >= CYCLING_JUMPS
 
     def _stalled(self, it: int, cost: float, viol: float, x: np.ndarray | None,
                  window: list[tuple[float, float]]) -> bool:
