@@ -31,10 +31,10 @@ FLAT_COST_FEASIBLE = 1e-5
 CYCLING_ITERATIONS = 40
 CYCLING_FEASIBILITY_GAIN = 10.0
 #: ... and a cycle, not a slow convergence, only where at least this many of those
-#: iterations raised the violation tenfold over the one before (the traces of 17
-#: diagnoses: 207 first settings that ended as converged or settled; the rule without
-#: this condition had given up 3 of them, slowly converging, with it 1; it gave up 18
-#: that ran to their iteration limit 335 iterations before it)
+#: iterations raised the violation tenfold over the one before (traced in 18 diagnoses:
+#: of 223 first settings that converged or settled, the rule without this condition
+#: would have given up 3, two of them converging slowly, with it 1; of 19 that ran to
+#: their iteration limit it gives up 12, 335 iterations before it)
 CYCLING_JUMPS = 3
 
 
