@@ -277,7 +277,8 @@ def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                     max_iter: int | None = None, cog_passes: int | None = None) -> FitResult:
     """A fit the search starts from (the sensors' timing, the start model on one fold):
     :func:`fit_model` with the settings of :func:`start_curvatures` in turn until one
-    converges, each stopped after ``candidate_time_s`` (0: no limit).
+    converges, each stopped after ``candidate_time_s`` (0: no limit), each but the last
+    where its iterates cycle (``stop_cycling``).
 
     A nonlinear model's fit with the curvature that does not suit it can turn
     pathological rather than fail: Model 3's sensor-timing fit in gear 12 with the exact
@@ -288,13 +289,16 @@ def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
                     i_f=ratios[0]["i_f"] if ratios else None)
     errors: list[str] = []
-    for curv in start_curvatures(m, opts):
+    curvatures = start_curvatures(m, opts)
+    for n_curv, curv in enumerate(curvatures):
         seconds = opts.candidate_time_s or None
         limit = RefitLimit(None, time.perf_counter() + seconds if seconds else None, seconds)
         try:
+            # a setting that another follows gives up where its iterates cycle
             return fit_model(model_name, est, vehicle, init, opts, ratios, fix,
                              max_iter=max_iter, limit=limit, state_curvature=curv,
-                             cog_passes=cog_passes)
+                             cog_passes=cog_passes,
+                             stop_cycling=n_curv < len(curvatures) - 1)
         except SolverError as exc:
             check_interrupt()
             errors.append(str(exc))
