@@ -180,7 +180,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     ``settle_on_best``: end at the best feasible iterate where the cost stalls
     (``FitOptions.settle_on_best``; for a candidate's refit, which is only compared
     with the model it extends). ``stop_cycling``: give up where the iterates cycle
-    without progress (``FitOptions.stop_cycling``; for a refit that another curvature
+    without progress (``FitOptions.stop_cycling``; for a fit that another curvature
     setting follows).
 
     A fit that does not converge is repeated in two stages: with the

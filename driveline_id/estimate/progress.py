@@ -26,8 +26,9 @@ FLAT_COST_FEASIBLE = 1e-5
 #: as cycling (``stop_cycling``): progress is a constraint violation a tenth of the one
 #: at the last progress, or an iterate within FLAT_COST_FEASIBLE whose cost betters the
 #: best such cost by the flat-cost tolerance. Longer than FLAT_COST_ITERATIONS, so that
-#: a fit that settles at its best iterate does so first: with 30 one exact-curvature
-#: backlash refit that settled at its 98th iteration was given up at its 93rd
+#: a fit about to settle at its best iterate mostly does so first: with 30 one
+#: exact-curvature backlash refit that settled at its 98th iteration was given up at its
+#: 93rd
 CYCLING_ITERATIONS = 40
 CYCLING_FEASIBILITY_GAIN = 10.0
 #: ... and a cycle, not a slow convergence, only where at least this many of those
