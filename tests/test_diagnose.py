@@ -630,6 +630,28 @@ def test_only_a_refit_that_another_curvature_setting_follows_gives_up_as_cycling
         assert all("Stopped_Cycling" in e for e in errors)
 
 
+def test_a_validation_simulation_gives_up_where_it_cycles(short_lag, monkeypatch):
+    """Single shooting follows a validation simulation that fails, so it is a fit that
+    another setting follows: it stops where it cycles."""
+    import driveline_id.diagnose.stages as st
+
+    path, _ = short_lag
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    val = dataset(lg.validation)
+    seen = []
+    real = st.fit
+
+    def spy(name, datasets, vehicle=None, options=None, ratios=None):
+        seen.append(options.stop_cycling)
+        return real(name, datasets, vehicle=vehicle, options=options, ratios=ratios)
+
+    monkeypatch.setattr(st, "fit", spy)
+    m = build_model("model1", gear=val.gear, vehicle=veh)
+    ev = st.simulate_validation("model1", m.default_values(), val, veh)
+    assert seen == [True] and np.isfinite(ev.cost)
+
+
 def test_candidate_workers_evaluate_their_intervals_in_one_thread():
     """Two workers already fill two cores: threads inside them would only contend."""
     from driveline_id.diagnose.search import _process_pool

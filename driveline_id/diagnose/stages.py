@@ -448,7 +448,8 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
     """Output-error simulation of a fitted model on validation data, as
     :func:`driveline_id.pipeline.evaluate` (parameters and load fixed, the
     initial state re-estimated), with the first constraint-curvature setting of
-    ``state_curvature_tries`` (the nonlinear clutch needs Gauss-Newton)."""
+    ``state_curvature_tries`` (the nonlinear clutch needs Gauss-Newton), given up where
+    its iterates cycle (``FitOptions.stop_cycling``)."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=ds.gear, vehicle=vehicle,
                     i_t=ratios["i_t"] if ratios else None, i_f=ratios["i_f"] if ratios else None)
@@ -459,10 +460,14 @@ def simulate_validation(model_name: str, values: dict[str, float], ds: Dataset,
         # the cogs are fixed: the data prepared with them at once settle the timing (the
         # fit's second pass, with its NLP built again, is not needed)
         ds = ds.reshifted(cogs)
+    # single shooting follows a failure (validate_fold), so a cycling fit gives up: in
+    # the traces of 18 diagnoses, of the nonlinear models' fits from a cold start 108
+    # converged, none of which it would have stopped, and 15 ran to their limit, 5 of
+    # which it stops, 83 iterations early
     fo = FitOptions(discretisation=opts.discretisation, fix=fix, estimate_load=False,
                     cog_passes=2,
                     fixed_loads=[load], state_curvature=opts.state_curvature_tries[0],
-                    max_iter=VALIDATION_MAX_ITER, covariance=False)
+                    max_iter=VALIDATION_MAX_ITER, covariance=False, stop_cycling=True)
     try:
         with contextlib.redirect_stderr(io.StringIO()):
             res = fit(model_name, [ds], vehicle=vehicle, options=fo,
