@@ -110,6 +110,8 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
     starts = list(opts.candidate_starts.get(effect, ({},)))
     other = {k: v for k, v in extra_start.items() if k in after_m.param_names
              and k not in fix} if extra_start else {}
+    curvatures = distinct_curvatures(
+        opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m)
     for start in [*starts, other] if other else starts:
         if limit.spent():
             errors.append(limit.reason())
@@ -124,8 +126,6 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]
-        curvatures = distinct_curvatures(
-            opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m)
         for n_curv, curv in enumerate(curvatures):
             if limit.spent():
                 break
