@@ -432,6 +432,7 @@ class DrivelineModel:
         y = ca.vertcat(*self.chain.measured_outputs(x))
         self.f = ca.Function("f", [x, u, p], [dx], ["x", "u", "p"], ["xdot"])
         self.g = ca.Function("g", [x, p], [y], ["x", "p"], ["y"])
+        self._readings: dict[tuple, ca.Function] = {}
         self.h = self.reading_function()
         self._jac = ca.Function(
             "linearisation", [x, u, p],
@@ -447,6 +448,13 @@ class DrivelineModel:
         without it, ``h`` is :attr:`g`. Estimation and validation compare data with
         ``h``; linearisation and synthesis use the dynamics and :attr:`g`.
         """
+        # built once per reference: a fit's pass and its trajectories read alike
+        key = tuple(sorted((reference or {}).items()))
+        if key not in self._readings:
+            self._readings[key] = self._reading_function(reference)
+        return self._readings[key]
+
+    def _reading_function(self, reference: dict[str, float] | None) -> ca.Function:
         n = self.n_states
         x = ca.SX.sym("x", n)
         u = ca.SX.sym("u")
