@@ -57,6 +57,12 @@ class SolverError(DrvidError):
     exit_code = 1
 
 
+class CyclingError(SolverError):
+    """A fit gave up where its iterates cycled without progress (IPOPT status
+    ``Stopped_Cycling``, only for a fit that another constraint-curvature setting
+    follows): that setting, not another start under this one, is the remedy."""
+
+
 def plain(value: Any, digits: int = 6) -> str:
     """A number as a user reads it: ``inf``, ``nan``, ``1.5`` (never ``np.float64(inf)``).
 

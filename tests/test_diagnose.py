@@ -606,9 +606,14 @@ def test_only_a_refit_that_another_curvature_setting_follows_gives_up_as_cycling
     veh = load_vehicle()
     calls = []
 
+    resumed = []
+
     def fake_fit(name, est, vehicle, init, o, ratios, fix, initial_states=None,
                  max_iter=None, limit=None, state_curvature=None, cog_passes=None,
-                 settle_on_best=False, stop_cycling=False):
+                 settle_on_best=False, stop_cycling=False, resume=None):
+        if resume is not None:
+            resumed.append((state_curvature, stop_cycling))
+            return resume
         calls.append((state_curvature, stop_cycling))
         if state_curvature:
             raise SolverError("estimation failed: IPOPT status Stopped_Cycling")
@@ -622,12 +627,46 @@ def test_only_a_refit_that_another_curvature_setting_follows_gives_up_as_cycling
              [(True, True), (False, False)] * 2),      # two starts of the width
             ("transmission_sensor_lag", "model1+transmission_sensor_lag", [(False, False)])):
         calls.clear()
+        resumed.clear()
         errors: list[str] = []
         best = search._refit_fold(model, effect, fold, veh, opts, {}, {},
                                   build_model(model, gear=5, vehicle=veh), None,
                                   RefitLimit(), errors)
         assert best is not None and calls == expected
         assert all("Stopped_Cycling" in e for e in errors)
+        # the best of several starts goes on with its sensor timing, as it was fitted
+        assert resumed == ([(False, False)] if len(expected) > 2 else [])
+
+
+def test_a_fit_given_up_as_cycling_goes_to_the_next_setting_without_a_staged_start(
+        monkeypatch):
+    """A cycle is what the next curvature setting cures: no staged start after it (the
+    drive-shaft damping held, then freed), which follows any other failure."""
+    from types import SimpleNamespace
+
+    import driveline_id.diagnose.stages as st
+    from driveline_id.errors import CyclingError, SolverError
+
+    veh = load_vehicle()
+    fixes = []
+
+    def failing(error):
+        def fake_fit(name, datasets, vehicle=None, options=None, ratios=None):
+            fixes.append(sorted(options.fix))
+            if len(fixes) == 1:
+                raise error("estimation failed")
+            return SimpleNamespace(values=[{"c_d": 1000.0, "l": 5.0}], states=["x"])
+        return fake_fit
+
+    part = SimpleNamespace(gear=12)
+    monkeypatch.setattr(st, "fit", failing(CyclingError))
+    with pytest.raises(CyclingError):
+        st.fit_model("model3", [part], veh, stop_cycling=True)
+    assert fixes == [[]]
+    fixes.clear()
+    monkeypatch.setattr(st, "fit", failing(SolverError))
+    st.fit_model("model3", [part], veh, stop_cycling=True)
+    assert fixes == [[], ["c_d"], []]
 
 
 def test_a_validation_simulation_gives_up_where_it_cycles(short_lag, monkeypatch):

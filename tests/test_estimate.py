@@ -541,14 +541,14 @@ def test_a_fit_stopped_as_cycling_fails_with_its_own_status(gear1, monkeypatch):
     """A fit given up as cycling is a failure that names it (diagnose then tries the next
     curvature setting), not a converged result."""
     import driveline_id.estimate.progress as progress
-    from driveline_id.errors import SolverError
+    from driveline_id.errors import CyclingError
 
     path, _ = gear1
     lg = prepare_logs([path], Settings(model=LAG), load_vehicle())
     ds = [dataset(lg[0].estimation)]
     monkeypatch.setattr(progress, "CYCLING_ITERATIONS", 0)
     monkeypatch.setattr(progress, "CYCLING_JUMPS", 0)
-    with pytest.raises(SolverError, match="Stopped_Cycling"):
+    with pytest.raises(CyclingError, match="Stopped_Cycling"):
         fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions(stop_cycling=True))
     assert fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions()).success
 

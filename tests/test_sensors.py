@@ -239,3 +239,25 @@ def test_the_validation_simulation_prepares_the_data_with_the_fixed_cogs_in_one_
     assert ev.cost == pytest.approx(two.cost_per_log[0], rel=1e-6)
     assert np.allclose(ev.x0, two.states[0][0], rtol=1e-4, atol=1e-6)
     assert np.array_equal(ev.t, two.datasets[0].t)
+
+
+def test_the_sensor_timing_alternation_goes_on_from_a_pass_as_in_one_fit(tmp_path):
+    """A fit's first pass, its alternation continued afterwards, is the fit with all its
+    passes (diagnose compares several starts after one pass and moves only the best
+    one's timing on)."""
+    from driveline_id.estimate import FitOptions, continue_cog_passes, fit
+    from driveline_id.pipeline import dataset, prepare_logs
+
+    model = "model1+transmission_sensor_lag+cog_wheel_averaging"
+    path, _ = _log(tmp_path, "alt", SETS["half"], seed=5, duration=60.0)
+    veh = load_vehicle()
+    est = dataset(prepare_logs([path], Settings(model=model), veh)[0].estimation)
+    whole = fit(model, [est], vehicle=veh, options=FitOptions(cog_passes=3))
+    assert whole.cog_passes >= 2              # the config's cogs are twice the log's
+    first = fit(model, [est], vehicle=veh, options=FitOptions(cog_passes=1))
+    assert first.cog_passes == 1
+    went_on = continue_cog_passes(model, first, vehicle=veh,
+                                  options=FitOptions(cog_passes=3))
+    assert went_on.cog_passes == whole.cog_passes
+    assert went_on.iterations == whole.iterations
+    assert went_on.values[0] == whole.values[0] and went_on.cost == whole.cost

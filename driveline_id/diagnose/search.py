@@ -8,6 +8,7 @@ step's best candidate becomes a finding, with its evidence and alternatives, is
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -43,6 +44,8 @@ from .start import (
 )
 from .statistics import Candidate, judge
 from .warmstart import extended_name, physical_name, warm_start, warm_states
+
+_log = logging.getLogger(__name__)
 
 # the findings and the start moved to their own modules; their names stay importable here
 __all__ = [
@@ -112,7 +115,13 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
              and k not in fix} if extra_start else {}
     curvatures = distinct_curvatures(
         opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m)
-    for start in [*starts, other] if other else starts:
+    runs = [*starts, other] if other else starts
+    # several starts are compared on the data as the current model prepared them, and
+    # only the best one's sensor timing is then moved on (fit's alternation): the
+    # others' cog passes, which cannot make them the best, are not spent
+    several = len(runs) > 1
+    how_best: tuple = ()
+    for start in runs:
         if limit.spent():
             errors.append(limit.reason())
             break
@@ -133,14 +142,26 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
                 # a setting that another follows gives up where its iterates cycle
                 res = fit_model(name, fitted, vehicle, ini, opts, ratios, fix, X0,
                                 limit=limit, state_curvature=curv, settle_on_best=True,
-                                stop_cycling=n_curv < len(curvatures) - 1)
+                                stop_cycling=n_curv < len(curvatures) - 1,
+                                cog_passes=1 if several else None)
             except (DrvidError, RuntimeError) as exc:
                 check_interrupt()
                 errors.append(str(exc))
                 continue
             if best is None or res.cost < best.cost:
                 best, ini_best = res, ini
+                how_best = (X0, curv, n_curv < len(curvatures) - 1)
             break
+    if best is not None and several and not limit.spent():
+        X0, curv, stop = how_best
+        try:
+            best = fit_model(name, fitted, vehicle, ini_best, opts, ratios, fix, X0,
+                             limit=limit, state_curvature=curv, settle_on_best=True,
+                             stop_cycling=stop, resume=best)
+        except (DrvidError, RuntimeError) as exc:
+            # the best start's first pass stands (its timing as the current model's)
+            check_interrupt()
+            _log.info("%s: the best start's cog passes failed (%s)", name, exc)
     if best is None and not limit.spent():
         # the warm starts failed: an effect the current model lacks can have pulled its
         # fit far from the extended model's optimum (a 0.2 s sensor lag in gear 14: the

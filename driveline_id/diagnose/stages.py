@@ -28,8 +28,16 @@ import casadi as ca
 import numpy as np
 from scipy import optimize
 
-from ..errors import DrvidError, SolverError
-from ..estimate import Dataset, FitOptions, FitResult, cost_32, cost_weights, fit
+from ..errors import CyclingError, DrvidError, SolverError
+from ..estimate import (
+    Dataset,
+    FitOptions,
+    FitResult,
+    continue_cog_passes,
+    cost_32,
+    cost_weights,
+    fit,
+)
 from ..estimate.options import state_curvature_of
 from ..innovations import NoiseModel, Readings, predict_readings
 from ..models import OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
@@ -170,7 +178,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
               initial_states: Sequence[np.ndarray] | None = None,
               max_iter: int | None = None, limit: RefitLimit | None = None,
               state_curvature: bool | None = None, cog_passes: int | None = None,
-              settle_on_best: bool = False, stop_cycling: bool = False) -> FitResult:
+              settle_on_best: bool = False, stop_cycling: bool = False,
+              resume: FitResult | None = None) -> FitResult:
     """Fit ``model_name`` on the estimation parts ``est`` (warm start ``init``,
     parameters ``fix`` held), stopped where ``limit`` is spent (None: no limit; its
     iterations are counted at every IPOPT iteration).
@@ -181,12 +190,16 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     (``FitOptions.settle_on_best``; for a candidate's refit, which is only compared
     with the model it extends). ``stop_cycling``: give up where the iterates cycle
     without progress (``FitOptions.stop_cycling``; for a fit that another curvature
-    setting follows).
+    setting follows). ``resume``: a fit of ``model_name`` on ``est`` with these arguments
+    and fewer cog passes, whose sensor-timing alternation goes on from where it ended
+    (:func:`~driveline_id.estimate.continue_cog_passes`).
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
     with everything free from that solution (in the top gears the damping is
-    poorly conditioned and IPOPT otherwise wanders around the optimum)."""
+    poorly conditioned and IPOPT otherwise wanders around the optimum). Not a fit
+    given up as cycling (:class:`~driveline_id.errors.CyclingError`): the next
+    curvature setting follows it."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
@@ -205,7 +218,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
         if late():
             raise _OverTimeError(limit.reason())
 
-    def run(ini: dict, fx: dict, states) -> FitResult:
+    def fit_options(ini: dict, fx: dict, states) -> FitOptions:
         ip = dict(REFIT_IPOPT)
         if states is not None:
             # a warm start sits near the optimum: a large barrier parameter would push
@@ -220,33 +233,50 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                         initial_states=list(states) if states else None, ipopt=ip,
                         cog_passes=cog_passes or opts.cog_passes,
                         settle_on_best=settle_on_best, stop_cycling=stop_cycling)
-        return fit(model_name, list(est), vehicle=vehicle, options=fo,
+        return fo
+
+    def run(ini: dict, fx: dict, states) -> FitResult:
+        return fit(model_name, list(est), vehicle=vehicle, options=fit_options(ini, fx, states),
                    ratios=list(ratios) if ratios else None)
 
     # CasADi prints the traceback of a stopped callback on stderr: keep it out of
     # the user's terminal
     with contextlib.redirect_stderr(io.StringIO()):
         try:
-            try:
-                return run(init, fix, initial_states)
-            except SolverError:
-                check_interrupt()
-                if late():
-                    raise
-                # staged start: the drive-shaft damping, poorly conditioned in the top
-                # gears, held first, then freed from that solution
-                held = {n: init.get(n, m.default_values()[n]) for n in STAGED_HOLD
-                        if n in m.param_names and n not in fix}
-                if not held:
-                    raise
-                first = run(init, {**fix, **held}, initial_states)
-                ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
-                return run(ini2, fix, first.states)
+            if resume is not None:
+                return continue_cog_passes(model_name, resume, vehicle=vehicle,
+                                           options=fit_options(init, fix, initial_states),
+                                           ratios=list(ratios) if ratios else None)
+            return _with_staged_start(run, m, init, fix, initial_states, late)
         except SolverError as exc:
             check_interrupt()
             if late():
                 raise SolverError(f"estimation stopped: {limit.reason()} ({exc})") from None
             raise
+
+
+def _with_staged_start(run: Callable, m: DrivelineModel, init: dict, fix: dict,
+                       initial_states, late: Callable[[], bool]) -> FitResult:
+    """``run(init, fix, initial_states)``, and where it fails (not by cycling, nor out of
+    time) the staged start: the drive-shaft damping, poorly conditioned in the top
+    gears, held first, then freed from that solution."""
+    try:
+        return run(init, fix, initial_states)
+    except CyclingError:
+        # the next curvature setting is the remedy for a cycle: traced, the staged start
+        # after one failed in 6 of 7 cases, 100-200 iterations each
+        raise
+    except SolverError:
+        check_interrupt()
+        if late():
+            raise
+        held = {n: init.get(n, m.default_values()[n]) for n in STAGED_HOLD
+                if n in m.param_names and n not in fix}
+        if not held:
+            raise
+        first = run(init, {**fix, **held}, initial_states)
+        ini2 = {k: v for k, v in first.values[0].items() if k != "l"}
+        return run(ini2, fix, first.states)
 
 
 def distinct_curvatures(tries: Sequence[bool | None], model) -> list[bool]:

@@ -50,7 +50,7 @@ the fit; ``reference`` CasADi AD of the whole NLP, the test reference of ``block
 
 from .covariance import autocorrelation_time
 from .dataset import Dataset
-from .driver import COG_SETTLE_STD, WARM_MU_INIT, fit
+from .driver import COG_SETTLE_STD, WARM_MU_INIT, continue_cog_passes, fit
 from .metrics import channel_weights, cost_32, cost_weights, fit_percent
 from .options import FitOptions
 from .parameters import ALPHA_MIN_STEPS_RK4, split_parameter_info
@@ -69,7 +69,8 @@ __all__ = [
     "ALPHA_MIN_STEPS_RK4", "COG_SETTLE_STD", "EULER_MAX_STEP", "FLAT_COST_CHANGE",
     "FLAT_COST_FEASIBLE", "FLAT_COST_ITERATIONS", "POORLY_DETERMINED", "SUCCESS_STATUSES",
     "WARM_MU_INIT", "Dataset", "FitOptions", "FitResult", "_FlatCost",
-    "autocorrelation_time", "available_cores", "channel_weights", "cost_32", "cost_weights",
+    "autocorrelation_time", "available_cores", "channel_weights", "continue_cog_passes",
+    "cost_32", "cost_weights",
     "default_substeps", "fit", "fit_percent", "initial_states_from_data",
     "interval_threads", "set_interval_threads", "split_parameter_info", "stderr_progress",
     "worker_threads",

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError, SolverError
+from ..errors import CyclingError, InputError, SolverError
 from ..models import DrivelineModel, build_model
 from ..vehicle import Vehicle, load_vehicle
 from .blocks import block_nlp
@@ -75,10 +75,29 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
     """
     opts = options or FitOptions()
     res = _fit_pass(model_name, datasets, vehicle=vehicle, options=opts, ratios=ratios)
+    return continue_cog_passes(model_name, res, vehicle=vehicle, options=opts, ratios=ratios)
+
+
+def continue_cog_passes(model_name: str, res: FitResult, *, vehicle: Vehicle | None = None,
+                        options: FitOptions | None = None,
+                        ratios: Sequence[dict] | None = None) -> FitResult:
+    """The sensor-timing alternation of :func:`fit` from its pass ``res``, fitted with
+    ``options`` on the data as ``res`` holds them: the data prepared with the cogs it
+    found and fitted again, warm-started from the last pass, until the timing settles
+    or ``options.cog_passes`` passes, those of ``res`` included, are done (a model
+    without cog-wheel sensors: ``res`` itself).
+
+    Raises
+    ------
+    SolverError
+        A pass failed, and ``options.settle_on_best`` does not let the previous one
+        stand.
+    """
+    opts = options or FitOptions()
     if not res.models[0].has_cog_sensors or not all(d.can_reshift for d in res.datasets):
         return res
     build_s, solve_s, iters = res.build_s, res.solve_s, res.iterations
-    for _ in range(max(0, opts.cog_passes - 1)):
+    for _ in range(max(0, opts.cog_passes - res.cog_passes)):
         cogs = {out: res.values[0][name] for out, name in res.models[0].cog_parameters.items()}
         if _cog_timing_settled(res, cogs):
             break
@@ -96,10 +115,10 @@ def fit(model_name: str, datasets: Sequence[Dataset], *, vehicle: Vehicle | None
             # the difference)
             _log.info("%s: cog pass failed (%s); the previous pass stands", model_name, exc)
             break
+        nxt.cog_passes = res.cog_passes + 1
         res = nxt
         build_s, solve_s, iters = build_s + res.build_s, solve_s + res.solve_s, \
             iters + res.iterations
-        res.cog_passes += 1
     res.build_s, res.solve_s, res.iterations = build_s, solve_s, iters
     return res
 
@@ -243,6 +262,8 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
             wopt, status = flat.best_x, "Solved_To_Best_Iterate"
         else:
             status = "Solved_To_Flat_Cost"
+    if status == "Stopped_Cycling":
+        raise CyclingError(_advice(status, iters))
     if status not in SUCCESS_STATUSES or not np.all(np.isfinite(wopt)):
         raise SolverError(_advice(status, iters))
     return _Solution(wopt, status, iters, build_s, solve_s)
