@@ -102,9 +102,11 @@ class DiagnoseOptions:
         connection with the drive shaft is identifiable, (3.4)-(3.5), and the
         drive shaft's k, c stay free, so the candidate tests the structure.
     candidate_starts
-        Starting values tried for an effect's own parameters (the refit with
-        the lowest estimation cost is kept): the backlash width from a narrow
-        and a wide start, since a dead zone makes the cost multimodal in it.
+        Starting values tried for an effect's own parameters (each refitted on
+        the data as the current model prepared them; the refit with the lowest
+        estimation cost is kept, and only its sensor timing moved on): the
+        backlash width from a narrow and a wide start, since a dead zone makes
+        the cost multimodal in it.
     max_iter_start
         IPOPT iteration limit of the start model's fit.
     candidate_iterations
