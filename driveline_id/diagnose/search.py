@@ -118,9 +118,9 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
     runs = [*starts, other] if other else starts
     # several starts are compared on the data as the current model prepared them, and
     # only the best one's sensor timing is then moved on (fit's alternation): the
-    # others' cog passes, which cannot make them the best, are not spent
+    # comparison needs none of the others' cog passes
     several = len(runs) > 1
-    how_best: tuple = ()
+    how_best: tuple = ()        # (X0, curvature) of the best start's refit
     for start in runs:
         if limit.spent():
             errors.append(limit.reason())
@@ -149,15 +149,14 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
                 errors.append(str(exc))
                 continue
             if best is None or res.cost < best.cost:
-                best, ini_best = res, ini
-                how_best = (X0, curv, n_curv < len(curvatures) - 1)
+                best, ini_best, how_best = res, ini, (X0, curv)
             break
     if best is not None and several and not limit.spent():
-        X0, curv, stop = how_best
+        X0, curv = how_best
         try:
             best = fit_model(name, fitted, vehicle, ini_best, opts, ratios, fix, X0,
                              limit=limit, state_curvature=curv, settle_on_best=True,
-                             stop_cycling=stop, resume=best)
+                             stop_cycling=curv != curvatures[-1], resume=best)
         except (DrvidError, RuntimeError) as exc:
             # the best start's first pass stands (its timing as the current model's)
             check_interrupt()
