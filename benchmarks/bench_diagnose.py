@@ -1,7 +1,7 @@
 """Error rates of `drvid diagnose`: hidden effect -> named effect over many simulated logs.
 
 Run by hand: ``python benchmarks/bench_diagnose.py [--jobs 2] [--quick] [--cases 3,17]
-[--out FILE]``.
+[--test-all-candidates] [--out FILE]``.
 Each case simulates a 60 s log (``drvid simulate``'s logger and cog-wheel sensors)
 from Model 1 with one hidden effect, or none, in gears 1, 5, 8 and 14, with effect
 sizes from half to twice the README's, several seeds, and two sensor sets: the
@@ -107,8 +107,10 @@ def _spec(case: dict):
                      wheel_sensor=SensorSpec(w, 0.005, 0.001), **extra)
 
 
-def run_case(case: dict) -> dict:
-    """Simulate the case's log and diagnose it from Model 1 with the default config."""
+def run_case(case: dict, test_all: bool = False) -> dict:
+    """Simulate the case's log and diagnose it from Model 1 with the default config
+    (``test_all``: the predictive test run for every candidate, as
+    ``--test-all-candidates``; the decisions are the same)."""
     from driveline_id.diagnose import DiagnoseOptions, diagnose
     from driveline_id.pipeline import Settings, dataset, prepare_logs
     from driveline_id.synthetic import synthesize, write_log
@@ -126,7 +128,8 @@ def run_case(case: dict) -> dict:
         try:
             # one process per case: the cases themselves run in parallel
             diag = diagnose(est, val, "model1", veh,
-                            options=DiagnoseOptions(max_steps=1, jobs=1))
+                            options=DiagnoseOptions(max_steps=1, jobs=1,
+                                                    test_below_floor=test_all))
         except Exception as exc:  # noqa: BLE001 - a failed case is a result of the benchmark
             return {**case, "named": "error", "error": str(exc)[:200],
                     "wall_s": time.perf_counter() - t0}
@@ -246,6 +249,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the first 12 cases only")
     ap.add_argument("--cases", default="",
                     help="comma-separated case numbers (0-based) to run only those")
+    ap.add_argument("--test-all-candidates", action="store_true",
+                    help="run every candidate's predictive test (its p-value recorded also "
+                         "below the practical floor)")
     ap.add_argument("--out", default="bench_diagnose_results.yaml",
                     help="YAML file of every case's result")
     args = ap.parse_args()
@@ -258,7 +264,7 @@ def main() -> None:
     t0 = time.perf_counter()
     results = []
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futs = {pool.submit(run_case, c): c for c in todo}
+        futs = {pool.submit(run_case, c, args.test_all_candidates): c for c in todo}
         for fut in as_completed(futs):
             r = fut.result()
             results.append(r)

@@ -72,6 +72,10 @@ def _is_params(path: str) -> bool:
 @click.option("--alpha-level", type=click.FloatRange(1e-12, 0.5), default=0.01,
               show_default=True,
               help="Significance level of the test of a candidate's predictive gain.")
+@click.option("--test-all-candidates", "test_all", is_flag=True,
+              help="Run the test of the predictive gain for every candidate (default: only "
+                   "for one whose gap shrinks by the practical floor; the others are "
+                   "rejected either way, their p-values left empty).")
 @click.option("--sensors", type=click.Choice(["estimate", "config"]), default=None,
               help="[default: estimate for a truck, config for a bench] estimate: the "
                    "speed sensors' cogs estimated before the search and "
@@ -101,7 +105,8 @@ def _is_params(path: str) -> bool:
 @handle_errors
 def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate_hz, filter_hz,
              discretisation, max_steps, effects, min_reduction, min_channel_reduction,
-             time_limit, alpha_level, sensors, jobs, one_way, out, out_params, plot_dir,
+             time_limit, alpha_level, test_all, sensors, jobs, one_way, out, out_params,
+             plot_dir,
              no_plots, report_dir, no_report, no_cog, quiet, j1939, dbc):
     """Find the physical effect a model is missing, add it, and show the gap shrink.
 
@@ -115,7 +120,9 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
     instants gain log-likelihood (one-sided t-test over 2 s windows, p <
     --alpha-level). Worthwhile: the validation gap (cost (3.2) per sample)
     shrinks by at least --min-reduction % in total or --min-channel-reduction
-    % on one channel. A log with nothing missing gives no finding. The speed
+    % on one channel; this is checked first, and the test is run only for a
+    candidate that passes it (--test-all-candidates: for all). A log with
+    nothing missing gives no finding. The speed
     sensors' cogs are estimated first and reported (--sensors estimate); every
     model of the search then carries the cog-wheel reading model with the cogs
     these data determine free, so a vehicle config with other sensors than the
@@ -156,7 +163,8 @@ def diagnose(inputs, model, gear, vehicle, columns_file, split, split_time, rate
                            scale_time=time_limit is None,
                            filter_hz=settings.filter_hz, progress=progress,
                            sensors=sensors or default_sensors(veh),
-                           cross_validate=not one_way, jobs=jobs)
+                           cross_validate=not one_way, jobs=jobs,
+                           test_below_floor=test_all)
     if not quiet:
         for lg in prepared:
             for w in lg.warnings:

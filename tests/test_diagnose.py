@@ -11,6 +11,7 @@ nothing missing gives no finding.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -753,12 +754,17 @@ def test_a_steps_candidates_tested_fold_by_fold_in_the_workers_are_the_serial_on
     assert [c.effect for c in step.candidates] == list(effects[:2])
     for a, b in zip(serial, step.candidates, strict=True):
         assert a.reason == b.reason and a.iterations == b.iterations > 0
-        assert a.gap == b.gap and a.p_value == b.p_value and a.significant == b.significant
+        assert a.gap == b.gap and a.significant == b.significant
+        assert a.test == b.test and np.array_equal(a.p_value, b.p_value, equal_nan=True)
         assert a.channel_reduction_percent == b.channel_reduction_percent
         for fa, fb in zip(a.stage.folds, b.stage.folds, strict=True):
             assert fa.fit.values[0] == fb.fit.values[0]
             assert np.array_equal(fa.evaluations[0].y_hat, fb.evaluations[0].y_hat)
-            assert np.array_equal(fa.readings[0].noise.vector(), fb.readings[0].noise.vector())
+            # predicted (after the folds, in this process) only above the practical floor
+            assert (fa.readings[0] is None) == (fb.readings[0] is None) == (not a.readings)
+            if fa.readings[0] is not None:
+                assert np.array_equal(fa.readings[0].noise.vector(),
+                                      fb.readings[0].noise.vector())
         assert a.stage.fixed == b.stage.fixed
     assert step.candidates[1].significant               # the hidden lag, named either way
 
@@ -810,3 +816,57 @@ def test_candidates_start_in_the_order_of_their_expected_time():
     assert expected_cost("transmission_sensor_lag", current, veh, opts) == \
         pytest.approx(2 * REFIT_COST["transmission_sensor_lag"])
     assert max(cost, key=cost.get) == "clutch_nonlinearity"
+
+
+def test_a_candidate_below_the_practical_floor_is_rejected_without_predicting_its_readings(
+        short_lag):
+    """Its readings' predictions (a Kalman predictor and its noise fit per fold) could not
+    change the decision: they are made only for a candidate whose gap shrinks by the
+    floor, and with test_below_floor for every one, with the same gaps and decisions."""
+    from driveline_id.diagnose.stages import fit_stage
+    from driveline_id.diagnose.statistics import NOT_RUN_TEST_NAME, TEST_NAME
+
+    path, _ = short_lag
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    opts = dg.DiagnoseOptions(sensors="config")
+    current = fit_stage("model1+cog_wheel_averaging", est, val, veh, options=opts)
+    lag, drag = (dg.test_candidate(e, current, veh, opts)
+                 for e in ("transmission_sensor_lag", "quadratic_air_drag"))
+    # the hidden 0.11 s lag clears the floor and is tested on its predicted readings
+    assert lag.reduction_percent > opts.min_reduction_percent and lag.test == TEST_NAME
+    assert lag.significant and lag.p_value < opts.alpha_level and lag.readings > 0
+    assert all(r is not None for f in lag.stage.folds for r in f.readings)
+    # the drag changes nothing: rejected below the floor, its readings not predicted
+    assert drag.reduction_percent < opts.min_reduction_percent
+    assert not drag.significant and drag.test == NOT_RUN_TEST_NAME
+    assert np.isnan(drag.p_value) and drag.readings == 0
+    assert "run only above that floor" in drag.reason
+    assert all(r is None for f in drag.stage.folds for r in f.readings)
+    every = dg.test_candidate("quadratic_air_drag", current, veh,
+                              replace(opts, test_below_floor=True))
+    assert every.test == TEST_NAME and np.isfinite(every.p_value) and every.readings > 0
+    assert not every.significant
+    assert every.gap == drag.gap and every.iterations == drag.iterations
+    assert every.reduction_percent == drag.reduction_percent
+
+
+def test_cli_test_all_candidates_runs_every_candidates_test(short_lag, monkeypatch, tmp_path):
+    """--test-all-candidates reaches the search as DiagnoseOptions.test_below_floor."""
+    import cli.diagnose_cmd as cmd
+    from driveline_id.errors import InputError
+
+    seen = []
+
+    def stop(start_model, pf, prepared, settings, veh, opts):
+        seen.append(opts.test_below_floor)
+        raise InputError("stopped before the search")
+
+    monkeypatch.setattr(cmd, "diagnose_logs", stop)
+    path, _ = short_lag
+    for extra in ([], ["--test-all-candidates"]):
+        r = CliRunner().invoke(main, ["diagnose", "--model", "model1", path, "--quiet",
+                                      "--out", str(tmp_path / "d.yaml"), *extra])
+        assert r.exit_code != 0 and "stopped before the search" in r.output
+    assert seen == [False, True] and os.listdir(tmp_path) == []

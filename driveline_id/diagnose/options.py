@@ -168,6 +168,10 @@ class DiagnoseOptions:
     cog_passes
         Most data preparations per fit of a model with cog-wheel sensors (each fit
         moves the data's timing with its cogs, :func:`driveline_id.estimate.fit`).
+    test_below_floor
+        Run the test of the predictive gain for every candidate, also for one whose
+        gap does not shrink by the practical floor (it is rejected either way; by
+        default its readings are not predicted and its p-value is left empty).
     """
 
     max_steps: int = 3
@@ -202,6 +206,7 @@ class DiagnoseOptions:
     cross_validate: bool = True
     jobs: int | None = None
     cog_passes: int = 3
+    test_below_floor: bool = False
 
 
 def say(opts: DiagnoseOptions, msg: str) -> None:

@@ -32,6 +32,8 @@ from .stages import (
     fit_model,
     interruptible,
     pool_result,
+    predict_fold_readings,
+    readings_at_hand,
     validate_fold,
 )
 from .start import (
@@ -42,7 +44,7 @@ from .start import (
     fit_start,
     search_fix,
 )
-from .statistics import Candidate, judge
+from .statistics import Candidate, judge, meets_practical_floor
 from .warmstart import extended_name, physical_name, warm_start, warm_states
 
 _log = logging.getLogger(__name__)
@@ -253,8 +255,10 @@ def _test_fold(effect: str, current: Stage, k: int, setup: _CandidateSetup,
         return outcome(None, f"refit failed: {errors[-1] if errors else 'no start'}")
     noise = [r.noise if r is not None else None for r in fold.readings]
     try:
+        # the readings are predicted once the candidate's folds show it above the
+        # practical floor (_finish_candidate)
         return outcome(validate_fold(fold.name, best, fold.fitted, fold.validated, vehicle,
-                                     opts, noise), None)
+                                     opts, noise, readings=opts.test_below_floor), None)
     except (DrvidError, RuntimeError) as exc:
         return outcome(None, f"simulation on the validation part failed: {exc}")
 
@@ -279,7 +283,17 @@ def _finish_candidate(cand: Candidate, current: Stage, setup: _CandidateSetup,
         cand.reason = outcomes[failed].reason
         return cand
     cand.stage = Stage(setup.name, [o.fold for o in outcomes], cand.wall_s, setup.fix)
-    judge(cand, current, opts)
+    # a candidate below the practical floor is rejected whatever its predictive gain: its
+    # readings (a Kalman predictor and its noise fit per fold) are predicted only above it
+    tested = opts.test_below_floor or not all(readings_at_hand(f) for f in cand.stage.folds)
+    if not tested and meets_practical_floor(current, cand.stage, opts):
+        t0 = time.perf_counter()
+        for fold, base in zip(cand.stage.folds, current.folds, strict=True):
+            predict_fold_readings(fold, [r.noise if r is not None else None
+                                         for r in base.readings])
+        cand.wall_s += time.perf_counter() - t0
+        tested = True
+    judge(cand, current, opts, tested)
     if cand.effect == "propeller_shaft_flexibility" and not cand.significant:
         cand.reason += "; " + PROPELLER_NOTE
     return cand

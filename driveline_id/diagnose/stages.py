@@ -434,9 +434,11 @@ def interruptible():
 def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
                   validated: Sequence[Dataset], vehicle: Vehicle,
                   options: DiagnoseOptions | None = None,
-                  noise_start: Sequence[NoiseModel | None] | None = None) -> Fold:
-    """Simulate a fit on the parts ``validated`` (output error, x0 re-estimated) and
-    predict its readings there one step ahead.
+                  noise_start: Sequence[NoiseModel | None] | None = None,
+                  readings: bool = True) -> Fold:
+    """Simulate a fit on the parts ``validated`` (output error, x0 re-estimated) and,
+    with ``readings``, predict its readings there one step ahead (else they are left
+    for :func:`predict_fold_readings`).
 
     If the multiple-shooting evaluation fails, the state at the end of the fitted part
     (when the validated part follows it) or at its start (when it precedes it) is the
@@ -454,8 +456,25 @@ def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
             ev = simulate_single_shooting(res.models[d], res.values[d], ds, x0,
                                           opts.discretisation)
         evals.append(ev)
-        reads.append(_readings(res, d, ds, ev, noise_start[d] if noise_start else None))
+        reads.append(_readings(res, d, ds, ev, noise_start[d] if noise_start else None)
+                     if readings else None)
     return Fold(name, res, evals, reads, list(fitted), list(validated))
+
+
+def predict_fold_readings(fold: Fold,
+                          noise_start: Sequence[NoiseModel | None] | None = None) -> None:
+    """Predict the readings of ``fold``'s validated parts one step ahead (those
+    :func:`validate_fold` left out), its fit started at each simulation's state."""
+    fold.readings = [_readings(fold.fit, d, ds, ev, noise_start[d] if noise_start else None)
+                     for d, (ds, ev) in enumerate(zip(fold.validated, fold.evaluations,
+                                                      strict=True))]
+
+
+def readings_at_hand(fold: Fold) -> bool:
+    """Whether the logged samples of every validated part are at hand (else the
+    readings cannot be predicted)."""
+    return all(ds.prepared is not None and ds.prepared.raw is not None
+               for ds in fold.validated)
 
 
 def _readings(res: FitResult, d: int, ds: Dataset, ev: Evaluation,

@@ -27,6 +27,12 @@ A candidate counts when both conditions hold:
    channel with the largest noise floor). A statistically clear gain that
    leaves the simulation as it was is not a missing effect worth a parameter.
 
+The statistical test is run only for a candidate that meets the practical condition
+(:func:`meets_practical_floor`): one that does not is rejected whatever its p-value,
+and its readings' predictions (a Kalman predictor with its noise fit per fold, most of a
+validation's time) would change nothing (``DiagnoseOptions.test_below_floor`` runs it
+for every candidate).
+
 A third check guards against a gain that is not the effect's own: a candidate
 whose own parameter (the sensor lag alpha, the backlash width alpha_b, the drag
 coefficient c_w) lies within ``NULL_Z`` (2) standard deviations of its
@@ -60,6 +66,8 @@ from .stages import Stage
 TEST_NAME = "predictive_log_likelihood_window_t_test"
 #: the fallback test without the logged samples
 FALLBACK_TEST_NAME = "simulation_cost_window_t_test"
+#: the test of a candidate below the practical floor: not run
+NOT_RUN_TEST_NAME = "not_run_below_practical_floor"
 #: fewest windows the t-test is made with
 MIN_WINDOWS = 4
 
@@ -173,11 +181,44 @@ def _added_free(before: Stage, after: Stage) -> int:
     return max(0, len(after.fit.free_names) - len(before.fit.free_names))
 
 
-def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions) -> None:
+def gap_reductions(current: Stage, candidate: Stage) -> tuple[float, dict[str, float]]:
+    """The validation-gap reduction [%] from ``current`` to ``candidate``, in all and per
+    channel (each channel's part of the gap)."""
+    total = 100.0 * (1.0 - candidate.gap / current.gap) if current.gap > 0 else 0.0
+    cb, ca_ = current.channel_cost, candidate.channel_cost
+    return total, {ch: 100.0 * (1.0 - ca_[ch] / cb[ch]) if cb[ch] > 0 else 0.0
+                   for ch in OUTPUT_NAMES}
+
+
+def meets_practical_floor(current: Stage, candidate: Stage, opts: DiagnoseOptions) -> bool:
+    """The practical condition of the decision (module docstring): the gap shrinks by
+    ``min_reduction_percent``, or shrinks and one channel's part by
+    ``min_channel_reduction_percent``."""
+    total, channel = gap_reductions(current, candidate)
+    # the total gap is mostly the channel with the largest noise floor (in the top gears
+    # the engine's, from the torque between logging instants): an effect that shows in
+    # another channel counts when it takes that channel's part down as much
+    return total > 0 and (total >= opts.min_reduction_percent
+                          or max(channel.values()) >= opts.min_channel_reduction_percent)
+
+
+def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions, tested: bool = True
+          ) -> None:
     """The test of a refitted candidate against ``current`` (module docstring): fills in
-    q, the test figures, the reductions, whether it is significant and why."""
+    q, the test figures, the reductions, whether it is significant and why.
+
+    ``tested`` False: the candidate's readings were not predicted, since it does not
+    meet the practical floor; it is rejected for that, its test figures left empty."""
     st = cand.stage
     cand.q = _added_free(current, st)
+    cand.reduction_percent, cand.channel_reduction_percent = gap_reductions(current, st)
+    best_ch = max(OUTPUT_NAMES, key=lambda ch: cand.channel_reduction_percent[ch])
+    prac_ok = meets_practical_floor(current, st, opts)
+    if not tested and not prac_ok:
+        cand.test, cand.significant = NOT_RUN_TEST_NAME, False
+        cand.reason = (f"{_below_floor(cand, best_ch, opts)}: the predictive test is run "
+                       "only above that floor")
+        return
     sums, n, cand.test = window_gains(current, st, opts.window_s)
     cand.windows, cand.readings = int(sums.size), int(n)
     cand.statistic, cand.p_value = gain_t_test(sums)
@@ -186,18 +227,7 @@ def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions) -> None:
         cand.delta_bic = float(-2.0 * cand.loglik_gain + max(1, cand.q) * math.log(n))
     else:
         cand.delta_bic = delta_bic(current.cost, st.cost, cand.q, n)
-    cand.reduction_percent = 100.0 * (1.0 - st.gap / current.gap) if current.gap > 0 else 0.0
-    cb, ca_ = current.channel_cost, st.channel_cost
-    cand.channel_reduction_percent = {ch: 100.0 * (1.0 - ca_[ch] / cb[ch]) if cb[ch] > 0 else 0.0
-                                      for ch in OUTPUT_NAMES}
-    best_ch = max(OUTPUT_NAMES, key=lambda ch: cand.channel_reduction_percent[ch])
     stat_ok = np.isfinite(cand.p_value) and cand.p_value < opts.alpha_level
-    # the total gap is mostly the channel with the largest noise floor (in the top gears
-    # the engine's, from the torque between logging instants): an effect that shows in
-    # another channel counts when it takes that channel's part down as much
-    prac_ok = cand.reduction_percent > 0 and (
-        cand.reduction_percent >= opts.min_reduction_percent
-        or cand.channel_reduction_percent[best_ch] >= opts.min_channel_reduction_percent)
     cand.significant = bool(stat_ok and prac_ok)
     if not np.isfinite(cand.p_value):
         cand.reason = (f"not testable: {cand.windows} windows of {opts.window_s:g} s "
@@ -206,13 +236,17 @@ def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions) -> None:
         cand.reason = (f"predictive gain not significant (p = {cand.p_value:.3g} >= "
                        f"{opts.alpha_level:g})")
     elif not prac_ok:
-        cand.reason = (f"gap shrinks only {cand.reduction_percent:.1f} % "
-                       f"(< {opts.min_reduction_percent:g} %; on {best_ch} "
-                       f"{cand.channel_reduction_percent[best_ch]:.1f} % "
-                       f"< {opts.min_channel_reduction_percent:g} %)")
+        cand.reason = _below_floor(cand, best_ch, opts)
     else:
         cand.reason = "significant"
     _check_own_parameter(cand, st)
+
+
+def _below_floor(cand: Candidate, best_ch: str, opts: DiagnoseOptions) -> str:
+    return (f"gap shrinks only {cand.reduction_percent:.1f} % "
+            f"(< {opts.min_reduction_percent:g} %; on {best_ch} "
+            f"{cand.channel_reduction_percent[best_ch]:.1f} % "
+            f"< {opts.min_channel_reduction_percent:g} %)")
 
 
 def _check_own_parameter(cand: Candidate, st: Stage) -> None:
