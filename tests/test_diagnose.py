@@ -166,6 +166,15 @@ def short_lag(simulated_log):
                          duration=30.0, seed=31, values={"alpha": 0.11})
 
 
+def _fold_parts(log) -> tuple:
+    """(vehicle, estimation parts, validation parts) of a simulated log, prepared for
+    Model 1."""
+    path, _ = log
+    veh = load_vehicle()
+    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
+    return veh, [dataset(lg.estimation)], [dataset(lg.validation)]
+
+
 def test_workflow_names_a_sensor_lag_on_a_short_log(short_lag):
     path, _ = short_lag
     d = _run(path, candidates=("transmission_sensor_lag", "quadratic_air_drag"), max_steps=2)
@@ -712,10 +721,7 @@ def test_the_start_models_folds_fitted_at_once_in_the_workers_are_the_serial_one
     from driveline_id.diagnose.search import _process_pool
     from driveline_id.diagnose.stages import fit_stage
 
-    path, _ = short_lag
-    veh = load_vehicle()
-    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
-    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    veh, est, val = _fold_parts(short_lag)
     opts = dg.DiagnoseOptions(sensors="config")
     serial = fit_stage("model1", est, val, veh, options=opts)
     with _process_pool(2) as pool:
@@ -740,10 +746,7 @@ def test_a_steps_candidates_tested_fold_by_fold_in_the_workers_are_the_serial_on
     from driveline_id.diagnose.search import _process_pool, _test_all
     from driveline_id.diagnose.stages import fit_stage
 
-    path, _ = short_lag
-    veh = load_vehicle()
-    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
-    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    veh, est, val = _fold_parts(short_lag)
     effects = ("quadratic_air_drag", "transmission_sensor_lag", "cog_wheel_averaging")
     opts = dg.DiagnoseOptions(sensors="config", candidates=effects)
     current = fit_stage("model1+cog_wheel_averaging", est, val, veh, options=opts)
@@ -826,10 +829,7 @@ def test_a_candidate_below_the_practical_floor_is_rejected_without_predicting_it
     from driveline_id.diagnose.stages import fit_stage
     from driveline_id.diagnose.statistics import NOT_RUN_TEST_NAME, TEST_NAME
 
-    path, _ = short_lag
-    veh = load_vehicle()
-    lg = prepare_logs([path], Settings(model="model1"), veh)[0]
-    est, val = [dataset(lg.estimation)], [dataset(lg.validation)]
+    veh, est, val = _fold_parts(short_lag)
     opts = dg.DiagnoseOptions(sensors="config")
     current = fit_stage("model1+cog_wheel_averaging", est, val, veh, options=opts)
     lag, drag = (dg.test_candidate(e, current, veh, opts)
