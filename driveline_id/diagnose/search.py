@@ -44,7 +44,7 @@ from .start import (
     fit_start,
     search_fix,
 )
-from .statistics import Candidate, judge, meets_practical_floor
+from .statistics import NOT_RUN_TEST_NAME, Candidate, judge, meets_practical_floor
 from .warmstart import extended_name, physical_name, warm_start, warm_states
 
 _log = logging.getLogger(__name__)
@@ -334,8 +334,10 @@ def _test_fold_alone(effect: str, current: Stage, k: int, vehicle: Vehicle,
 
 def _report(opts: DiagnoseOptions, c: Candidate) -> None:
     if c.stage is not None:
+        test = (f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}" if c.test != NOT_RUN_TEST_NAME
+                else f"{'(below the floor: not tested)':<28}")
         _say(opts, f"  {c.effect:<28} gap {c.gap:10.4g}  {c.reduction_percent:6.1f} %  "
-                   f"p = {c.p_value:.2g}  dBIC {c.delta_bic:9.3g}  "
+                   f"{test}  "
                    f"{'significant' if c.significant else '-'}  "
                    f"({c.iterations} iterations, {c.wall_s:.1f} s)")
     else:
