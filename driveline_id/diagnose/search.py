@@ -253,12 +253,12 @@ def _test_fold(effect: str, current: Stage, k: int, setup: _CandidateSetup,
 
     if best is None:
         return outcome(None, f"refit failed: {errors[-1] if errors else 'no start'}")
-    noise = [r.noise if r is not None else None for r in fold.readings]
     try:
         # the readings are predicted once the candidate's folds show it above the
         # practical floor (_finish_candidate)
         return outcome(validate_fold(fold.name, best, fold.fitted, fold.validated, vehicle,
-                                     opts, noise, readings=opts.test_below_floor), None)
+                                     opts, fold.noise_models(),
+                                     readings=opts.test_below_floor), None)
     except (DrvidError, RuntimeError) as exc:
         return outcome(None, f"simulation on the validation part failed: {exc}")
 
@@ -289,8 +289,7 @@ def _finish_candidate(cand: Candidate, current: Stage, setup: _CandidateSetup,
     if not tested and meets_practical_floor(current, cand.stage, opts):
         t0 = time.perf_counter()
         for fold, base in zip(cand.stage.folds, current.folds, strict=True):
-            predict_fold_readings(fold, [r.noise if r is not None else None
-                                         for r in base.readings])
+            predict_fold_readings(fold, base.noise_models())
         cand.wall_s += time.perf_counter() - t0
         tested = True
     judge(cand, current, opts, tested)

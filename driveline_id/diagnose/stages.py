@@ -42,6 +42,7 @@ from ..estimate.options import state_curvature_of
 from ..innovations import NoiseModel, Readings, predict_readings
 from ..models import OUTPUT_NAMES, DrivelineModel, build_model, parse_model_name
 from ..pipeline import Evaluation
+from ..preprocess import RawSamples
 from ..simulate import discrete_step, simulate, stable_substeps
 from ..vehicle import Vehicle
 from .options import REFIT_IPOPT, STAGED_HOLD, VALIDATION_MAX_ITER, WARM_IPOPT, DiagnoseOptions
@@ -84,6 +85,10 @@ class Fold:
     @property
     def validation_cost_per_sample(self) -> float:
         return sum(e.cost for e in self.evaluations) / max(1, sum(e.n for e in self.evaluations))
+
+    def noise_models(self) -> list[NoiseModel | None]:
+        """Per log, the noise model of the readings' predictor (None: not predicted)."""
+        return [r.noise if r is not None else None for r in self.readings]
 
 
 @dataclass
@@ -160,7 +165,7 @@ class Stage:
 
     def noise_models(self) -> list[list[NoiseModel | None]]:
         """Per fold and log, the noise model of the readings' predictor."""
-        return [[r.noise if r is not None else None for r in f.readings] for f in self.folds]
+        return [f.noise_models() for f in self.folds]
 
 
 def fold_parts(est: Sequence[Dataset], val: Sequence[Dataset], cross_validate: bool
@@ -444,7 +449,7 @@ def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
     (when the validated part follows it) or at its start (when it precedes it) is the
     guess that single shooting refines."""
     opts = options or DiagnoseOptions()
-    evals, reads = [], []
+    evals = []
     for d, ds in enumerate(validated):
         try:
             ev = simulate_validation(res.model_name, res.values[d], ds, vehicle,
@@ -456,9 +461,10 @@ def validate_fold(name: str, res: FitResult, fitted: Sequence[Dataset],
             ev = simulate_single_shooting(res.models[d], res.values[d], ds, x0,
                                           opts.discretisation)
         evals.append(ev)
-        reads.append(_readings(res, d, ds, ev, noise_start[d] if noise_start else None)
-                     if readings else None)
-    return Fold(name, res, evals, reads, list(fitted), list(validated))
+    fold = Fold(name, res, evals, [None] * len(evals), list(fitted), list(validated))
+    if readings:
+        predict_fold_readings(fold, noise_start)
+    return fold
 
 
 def predict_fold_readings(fold: Fold,
@@ -473,19 +479,22 @@ def predict_fold_readings(fold: Fold,
 def readings_at_hand(fold: Fold) -> bool:
     """Whether the logged samples of every validated part are at hand (else the
     readings cannot be predicted)."""
-    return all(ds.prepared is not None and ds.prepared.raw is not None
-               for ds in fold.validated)
+    return all(_logged_samples(ds) is not None for ds in fold.validated)
+
+
+def _logged_samples(ds: Dataset) -> RawSamples | None:
+    return ds.prepared.raw if ds.prepared is not None else None
 
 
 def _readings(res: FitResult, d: int, ds: Dataset, ev: Evaluation,
               noise_start: NoiseModel | None) -> Readings | None:
-    prep = ds.prepared
-    if prep is None or prep.raw is None:
+    raw = _logged_samples(ds)
+    if raw is None:
         return None
     m = res.models[d]
     vals = {**res.values[d], "l": ev.load}
     try:
-        return predict_readings(m, vals, prep.raw, ev.x0, float(ev.t[0]), float(ev.t[-1]),
+        return predict_readings(m, vals, raw, ev.x0, float(ev.t[0]), float(ev.t[-1]),
                                 ds.cog_shift, noise_start=noise_start)
     except (DrvidError, RuntimeError):
         return None

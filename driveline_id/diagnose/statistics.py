@@ -194,7 +194,11 @@ def meets_practical_floor(current: Stage, candidate: Stage, opts: DiagnoseOption
     """The practical condition of the decision (module docstring): the gap shrinks by
     ``min_reduction_percent``, or shrinks and one channel's part by
     ``min_channel_reduction_percent``."""
-    total, channel = gap_reductions(current, candidate)
+    return clears_floor(*gap_reductions(current, candidate), opts)
+
+
+def clears_floor(total: float, channel: dict[str, float], opts: DiagnoseOptions) -> bool:
+    """:func:`meets_practical_floor` from the reductions [%] of :func:`gap_reductions`."""
     # the total gap is mostly the channel with the largest noise floor (in the top gears
     # the engine's, from the torque between logging instants): an effect that shows in
     # another channel counts when it takes that channel's part down as much
@@ -213,7 +217,7 @@ def judge(cand: Candidate, current: Stage, opts: DiagnoseOptions, tested: bool =
     cand.q = _added_free(current, st)
     cand.reduction_percent, cand.channel_reduction_percent = gap_reductions(current, st)
     best_ch = max(OUTPUT_NAMES, key=lambda ch: cand.channel_reduction_percent[ch])
-    prac_ok = meets_practical_floor(current, st, opts)
+    prac_ok = clears_floor(cand.reduction_percent, cand.channel_reduction_percent, opts)
     if not tested and not prac_ok:
         cand.test, cand.significant = NOT_RUN_TEST_NAME, False
         cand.reason = (f"{_below_floor(cand, best_ch, opts)}: the predictive test is run "
