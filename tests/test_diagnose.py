@@ -563,8 +563,9 @@ def test_curvature_settings_that_the_estimator_applies_alike_are_tried_once():
 def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_time_limit(
         monkeypatch):
     """Model 3 (the clutch) Gauss-Newton first, the backlash the exact curvature first, a
-    linear model once; a setting that fails (or, but for the last, cycles) hands over to
-    the next, each with the candidates' time limit."""
+    linear model once; a setting that fails hands over to the next, each with the
+    candidates' time limit, and the exact curvature also where it cycles if Gauss-Newton
+    follows."""
     import driveline_id.diagnose.stages as st
     from driveline_id.errors import SolverError
     from driveline_id.vehicle import load_vehicle
@@ -577,13 +578,13 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
                                            vehicle=veh), opts) == [False, True]
     assert st.start_curvatures(build_model("model1+drive_shaft_backlash", gear=5,
                                            vehicle=veh), opts) == [True, False]
-    calls = []
+    calls, failing = [], {False}
 
     def fake_fit(name, est, vehicle, init, o, ratios, fix, max_iter=None, limit=None,
                  state_curvature=None, cog_passes=None, stop_cycling=False):
         calls.append((state_curvature, limit.seconds, limit.deadline is not None,
                       stop_cycling))
-        if state_curvature is False:
+        if state_curvature in failing:
             raise SolverError("Maximum_Iterations_Exceeded")
         return "fitted"
 
@@ -593,9 +594,14 @@ def test_a_start_fit_tries_its_effects_curvature_settings_in_turn_each_with_a_ti
         gear = 12
 
     assert st.fit_start_model("model3", [Part()], veh, options=opts) == "fitted"
-    # the first setting gives up where it cycles, the last (and a linear model's only
-    # one) runs to its own end
-    assert calls == [(False, 90.0, True, True), (True, 90.0, True, False)]
+    # Gauss-Newton runs to its own end, and so does the last setting
+    assert calls == [(False, 90.0, True, False), (True, 90.0, True, False)]
+    calls.clear()
+    # the exact curvature gives up where it cycles when Gauss-Newton follows
+    failing.add(True)
+    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
+        st.fit_start_model("model1+drive_shaft_backlash", [Part()], veh, options=opts)
+    assert calls == [(True, 90.0, True, True), (False, 90.0, True, False)]
     calls.clear()
     with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
         st.fit_start_model("model1", [Part()], veh, options=opts)

@@ -312,13 +312,19 @@ def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                     max_iter: int | None = None, cog_passes: int | None = None) -> FitResult:
     """A fit the search starts from (the sensors' timing, the start model on one fold):
     :func:`fit_model` with the settings of :func:`start_curvatures` in turn until one
-    converges, each stopped after ``candidate_time_s`` (0: no limit), each but the last
-    where its iterates cycle (``stop_cycling``).
+    converges, each stopped after ``candidate_time_s`` (0: no limit). An exact-curvature
+    setting that Gauss-Newton follows (the backlash) gives up where its iterates cycle
+    (``stop_cycling``); Gauss-Newton (the clutch's first setting) runs to its own end and
+    the staged start, as the last setting does.
 
     A nonlinear model's fit with the curvature that does not suit it can turn
     pathological rather than fail: Model 3's sensor-timing fit in gear 12 with the exact
     curvature took 13 s per iteration from the 45th on (the regularised KKT matrix
-    filling in), where Gauss-Newton converged in 13 s."""
+    filling in), where Gauss-Newton converged in 13 s. Its start fits in gears 12 and 14
+    with the exact curvature diverged (a fold in gear 12: the cost 0.26 to 8.6 per
+    sample in 20 iterations, the constraint violation 0.49 to 1.3, the Hessian's
+    regularisation 1e10) to the time limit; where Gauss-Newton looked like cycling
+    there, its staged start converged, so a start fit does not hand it over early."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
@@ -329,11 +335,11 @@ def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
         seconds = opts.candidate_time_s or None
         limit = RefitLimit(None, time.perf_counter() + seconds if seconds else None, seconds)
         try:
-            # a setting that another follows gives up where its iterates cycle
+            # the exact curvature gives up where it cycles when Gauss-Newton follows
             return fit_model(model_name, est, vehicle, init, opts, ratios, fix,
                              max_iter=max_iter, limit=limit, state_curvature=curv,
                              cog_passes=cog_passes,
-                             stop_cycling=n_curv < len(curvatures) - 1)
+                             stop_cycling=curv and n_curv < len(curvatures) - 1)
         except SolverError as exc:
             check_interrupt()
             errors.append(str(exc))
