@@ -664,11 +664,12 @@ def test_a_fit_given_up_as_cycling_goes_to_the_next_setting_without_a_staged_sta
     from driveline_id.errors import CyclingError, SolverError
 
     veh = load_vehicle()
-    fixes = []
+    fixes, diverging = [], []
 
     def failing(error):
         def fake_fit(name, datasets, vehicle=None, options=None, ratios=None):
             fixes.append(sorted(options.fix))
+            diverging.append(options.stop_diverging)
             if len(fixes) == 1:
                 raise error("estimation failed")
             return SimpleNamespace(values=[{"c_d": 1000.0, "l": 5.0}], states=["x"])
@@ -683,6 +684,8 @@ def test_a_fit_given_up_as_cycling_goes_to_the_next_setting_without_a_staged_sta
     monkeypatch.setattr(st, "fit", failing(SolverError))
     st.fit_model("model3", [part], veh, stop_cycling=True)
     assert fixes == [[], ["c_d"], []]
+    # every search fit gives up where it diverges: a remedy follows its failure
+    assert diverging == [True] * 4
 
 
 def test_a_validation_simulation_gives_up_where_it_cycles(short_lag, monkeypatch):

@@ -586,3 +586,57 @@ def test_covariance_block_equals_a_dense_solve_of_the_kkt_matrix(simulated_log, 
     C = _reduced_inverse(deriv, w, n_g, idx)
     assert C.shape == (len(idx), len(idx)) == (layout.n_theta + 5, layout.n_theta + 5)
     np.testing.assert_allclose(C, dense, rtol=1e-7, atol=1e-9 * np.max(np.abs(dense)))
+
+
+def test_a_search_fit_gives_up_where_cost_and_violation_both_move_away_from_the_start():
+    """stop_diverging: 10 successive iterations with the cost at least 10 times its start
+    and the violation no smaller stop the fit as diverging; a shorter excursion (as a
+    cold Model 3 fit that converged after 4 such iterations), a cost that rises while
+    the violation falls (the constraints being met), and the option off, do not."""
+    from driveline_id.estimate import _FlatCost
+    from driveline_id.estimate.progress import DIVERGING_ITERATIONS
+
+    def first_stop(costs, viols, **kw):
+        check = _FlatCost(None, 3000, **kw)
+        at = next((i for i, (c, v) in enumerate(zip(costs, viols, strict=True))
+                   if check(i, c, v, np.zeros(2))), None)
+        return at, check
+
+    n = 60
+    # the exact curvature on Model 3 in gear 12: the cost 0.26 -> 8.6 per sample, the
+    # violation 0.49 -> 1.3
+    costs = [0.26 * 1.2 ** i for i in range(n)]
+    viols = [0.49 + 0.02 * i for i in range(n)]
+    first_worse = next(i for i, c in enumerate(costs) if c >= 2.6)
+    at, check = first_stop(costs, viols, stop_diverging=True)
+    assert check.diverging and check.reached and not check.cycling
+    assert at == first_worse + DIVERGING_ITERATIONS - 1
+    assert first_stop(costs, viols)[0] is None
+    # four iterations far out, then back: not diverging
+    spike = [0.17] + [0.17 * (1e25 if 5 <= i < 9 else 1.0) for i in range(1, n)]
+    assert first_stop(spike, [0.5] * n, stop_diverging=True)[0] is None
+    # ... but ten are, even with the cost back under its start once in between
+    long_spike = [0.17] + [0.17 * (1e3 if 5 <= i < 15 else 1.0) for i in range(1, n)]
+    assert first_stop(long_spike, [0.5] * n, stop_diverging=True)[0] == 14
+    broken = [0.17] + [0.17 * (1e3 if 5 <= i < 25 and i != 10 else 1.0)
+                       for i in range(1, n)]
+    assert first_stop(broken, [0.5] * n, stop_diverging=True)[0] == 20
+    # the cost rises a hundredfold while the constraints are met: convergence
+    assert first_stop([0.01 * min(1.5 ** i, 100.0) for i in range(n)],
+                      [0.5 * 0.7 ** i for i in range(n)], stop_diverging=True)[0] is None
+
+
+def test_a_fit_stopped_as_diverging_fails_with_its_own_status(gear1, monkeypatch):
+    """A fit given up as diverging is a failure that names it and advises, not a result."""
+    import driveline_id.estimate.progress as progress
+    from driveline_id.errors import CyclingError, SolverError
+
+    path, _ = gear1
+    lg = prepare_logs([path], Settings(model=LAG), load_vehicle())
+    ds = [dataset(lg[0].estimation)]
+    # every iteration counts as worse than the start
+    monkeypatch.setattr(progress._FlatCost, "_diverges", lambda self, cost, viol: True)
+    with pytest.raises(SolverError, match="Stopped_Diverging.*start closer") as err:
+        fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions(stop_diverging=True))
+    assert not isinstance(err.value, CyclingError)
+    assert fit(LAG, ds, vehicle=load_vehicle(), options=FitOptions()).success

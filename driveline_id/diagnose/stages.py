@@ -197,7 +197,9 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     without progress (``FitOptions.stop_cycling``; for a fit that another curvature
     setting follows). ``resume``: a fit of ``model_name`` on ``est`` with these arguments
     and fewer cog passes, whose sensor-timing alternation goes on from where it ended
-    (:func:`~driveline_id.estimate.continue_cog_passes`).
+    (:func:`~driveline_id.estimate.continue_cog_passes`). Every fit gives up where its
+    cost and constraint violation both stay worse than at its start
+    (``FitOptions.stop_diverging``): a search fit's failure has a remedy that follows.
 
     A fit that does not converge is repeated in two stages: with the
     drive-shaft damping (``STAGED_HOLD``) held at its starting value, then
@@ -237,7 +239,8 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
                         state_curvature=state_curvature,
                         initial_states=list(states) if states else None, ipopt=ip,
                         cog_passes=cog_passes or opts.cog_passes,
-                        settle_on_best=settle_on_best, stop_cycling=stop_cycling)
+                        settle_on_best=settle_on_best, stop_cycling=stop_cycling,
+                        stop_diverging=True)
         return fo
 
     def run(ini: dict, fx: dict, states) -> FitResult:

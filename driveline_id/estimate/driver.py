@@ -240,7 +240,8 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
                    "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
                    "calc_f": False, "calc_g": False, **deriv_opts}
     w0, lbw, ubw = start_bounds
-    flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best, opts.stop_cycling)
+    flat = _FlatCost(opts.progress, n_samples, opts.settle_on_best, opts.stop_cycling,
+                     opts.stop_diverging)
     # the callback must outlive the solve: IPOPT calls it through CasADi
     progress = _Progress(nlp["x"].shape[0], nlp["g"].shape[0], flat)
     solver_opts["iteration_callback"] = progress
@@ -258,6 +259,8 @@ def _solve(nlp: dict, deriv_opts: dict, opts: FitOptions,
     if flat.reached and status == "User_Requested_Stop":
         if flat.cycling:
             status = "Stopped_Cycling"
+        elif flat.diverging:
+            status = "Stopped_Diverging"
         elif flat.stalled_at_best:
             wopt, status = flat.best_x, "Solved_To_Best_Iterate"
         else:
@@ -339,6 +342,10 @@ def _advice(status: str, iters: int) -> str:
                               "sub-steps, or a better start (--init)",
         "Stopped_Cycling": "the iterates cycled without progress; the next constraint-"
                            "curvature setting is tried",
+        "Stopped_Diverging": "the cost and the constraint violation both moved away "
+                             "from their start values; start closer (--init params.yaml "
+                             "from a simpler model) or hold poorly known parameters with "
+                             "--fix",
         "Invalid_Number_Detected": "the model produced NaN/inf: a parameter reached a "
                                    "non-physical value; fix it with --fix NAME=VALUE",
     }

@@ -37,6 +37,17 @@ CYCLING_FEASIBILITY_GAIN = 10.0
 #: would have given up 3, two of them converging slowly, with it 1; of 19 that ran to
 #: their iteration limit it gives up 12, 335 iterations before it)
 CYCLING_JUMPS = 3
+#: successive iterations whose cost is at least DIVERGING_COST_FACTOR times the cost at
+#: the start and whose constraint violation is no smaller than the start's, after which
+#: a fit gives up as diverging (``stop_diverging``): moving away from the data and from
+#: the constraints at once. Traced over 1443 fits of 18 diagnoses (812 distinct ones
+#: converged): no converging fit had more than 4 such iterations in a row (a cold Model 3
+#: fit whose cost passed 6e25 and converged in 31), and 22 of the 76 failures had 10,
+#: mostly cold Model 3 fits in the top gears, 740 of their iterations after it; the
+#: exact curvature there diverged at up to 13 s per iteration (the Hessian's
+#: regularisation 1e10, MUMPS reallocating its workspace) to the time limit
+DIVERGING_ITERATIONS = 10
+DIVERGING_COST_FACTOR = 10.0
 
 
 def flat_cost_tolerance(n_samples: int | None) -> float:
@@ -65,6 +76,11 @@ class _FlatCost:
     of 100, where the exact curvature converged in 26), and a fit another setting
     follows only delays that one.
 
+    With ``stop_diverging``, a fit gives up (:attr:`diverging`) when for
+    ``DIVERGING_ITERATIONS`` successive iterations its cost was at least
+    ``DIVERGING_COST_FACTOR`` times the cost at its start and its constraint violation
+    no smaller than the start's.
+
     With ``settle_on_best``, a fit also stops when for ``FLAT_COST_ITERATIONS``
     iterations (half of them feasible) no iterate that meets the constraints has
     bettered the best such cost by the tolerance, and the fit ends at that best
@@ -77,13 +93,15 @@ class _FlatCost:
 
     def __init__(self, report: Callable[[int, float, float], bool | None] | None,
                  n_samples: int | None = None, settle_on_best: bool = False,
-                 stop_cycling: bool = False) -> None:
+                 stop_cycling: bool = False, stop_diverging: bool = False) -> None:
         self.report = report
         self.tolerance = flat_cost_tolerance(n_samples)
         self.settle_on_best = settle_on_best
         self.stop_cycling = stop_cycling
+        self.stop_diverging = stop_diverging
         self.reached = False
         self.cycling = False
+        self.diverging = False
         self._reset()
 
     def _reset(self) -> None:
@@ -96,6 +114,8 @@ class _FlatCost:
         self.stalled_at_best = False
         #: the violation and the feasible cost at the last progress, and its iteration
         self._progress: tuple[float | None, float | None, int] = (None, None, 0)
+        #: successive iterations worse than the start in cost and violation alike
+        self._worse_run = 0
 
     def __call__(self, it: int, cost: float, viol: float, x: np.ndarray | None = None) -> bool:
         stop = bool(self.report(it, cost, viol)) if self.report is not None else False
@@ -117,7 +137,17 @@ class _FlatCost:
         if self.stop_cycling and self._cycles(it, float(cost), float(viol)):
             self.reached = self.cycling = True
             return True
+        if self.stop_diverging and self._diverges(float(cost), float(viol)):
+            self.reached = self.diverging = True
+            return True
         return False
+
+    def _diverges(self, cost: float, viol: float) -> bool:
+        cost0, viol0 = self.history[0]
+        worse = len(self.history) > 1 and np.isfinite(cost) and cost0 > 0.0 and \
+            cost >= DIVERGING_COST_FACTOR * cost0 and viol >= viol0
+        self._worse_run = self._worse_run + 1 if worse else 0
+        return self._worse_run >= DIVERGING_ITERATIONS
 
     def _cycles(self, it: int, cost: float, viol: float) -> bool:
         v_ref, c_ref, last = self._progress
