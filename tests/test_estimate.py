@@ -439,17 +439,21 @@ def test_a_fit_stops_at_its_cost_floor_only_when_cost_and_constraints_are_settle
     assert seen == [0, 1, 2, 3, 4] and not check.reached
 
 
+def _first_stop(costs, viols, **kw):
+    """The iteration at which a fit with ``_FlatCost(**kw)`` stops on this history (None:
+    it runs on), and the check."""
+    from driveline_id.estimate import _FlatCost
+
+    check = _FlatCost(None, 3000, **kw)
+    at = next((i for i, (c, v) in enumerate(zip(costs, viols, strict=True))
+               if check(i, c, v, np.zeros(2))), None)
+    return at, check
+
+
 def test_a_fit_that_another_setting_follows_gives_up_where_its_iterates_cycle():
     """stop_cycling: 30 iterations with neither a tenfold smaller violation nor a better
     feasible cost stop the fit as cycling; steady progress of either kind does not."""
-    from driveline_id.estimate import _FlatCost
     from driveline_id.estimate.progress import CYCLING_ITERATIONS
-
-    def first_stop(costs, viols, **kw):
-        check = _FlatCost(None, 3000, **kw)
-        at = next((i for i, (c, v) in enumerate(zip(costs, viols, strict=True))
-                   if check(i, c, v, np.zeros(2))), None)
-        return at, check
 
     n = 120
     # a Gauss-Newton cycle as at a clutch knee: feasibility restored over 8 iterations,
@@ -458,28 +462,28 @@ def test_a_fit_that_another_setting_follows_gives_up_where_its_iterates_cycle():
         [(1e-6, 2e-4, 3e-2, 5e-5, 1e-1, 2e-6)[i % 6] for i in range(n - 8)]
     costs = [0.1989 + 0.0016 * min(i, 8) / 8 for i in range(8)] + \
         [0.2005 * (1 + 1e-4 * ((i * 7) % 5 - 2) / 2) for i in range(n - 8)]
-    at, check = first_stop(costs, viols, stop_cycling=True)
+    at, check = _first_stop(costs, viols, stop_cycling=True)
     # the last progress is at iteration 8 (a violation of 1e-6 and the first feasible
     # cost); nothing betters either afterwards
     assert check.cycling and check.reached and at == 8 + CYCLING_ITERATIONS
     # without the option the same cycle runs on to the iteration limit
-    assert first_stop(costs, viols)[0] is None
+    assert _first_stop(costs, viols)[0] is None
     # violations falling steadily (halved per iteration) are progress (the flat-cost
     # floor may still end such a fit, but not as cycling)
-    assert not first_stop([0.2 * (1 + 1e-3 * i) for i in range(n)],
-                          [0.1 * 0.5 ** i for i in range(n)], stop_cycling=True)[1].cycling
+    assert not _first_stop([0.2 * (1 + 1e-3 * i) for i in range(n)],
+                           [0.1 * 0.5 ** i for i in range(n)], stop_cycling=True)[1].cycling
     # a violation falling by 5 % per iteration under a flat cost (a slow convergence, as a
     # gear-14 Model 3 refit ran to its flat-cost floor) jumps nowhere: not a cycle
-    assert not first_stop([0.044081] * n, [1e-4 * 0.95 ** i for i in range(n)],
-                          stop_cycling=True)[1].cycling
+    assert not _first_stop([0.044081] * n, [1e-4 * 0.95 ** i for i in range(n)],
+                           stop_cycling=True)[1].cycling
     # feasible iterates whose cost falls by 1e-4 relative every 10 iterations: progress
     # (the tolerance for 3000 samples is 6.7e-5)
     slow = [0.2 * (1 - 1e-4 * (i // 10)) for i in range(n)]
-    assert not first_stop(slow, [1e-8] * n, stop_cycling=True)[1].cycling
+    assert not _first_stop(slow, [1e-8] * n, stop_cycling=True)[1].cycling
     # ... and by less than the tolerance: no progress after the first feasible iterate
     crawl = [0.2 * (1 - 1e-6 * i) for i in range(n)]
-    at, check = first_stop(crawl, [2e-6 if i % 2 else 1e-3 for i in range(n)],
-                           stop_cycling=True)
+    at, check = _first_stop(crawl, [2e-6 if i % 2 else 1e-3 for i in range(n)],
+                            stop_cycling=True)
     assert check.cycling and at == 1 + CYCLING_ITERATIONS
 
 
@@ -593,14 +597,7 @@ def test_a_search_fit_gives_up_where_cost_and_violation_both_move_away_from_the_
     and the violation no smaller stop the fit as diverging; a shorter excursion (as a
     cold Model 3 fit that converged after 4 such iterations), a cost that rises while
     the violation falls (the constraints being met), and the option off, do not."""
-    from driveline_id.estimate import _FlatCost
     from driveline_id.estimate.progress import DIVERGING_ITERATIONS
-
-    def first_stop(costs, viols, **kw):
-        check = _FlatCost(None, 3000, **kw)
-        at = next((i for i, (c, v) in enumerate(zip(costs, viols, strict=True))
-                   if check(i, c, v, np.zeros(2))), None)
-        return at, check
 
     n = 60
     # the exact curvature on Model 3 in gear 12: the cost 0.26 -> 8.6 per sample, the
@@ -608,22 +605,22 @@ def test_a_search_fit_gives_up_where_cost_and_violation_both_move_away_from_the_
     costs = [0.26 * 1.2 ** i for i in range(n)]
     viols = [0.49 + 0.02 * i for i in range(n)]
     first_worse = next(i for i, c in enumerate(costs) if c >= 2.6)
-    at, check = first_stop(costs, viols, stop_diverging=True)
+    at, check = _first_stop(costs, viols, stop_diverging=True)
     assert check.diverging and check.reached and not check.cycling
     assert at == first_worse + DIVERGING_ITERATIONS - 1
-    assert first_stop(costs, viols)[0] is None
+    assert _first_stop(costs, viols)[0] is None
     # four iterations far out, then back: not diverging
     spike = [0.17] + [0.17 * (1e25 if 5 <= i < 9 else 1.0) for i in range(1, n)]
-    assert first_stop(spike, [0.5] * n, stop_diverging=True)[0] is None
-    # ... but ten are, even with the cost back under its start once in between
+    assert _first_stop(spike, [0.5] * n, stop_diverging=True)[0] is None
+    # ... but ten in a row are, and an iteration back under the start counts anew
     long_spike = [0.17] + [0.17 * (1e3 if 5 <= i < 15 else 1.0) for i in range(1, n)]
-    assert first_stop(long_spike, [0.5] * n, stop_diverging=True)[0] == 14
+    assert _first_stop(long_spike, [0.5] * n, stop_diverging=True)[0] == 14
     broken = [0.17] + [0.17 * (1e3 if 5 <= i < 25 and i != 10 else 1.0)
                        for i in range(1, n)]
-    assert first_stop(broken, [0.5] * n, stop_diverging=True)[0] == 20
+    assert _first_stop(broken, [0.5] * n, stop_diverging=True)[0] == 20
     # the cost rises a hundredfold while the constraints are met: convergence
-    assert first_stop([0.01 * min(1.5 ** i, 100.0) for i in range(n)],
-                      [0.5 * 0.7 ** i for i in range(n)], stop_diverging=True)[0] is None
+    assert _first_stop([0.01 * min(1.5 ** i, 100.0) for i in range(n)],
+                       [0.5 * 0.7 ** i for i in range(n)], stop_diverging=True)[0] is None
 
 
 def test_a_fit_stopped_as_diverging_fails_with_its_own_status(gear1, monkeypatch):
