@@ -592,25 +592,25 @@ def test_covariance_block_equals_a_dense_solve_of_the_kkt_matrix(simulated_log, 
     np.testing.assert_allclose(C, dense, rtol=1e-7, atol=1e-9 * np.max(np.abs(dense)))
 
 
-def test_a_search_fit_gives_up_where_cost_and_violation_both_move_away_from_the_start():
-    """stop_diverging: 10 successive iterations with the cost at least 10 times its start
-    and the violation no smaller stop the fit as diverging; a shorter excursion (as a
-    cold Model 3 fit that converged after 4 such iterations), a cost that rises while
-    the violation falls (the constraints being met), and the option off, do not."""
+def test_a_search_fit_gives_up_where_its_cost_runs_away_with_the_constraints_unmet():
+    """stop_diverging: 10 successive iterations with the cost at least 30 times its start
+    and the violation above a tenth of the start's stop the fit as diverging; a shorter
+    excursion (as a cold Model 3 fit that converged after 3 such iterations), a cost that
+    rises while the constraints are met, and the option off, do not."""
     from driveline_id.estimate.progress import DIVERGING_ITERATIONS
 
-    n = 60
-    # the exact curvature on Model 3 in gear 12: the cost 0.26 -> 8.6 per sample, the
-    # violation 0.49 -> 1.3
+    n = 80
+    # the exact curvature on Model 3 in gear 12: the cost 0.26 -> 90 per sample, the
+    # violation 0.48 -> 0.26
     costs = [0.26 * 1.2 ** i for i in range(n)]
-    viols = [0.49 + 0.02 * i for i in range(n)]
-    first_worse = next(i for i, c in enumerate(costs) if c >= 2.6)
+    viols = [0.48 * 0.99 ** i for i in range(n)]
+    first_worse = next(i for i, c in enumerate(costs) if c >= 30 * 0.26)
     at, check = _first_stop(costs, viols, stop_diverging=True)
     assert check.diverging and check.reached and not check.cycling
     assert at == first_worse + DIVERGING_ITERATIONS - 1
     assert _first_stop(costs, viols)[0] is None
-    # four iterations far out, then back: not diverging
-    spike = [0.17] + [0.17 * (1e25 if 5 <= i < 9 else 1.0) for i in range(1, n)]
+    # three iterations far out, then back: not diverging
+    spike = [0.17] + [0.17 * (1e25 if 5 <= i < 8 else 1.0) for i in range(1, n)]
     assert _first_stop(spike, [0.5] * n, stop_diverging=True)[0] is None
     # ... but ten in a row are, and an iteration back under the start counts anew
     long_spike = [0.17] + [0.17 * (1e3 if 5 <= i < 15 else 1.0) for i in range(1, n)]

@@ -198,7 +198,7 @@ def fit_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     setting follows). ``resume``: a fit of ``model_name`` on ``est`` with these arguments
     and fewer cog passes, whose sensor-timing alternation goes on from where it ended
     (:func:`~driveline_id.estimate.continue_cog_passes`). Every fit gives up where its
-    cost and constraint violation both stay worse than at its start
+    cost stays far above its start's while the constraints stay unmet
     (``FitOptions.stop_diverging``): a search fit's failure has a remedy that follows.
 
     A fit that does not converge is repeated in two stages: with the

@@ -342,8 +342,8 @@ def _advice(status: str, iters: int) -> str:
                               "sub-steps, or a better start (--init)",
         "Stopped_Cycling": "the iterates cycled without progress; the next constraint-"
                            "curvature setting is tried",
-        "Stopped_Diverging": "the cost and the constraint violation both moved away "
-                             "from their start values; start closer (--init params.yaml "
+        "Stopped_Diverging": "the cost moved far above its start value without the "
+                             "constraints being met; start closer (--init params.yaml "
                              "from a simpler model) or hold poorly known parameters with "
                              "--fix",
         "Invalid_Number_Detected": "the model produced NaN/inf: a parameter reached a "

@@ -38,8 +38,8 @@ class FitOptions:
     #: give up where the iterates cycle without progress (Stopped_Cycling, a failure):
     #: for a fit that another setting follows (progress._FlatCost)
     stop_cycling: bool = False
-    #: give up where the cost and the constraint violation both stay worse than at the
-    #: start (Stopped_Diverging, a failure): for a fit that something else follows when
+    #: give up where the cost stays far above the start's while the constraints stay
+    #: unmet (Stopped_Diverging, a failure): for a fit that something else follows when
     #: it fails (progress._FlatCost)
     stop_diverging: bool = False
     cog_passes: int = 4                  # most fits of the sensor-timing alternation

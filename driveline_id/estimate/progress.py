@@ -38,16 +38,18 @@ CYCLING_FEASIBILITY_GAIN = 10.0
 #: their iteration limit it gives up 12, 335 iterations before it)
 CYCLING_JUMPS = 3
 #: successive iterations whose cost is at least DIVERGING_COST_FACTOR times the cost at
-#: the start and whose constraint violation is no smaller than the start's, after which
-#: a fit gives up as diverging (``stop_diverging``): moving away from the data and from
-#: the constraints at once. Traced over 1443 fits of 18 diagnoses (812 distinct ones
-#: converged): no converging fit had more than 4 such iterations in a row (a cold Model 3
-#: fit whose cost passed 6e25 and converged in 31), and 22 of the 76 failures had 10,
-#: mostly cold Model 3 fits in the top gears, 740 of their iterations after it; the
-#: exact curvature there diverged at up to 13 s per iteration (the Hessian's
-#: regularisation 1e10, MUMPS reallocating its workspace) to the time limit
+#: the start while the constraint violation stays above DIVERGING_VIOLATION_SHARE of the
+#: start's, after which a fit gives up as diverging (``stop_diverging``): moving away
+#: from the data without meeting the constraints. Traced over 1442 fits of 18 diagnoses
+#: (907 distinct): none of the 1366 that converged had more than 3 such iterations in a
+#: row (a cold Model 3 fit whose cost passed 6e25 and converged in 31 iterations), and 22
+#: of the 76 failures had 10, 695 of their iterations after it, mostly cold Model 3 fits
+#: in the top gears; the exact curvature there diverged at up to 13 s per iteration (the
+#: cost 350 times its start, the Hessian's regularisation 1e10, MUMPS reallocating its
+#: workspace) to the time limit, and stops at its 17th
 DIVERGING_ITERATIONS = 10
-DIVERGING_COST_FACTOR = 10.0
+DIVERGING_COST_FACTOR = 30.0
+DIVERGING_VIOLATION_SHARE = 0.1
 
 
 def flat_cost_tolerance(n_samples: int | None) -> float:
@@ -79,7 +81,7 @@ class _FlatCost:
     With ``stop_diverging``, a fit gives up (:attr:`diverging`) when for
     ``DIVERGING_ITERATIONS`` successive iterations its cost was at least
     ``DIVERGING_COST_FACTOR`` times the cost at its start and its constraint violation
-    no smaller than the start's.
+    at least ``DIVERGING_VIOLATION_SHARE`` of the start's.
 
     With ``settle_on_best``, a fit also stops when for ``FLAT_COST_ITERATIONS``
     iterations (half of them feasible) no iterate that meets the constraints has
@@ -114,7 +116,7 @@ class _FlatCost:
         self.stalled_at_best = False
         #: the violation and the feasible cost at the last progress, and its iteration
         self._progress: tuple[float | None, float | None, int] = (None, None, 0)
-        #: successive iterations worse than the start in cost and violation alike
+        #: successive iterations far worse than the start in cost, the constraints unmet
         self._worse_run = 0
 
     def __call__(self, it: int, cost: float, viol: float, x: np.ndarray | None = None) -> bool:
@@ -145,7 +147,7 @@ class _FlatCost:
     def _diverges(self, cost: float, viol: float) -> bool:
         cost0, viol0 = self.history[0]
         worse = len(self.history) > 1 and np.isfinite(cost) and cost0 > 0.0 and \
-            cost >= DIVERGING_COST_FACTOR * cost0 and viol >= viol0
+            cost >= DIVERGING_COST_FACTOR * cost0 and viol >= DIVERGING_VIOLATION_SHARE * viol0
         self._worse_run = self._worse_run + 1 if worse else 0
         return self._worse_run >= DIVERGING_ITERATIONS
 
