@@ -618,9 +618,11 @@ def test_a_search_fit_gives_up_where_its_cost_runs_away_with_the_constraints_unm
     broken = [0.17] + [0.17 * (1e3 if 5 <= i < 25 and i != 10 else 1.0)
                        for i in range(1, n)]
     assert _first_stop(broken, [0.5] * n, stop_diverging=True)[0] == 20
-    # the cost rises a hundredfold while the constraints are met: convergence
-    assert _first_stop([0.01 * min(1.5 ** i, 100.0) for i in range(n)],
-                       [0.5 * 0.7 ** i for i in range(n)], stop_diverging=True)[0] is None
+    # the cost rises a hundredfold while the constraints are met: convergence (which the
+    # flat-cost floor may end, not the divergence)
+    at, check = _first_stop([0.01 * min(1.5 ** i, 100.0) for i in range(n)],
+                            [0.5 * 0.7 ** i for i in range(n)], stop_diverging=True)
+    assert not check.diverging and (at is None or check.reached)
 
 
 def test_a_fit_stopped_as_diverging_fails_with_its_own_status(gear1, monkeypatch):
