@@ -326,8 +326,9 @@ def fit_start_model(model_name: str, est: Sequence[Dataset], vehicle: Vehicle,
     filling in), where Gauss-Newton converged in 13 s. Its start fits in gears 12 and 14
     with the exact curvature diverged (a fold in gear 12: the cost 0.26 to 8.6 per
     sample in 20 iterations, the constraint violation 0.49 to 1.3, the Hessian's
-    regularisation 1e10) to the time limit; where Gauss-Newton looked like cycling
-    there, its staged start converged, so a start fit does not hand it over early."""
+    regularisation 1e10), and ran to the time limit before the divergence stop
+    (``FitOptions.stop_diverging``); where Gauss-Newton looked like cycling there, its
+    staged start converged, so a start fit does not hand it over early."""
     opts = options or DiagnoseOptions()
     m = build_model(model_name, gear=est[0].gear, vehicle=vehicle,
                     i_t=ratios[0]["i_t"] if ratios else None,
