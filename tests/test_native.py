@@ -28,6 +28,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setattr(native, "_failed", set())
     monkeypatch.setattr(native, "_rent", {})
+    monkeypatch.setattr(native, "_recognised", {})
     return tmp_path / "native"
 
 
@@ -249,6 +250,62 @@ def test_a_compiled_block_is_mapped_once_per_interval_count_and_threads(
     # shorter data: other interval counts, mapped beside the others
     fit(LAG, [ds.head(len(ds.t) // 2)], vehicle=veh)
     assert len(shooting._mapped_native) == 12
+
+
+@needs_compiler
+def test_a_compiled_structure_is_recognised_without_its_printout(simulated_log, cache,
+                                                                 monkeypatch):
+    first, veh = _dataset(simulated_log, "nat-rec-a", LAG, seed=51)
+    second, _ = _dataset(simulated_log, "nat-rec-b", LAG, seed=52)
+    fit(LAG, [first], vehicle=veh)                  # compiles and records the blocks
+    assert len(list(cache.glob("*.so"))) == 4 and len(list(cache.glob("*.structures"))) == 4
+    vm = _virtual_machine_fit(second, veh, monkeypatch)
+    printed = []
+    algorithm = native._Algorithm
+
+    def counted(fn):
+        printed.append(fn.name())
+        return algorithm(fn)
+
+    monkeypatch.setattr(native, "_Algorithm", counted)
+    for fresh_process in (False, True):
+        if fresh_process:       # only the records beside the cache
+            monkeypatch.setattr(native, "_recognised", {})
+            monkeypatch.setattr(native, "_loaded", {})
+        _same_fit(vm, fit(LAG, [second], vehicle=veh))
+        assert not [n for n in printed if n.startswith("interval_")]
+    assert len(list(cache.glob("*.so"))) == 4
+
+
+def _branch_function(other, scale: float = 1.7) -> ca.Function:
+    x = ca.SX.sym("x", 2)
+    y = ca.if_else(x[0] > 0.2, ca.sin(x[1]) * scale, other(x[1]) * scale)
+    return ca.Function("blk", [x], [y, x[0] * 0.3])
+
+
+@needs_compiler
+def test_a_function_of_another_structure_with_the_same_signature_is_not_recognised(
+        cache, monkeypatch):
+    monkeypatch.setattr(native, "MIN_INSTRUCTIONS", 0)
+    a, b = _branch_function(ca.cos), _branch_function(ca.tan)
+    assert native._signature(a) == native._signature(b)
+    x = np.array([0.9, 0.4])
+    # equal where the branch both take is the same: only the negative inputs tell them
+    assert float(a(x)[0]) == float(b(x)[0])
+    (ext_a, c_a), = native.native_functions([a], 1)
+    assert native._recognise(a) is not None
+    assert native._recognise(b) is None
+    (ext_b, c_b), = native.native_functions([b], 1)
+    assert ext_b is not ext_a
+    for v in (x, -x):
+        assert float(ext_b(v, c_b)[0]) == float(b(v)[0])
+        assert float(ext_a(v, c_a)[0]) == float(a(v)[0])
+    # other constants, the same structure: recognised, with its constants
+    c = _branch_function(ca.cos, 2.3)
+    (ext_c, c_c), = native.native_functions([c], 1)
+    assert ext_c is ext_a and not np.array_equal(c_c, c_a)
+    for v in (x, -x):
+        assert float(ext_c(v, c_c)[0]) == float(c(v)[0])
 
 
 @needs_compiler

@@ -32,6 +32,10 @@ derivative blocks on its structure's second fit (its simulation, evaluated twice
 iteration, on the first), a 600 s log on its first; a diagnosis, which refits each
 candidate many times, early.
 
+A structure compiled before is recognised without printing its algorithm
+(:func:`_recognise`): the library recorded for its signature must give its numbers bit
+for bit at random inputs.
+
 Without a compiler (or with ``DRVID_NATIVE=0``), or when a compilation fails, the virtual
 machine evaluates the blocks as before.
 """
@@ -94,6 +98,15 @@ COMPILE_S_PER_INSTRUCTION_UNOPTIMISED = 6e-5
 EXPECTED_CALLS = 15
 
 _loaded: dict[str, ca.Function] = {}         # key -> compiled function, this process
+#: the compiled functions this process uses, found again without their printout
+#: (:func:`_recognise`): signature -> [(key, positions of the constants, function)]
+_recognised: dict[tuple, list[tuple[str, list[int], ca.Function]]] = {}
+#: structures kept per signature (a diagnosis meets 1-3)
+RECOGNISED_KEPT = 4
+#: the ranges of the inputs at which a recognised function must give its compiled
+#: function's numbers bit for bit: both signs, and near zero (the branches of a
+#: backlash or a clutch knee)
+RECOGNISE_RANGES = ((0.5, 1.5), (-1.5, -0.5), (-1e-3, 1e-3))
 _failed: set[str] = set()                    # keys whose compilation failed here
 _rent: dict[str, float] = {}                 # key -> virtual-machine seconds, this process
 _lock = threading.Lock()
@@ -302,10 +315,15 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
     if not native_enabled():
         return out
     todo: list[tuple[int, str, list[ca.Function], np.ndarray, str]] = []
+    final: dict[int, _Algorithm] = {}       # the functions compiled at their own level
     per_fn = [calls] * len(fns) if isinstance(calls, int) else list(calls)
     for i, fn in enumerate(fns):
         if fn.n_instructions() < MIN_INSTRUCTIONS:
             continue
+        if not reverse:
+            out[i] = _recognise(fn)
+            if out[i] is not None:
+                continue
         parts = [fn, fn.reverse(1)] if reverse else [fn]
         algs = [_Algorithm(f) for f in parts]
         n = sum(f.n_instructions() for f in parts)
@@ -317,6 +335,8 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
         ext = None if blocked else _cached(key, fn.name())
         if ext is not None:
             out[i] = (ext, constants)
+            if not reverse:
+                _remember(fn, algs[0], key, ext)
             continue
         # until a lightly optimised library has paid for its compilation, the
         # unoptimised one (several times cheaper to compile: 2-8x, against 2.5x at the
@@ -338,31 +358,127 @@ def native_functions(fns: Sequence[ca.Function], n_intervals: int,
             continue
         try:
             lifted = [lift_constants(f, a) for f, a in zip(parts, algs, strict=True)]
+            if buy[0] == key and not reverse:
+                final[i] = algs[0]
             todo.append((i, buy[0], _with_reverse(*lifted) if reverse else lifted,
                          constants, buy[1]))
         except ValueError as exc:         # not an algorithm this rewrite knows
             _log.info("%s stays in the virtual machine: %s", fn.name(), exc)
             _failed.update((key, key_o0))
     if todo:
-        compiled = _compile([(key, lib, fns[i].name(), opt,
-                              partial(_agrees, fns[i], consts, reverse))
-                             for i, key, lib, consts, opt in todo])
-        for (i, _, _, consts, _), ext in zip(todo, compiled, strict=True):
-            if ext is not None:
-                out[i] = (ext, consts)
+        _compile_into(out, todo, fns, reverse, final)
+    return out
+
+
+def _compile_into(out: list, todo: list, fns: Sequence[ca.Function], reverse: bool,
+                  final: dict[int, _Algorithm]) -> None:
+    """Compile :func:`native_functions`'s ``todo`` and enter each library that compiled
+    into ``out``; those at their own level (``final``) are kept for :func:`_recognise`."""
+    compiled = _compile([(key, lib, fns[i].name(), opt,
+                          partial(_agrees, fns[i], consts, reverse))
+                         for i, key, lib, consts, opt in todo])
+    for (i, todo_key, _, consts, _), ext in zip(todo, compiled, strict=True):
+        if ext is not None:
+            out[i] = (ext, consts)
+            if i in final:                 # not the unoptimised stand-in
+                _remember(fns[i], final[i], todo_key, ext)
+
+
+def _signature(fn: ca.Function) -> tuple:
+    """What :func:`_recognise` tells structures apart by before it evaluates them: the
+    name, the instructions, the work vector, the inputs' and outputs' shapes."""
+    return (fn.name(), fn.n_instructions(), fn.sz_w(),
+            tuple((fn.size1_in(j), fn.size2_in(j), fn.nnz_in(j)) for j in range(fn.n_in())),
+            tuple((fn.size1_out(j), fn.size2_out(j), fn.nnz_out(j))
+                  for j in range(fn.n_out())))
+
+
+def _recognise(fn: ca.Function) -> tuple[ca.Function, np.ndarray] | None:
+    """A compiled function already used for ``fn``'s structure, with ``fn``'s
+    constants, found without printing ``fn``'s algorithm (the printout, about 1.5 us per
+    instruction, was a tenth of a diagnosis's NLP construction): one of the same
+    signature, in this process or recorded beside the cache (:func:`_remember`), whose
+    constants' positions are constants in ``fn`` too and which, given their values,
+    gives ``fn``'s outputs bit for bit at random inputs in each of
+    :data:`RECOGNISE_RANGES` (finite in the first). None: not recognised (the cache key
+    is computed from the printout)."""
+    sig = _signature(fn)
+    with _lock:
+        known = list(_recognised.get(sig, ()))
+    in_process = {key for key, _, _ in known}
+    recorded = [(key, at, None) for key, at in _records(sig) if key not in in_process]
+    for key, constant_at, ext in [*reversed(known), *reversed(recorded)]:
+        if any(fn.instruction_id(k) != ca.OP_CONST for k in constant_at):
+            continue
+        ext = ext or (None if _unavailable(key) else _cached(key, fn.name()))
+        if ext is None:
+            continue
+        constants = np.array([fn.instruction_constant(k) for k in constant_at], dtype=float)
+        if all(_agrees(fn, constants, False, ext, low, high, finite=n == 0)
+               for n, (low, high) in enumerate(RECOGNISE_RANGES)):
+            if key not in in_process:
+                _keep(sig, key, constant_at, ext)
+            return ext, constants
+    return None
+
+
+def _remember(fn: ca.Function, alg: _Algorithm, key: str, ext: ca.Function) -> None:
+    """Keep ``ext``, library ``key`` compiled for ``fn``'s structure, for
+    :func:`_recognise`: in this process, and recorded beside the cache."""
+    sig = _signature(fn)
+    _keep(sig, key, list(alg.constant_at), ext)
+    records = _records(sig)
+    if any(k == key for k, _ in records):
+        return
+    records = [*records, (key, list(alg.constant_at))][-RECOGNISED_KEPT:]
+    path = _record_path(sig)
+    with contextlib.suppress(OSError):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
+        part.write_text("".join(f"{k} {' '.join(map(str, at))}\n" for k, at in records))
+        os.replace(part, path)
+
+
+def _keep(sig: tuple, key: str, constant_at: list[int], ext: ca.Function) -> None:
+    with _lock:
+        known = [k for k in _recognised.get(sig, []) if k[0] != key]
+        known.append((key, constant_at, ext))
+        _recognised[sig] = known[-RECOGNISED_KEPT:]
+
+
+def _record_path(sig: tuple) -> Path:
+    digest = hashlib.sha256(f"{ca.__version__} {platform.machine()} {sig!r}".encode())
+    return cache_dir() / f"drvid_{digest.hexdigest()[:32]}.structures"
+
+
+def _records(sig: tuple) -> list[tuple[str, list[int]]]:
+    """The libraries recorded for signature ``sig``: (key, positions of the constants)."""
+    try:
+        lines = _record_path(sig).read_text().splitlines()
+    except OSError:
+        return []
+    out = []
+    for line in lines:
+        key, *at = line.split()
+        with contextlib.suppress(ValueError):
+            out.append((key, [int(k) for k in at]))
     return out
 
 
 def _agrees(fn: ca.Function, constants: np.ndarray, reverse: bool,
-            compiled: ca.Function) -> bool:
+            compiled: ca.Function, low: float = 0.5, high: float = 1.5,
+            finite: bool = False) -> bool:
     """Whether ``compiled`` (its constants last) gives ``fn``'s outputs, and with
-    ``reverse`` its reverse derivative's, bit for bit at a point of random inputs."""
+    ``reverse`` its reverse derivative's, bit for bit at a point of random inputs in
+    [``low``, ``high``] (with ``finite``, and finite ones)."""
     rng = np.random.default_rng(2024)
-    args = [ca.DM(fn.sparsity_in(j), rng.uniform(0.5, 1.5, fn.nnz_in(j)))
+    args = [ca.DM(fn.sparsity_in(j), rng.uniform(low, high, fn.nnz_in(j)))
             for j in range(fn.n_in())]
     c = ca.DM(constants)
     ref = fn.call(args)
     got = compiled.call([*args, c])
+    if finite and not all(np.all(np.isfinite(np.asarray(r.nonzeros()))) for r in ref):
+        return False
     if reverse:
         seeds = [ca.DM(fn.sparsity_out(j), rng.uniform(0.5, 1.5, fn.nnz_out(j)))
                  for j in range(fn.n_out())]
