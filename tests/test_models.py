@@ -20,6 +20,7 @@ from scipy.signal import BadCoefficients, ss2zpk
 from driveline_id.errors import ModelError
 from driveline_id.models import EFFECTS, PRESETS, build_model, parse_model_name
 from driveline_id.simulate import simulate
+from driveline_id.vehicle import load_vehicle
 
 # Thesis example parameter set (gear 1 Model 1), configs/thesis_example.params.yaml
 EXAMPLE = {"J1": 4.0969, "J2": 7262.8, "k": 70642.0, "c": 7331.9, "b1": 0.43429,
@@ -313,3 +314,23 @@ def test_canonical_names():
     assert parse_model_name("model2+clutch_nonlinearity").canonical == "model3"
     assert (parse_model_name("model1+drive_shaft_backlash+transmission_sensor_lag").canonical
             == "model1+transmission_sensor_lag+drive_shaft_backlash")
+
+
+def test_a_model_is_built_once_per_name_ratios_and_vehicle():
+    from dataclasses import replace
+
+    veh = load_vehicle()
+    m = build_model("model1+transmission_sensor_lag", gear=3, vehicle=veh)
+    assert build_model("model1+transmission_sensor_lag", gear=3, vehicle=veh) is m
+    # the same name spelt otherwise is the same model
+    assert build_model("model1 + transmission_sensor_lag", gear=3, vehicle=veh) is m
+    other_gear = build_model("model1+transmission_sensor_lag", gear=4, vehicle=veh)
+    other_ratio = build_model("model1+transmission_sensor_lag", gear=3, vehicle=veh,
+                              i_t=m.i_t * 1.01)
+    lighter = replace(veh, physical={**veh.physical, "J_m": 0.5 * veh.physical["J_m"]})
+    other_vehicle = build_model("model1+transmission_sensor_lag", gear=3, vehicle=lighter)
+    assert len({id(x) for x in (m, other_gear, other_ratio, other_vehicle)}) == 4
+    assert other_ratio.i_t == pytest.approx(1.01 * m.i_t)
+    assert other_vehicle.vehicle is lighter
+    j1 = {q.name: q.default for q in m.parameters}["J1"]
+    assert {q.name: q.default for q in other_vehicle.parameters}["J1"] < j1

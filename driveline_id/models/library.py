@@ -578,7 +578,21 @@ def build_model(name: str, *, gear: int | None = None, vehicle: Vehicle | str | 
         i_t = veh.transmission_ratio(gear)
     if i_f is None:
         i_f = veh.i_f
-    return DrivelineModel(name, i_t, i_f, veh, gear)
+    key = (parse_model_name(name).canonical, float(i_t), float(i_f), gear, id(veh))
+    model = _built.get(key)
+    if model is None or model.vehicle is not veh:
+        model = DrivelineModel(name, i_t, i_f, veh, gear)
+        _built[key] = model
+        while len(_built) > BUILT_KEPT:
+            _built.pop(next(iter(_built)))
+    return model
+
+
+#: models built in this process, by (name, ratios, gear, vehicle): a model is not changed
+#: once built, and a diagnosis builds the same ones for every refit and validation of a
+#: candidate (10 ms each, and 10 ms more for its reading function, kept in the model)
+_built: dict[tuple, DrivelineModel] = {}
+BUILT_KEPT = 64
 
 
 def all_effects(name: str) -> set[str]:
