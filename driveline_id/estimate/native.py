@@ -405,20 +405,30 @@ def _recognise(fn: ca.Function) -> tuple[ca.Function, np.ndarray] | None:
     sig = _signature(fn)
     with _lock:
         known = list(_recognised.get(sig, ()))
+    for _, constant_at, ext in reversed(known):
+        hit = _given_constants(fn, constant_at, ext)
+        if hit is not None:
+            return hit
     in_process = {key for key, _, _ in known}
-    recorded = [(key, at, None) for key, at in _records(sig) if key not in in_process]
-    for key, constant_at, ext in [*reversed(known), *reversed(recorded)]:
-        if any(fn.instruction_id(k) != ca.OP_CONST for k in constant_at):
-            continue
-        ext = ext or (None if _unavailable(key) else _cached(key, fn.name()))
-        if ext is None:
-            continue
-        constants = np.array([fn.instruction_constant(k) for k in constant_at], dtype=float)
-        if all(_agrees(fn, constants, False, ext, low, high, finite=n == 0)
-               for n, (low, high) in enumerate(RECOGNISE_RANGES)):
-            if key not in in_process:
-                _keep(sig, key, constant_at, ext)
-            return ext, constants
+    for key, constant_at in reversed(_records(sig)):
+        ext = None if key in in_process or _unavailable(key) else _cached(key, fn.name())
+        hit = _given_constants(fn, constant_at, ext) if ext is not None else None
+        if hit is not None:
+            _keep(sig, key, constant_at, ext)
+            return hit
+    return None
+
+
+def _given_constants(fn: ca.Function, constant_at: list[int], ext: ca.Function
+                     ) -> tuple[ca.Function, np.ndarray] | None:
+    """(``ext``, ``fn``'s constants at ``constant_at``) if ``ext`` given them is ``fn``
+    (:func:`_recognise`), else None."""
+    if any(fn.instruction_id(k) != ca.OP_CONST for k in constant_at):
+        return None
+    constants = np.array([fn.instruction_constant(k) for k in constant_at], dtype=float)
+    if all(_agrees(fn, constants, False, ext, low, high, finite=n == 0)
+           for n, (low, high) in enumerate(RECOGNISE_RANGES)):
+        return ext, constants
     return None
 
 
@@ -471,9 +481,7 @@ def _agrees(fn: ca.Function, constants: np.ndarray, reverse: bool,
     """Whether ``compiled`` (its constants last) gives ``fn``'s outputs, and with
     ``reverse`` its reverse derivative's, bit for bit at a point of random inputs in
     [``low``, ``high``] (with ``finite``, and finite ones)."""
-    rng = np.random.default_rng(2024)
-    args = [ca.DM(fn.sparsity_in(j), rng.uniform(low, high, fn.nnz_in(j)))
-            for j in range(fn.n_in())]
+    args, rng = _random_inputs(fn, low, high)
     c = ca.DM(constants)
     ref = fn.call(args)
     got = compiled.call([*args, c])
@@ -487,6 +495,30 @@ def _agrees(fn: ca.Function, constants: np.ndarray, reverse: bool,
     return len(ref) == len(got) and all(
         np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()), equal_nan=True)
         for a, b in zip(ref, got, strict=True))
+
+
+def _random_inputs(fn: ca.Function, low: float, high: float
+                   ) -> tuple[list[ca.DM], np.random.Generator]:
+    """``fn``'s inputs drawn in [``low``, ``high``] by a generator of a fixed seed, and
+    the generator after them; dense inputs of shapes drawn before are not converted
+    again (CasADi's conversion, 60 us per input, was most of a recognition's check)."""
+    rng = np.random.default_rng(2024)
+    shapes = tuple((fn.size1_in(j), fn.size2_in(j), fn.nnz_in(j)) for j in range(fn.n_in()))
+    key = (shapes, low, high)
+    dense = all(a * b == nnz for a, b, nnz in shapes)
+    values = [rng.uniform(low, high, nnz) for _, _, nnz in shapes]
+    with _lock:
+        hit = _inputs_drawn.get(key) if dense else None
+    if hit is None:
+        hit = [ca.DM(fn.sparsity_in(j), v) for j, v in enumerate(values)]
+        if dense:
+            with _lock:
+                _inputs_drawn[key] = hit
+    return hit, rng
+
+
+#: the random inputs of :func:`_agrees` by shapes and range (the generator's seed fixed)
+_inputs_drawn: dict[tuple, list[ca.DM]] = {}
 
 
 def _with_reverse(lifted: ca.Function, lifted_reverse: ca.Function) -> list[ca.Function]:
