@@ -275,6 +275,15 @@ def test_a_compiled_structure_is_recognised_without_its_printout(simulated_log, 
         _same_fit(vm, fit(LAG, [second], vehicle=veh))
         assert not [n for n in printed if n.startswith("interval_")]
     assert len(list(cache.glob("*.so"))) == 4
+    # records that name no library, or cannot be read, leave it to the printout
+    for n, record in enumerate(sorted(cache.glob("*.structures"))):
+        record.write_text(["no-such-library 1 2 3\n", "garbage\n\n", "k x\n", ""][n])
+    monkeypatch.setattr(native, "_recognised", {})
+    monkeypatch.setattr(native, "_loaded", {})
+    _same_fit(vm, fit(LAG, [second], vehicle=veh))
+    assert sorted(n for n in printed if n.startswith("interval_")) == \
+        ["interval_eval", "interval_grad", "interval_hess", "interval_jac"]
+    assert len(list(cache.glob("*.so"))) == 4
 
 
 def _branch_function(other, scale: float = 1.7) -> ca.Function:

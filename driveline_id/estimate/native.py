@@ -469,8 +469,8 @@ def _records(sig: tuple) -> list[tuple[str, list[int]]]:
         return []
     out = []
     for line in lines:
-        key, *at = line.split()
-        with contextlib.suppress(ValueError):
+        with contextlib.suppress(ValueError):        # a line of another form: skipped
+            key, *at = line.split()
             out.append((key, [int(k) for k in at]))
     return out
 
