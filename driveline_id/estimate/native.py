@@ -441,12 +441,8 @@ def _remember(fn: ca.Function, alg: _Algorithm, key: str, ext: ca.Function) -> N
     if any(k == key for k, _ in records):
         return
     records = [*records, (key, list(alg.constant_at))][-RECOGNISED_KEPT:]
-    path = _record_path(sig)
-    with contextlib.suppress(OSError):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        part = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
-        part.write_text("".join(f"{k} {' '.join(map(str, at))}\n" for k, at in records))
-        os.replace(part, path)
+    _write_beside_cache(_record_path(sig),
+                        "".join(f"{k} {' '.join(map(str, at))}\n" for k, at in records))
 
 
 def _keep(sig: tuple, key: str, constant_at: list[int], ext: ca.Function) -> None:
@@ -565,14 +561,18 @@ def _add_rent(key: str, seconds: float) -> float:
             spent = _rent.get(key, 0.0)
         spent += seconds
         _rent[key] = spent
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            part = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
-            part.write_text(repr(spent))
-            os.replace(part, path)
-        except OSError:
-            pass
+        _write_beside_cache(path, repr(spent))
     return spent
+
+
+def _write_beside_cache(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a file of this process and thread renamed over
+    it (a reader never sees half a file); a cache that cannot be written stays as it is."""
+    with contextlib.suppress(OSError):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
+        part.write_text(text)
+        os.replace(part, path)
 
 
 def _load(key: str, name: str) -> ca.Function | None:

@@ -580,7 +580,7 @@ def build_model(name: str, *, gear: int | None = None, vehicle: Vehicle | str | 
         i_f = veh.i_f
     key = (parse_model_name(name).canonical, float(i_t), float(i_f), gear, id(veh))
     model = _built.get(key)
-    if model is None or model.vehicle is not veh:
+    if model is None:        # (a kept model holds its vehicle, so its id is not reused)
         model = DrivelineModel(name, i_t, i_f, veh, gear)
         _built[key] = model
         while len(_built) > BUILT_KEPT:
