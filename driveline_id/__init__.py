@@ -26,6 +26,34 @@ __version__ = "0.1.0"
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")
 
+
+def _keep_freed_memory() -> None:
+    """Let glibc's allocator keep freed memory for the next allocation.
+
+    By default glibc maps each block above 128 kB (a threshold that grows to at most
+    32 MB) afresh and returns freed memory at the heap's top above 128 kB, so every
+    IPOPT iteration of a long log pays page faults for the same buffers again: a
+    600 s log's fit spent an eighth of its time in the kernel, and took 3.1-3.5 s with
+    these settings against 4.5 s without. The peak memory is that of the largest
+    working set either way. Not done where the user set any ``MALLOC_`` variable, nor
+    where the C library has no ``mallopt``.
+    """
+    if any(k.startswith("MALLOC_") for k in _os.environ):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3   # malloc.h
+    mallopt(m_mmap_threshold, 32 << 20)   # glibc's largest dynamic threshold
+    mallopt(m_trim_threshold, 1 << 30)
+    mallopt(m_top_pad, 64 << 20)
+
+
+_keep_freed_memory()
+
 #: names of :mod:`driveline_id.api` available here, imported on first use
 _API = ("fit", "read_params", "synth_speed", "synth_gearshift", "plot_fit",
         "Fit", "Model", "Validation", "Diagnosis", "Controller")
