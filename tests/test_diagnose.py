@@ -879,3 +879,26 @@ def test_cli_test_all_candidates_runs_every_candidates_test(short_lag, monkeypat
                                       "--out", str(tmp_path / "d.yaml"), *extra])
         assert r.exit_code != 0 and "stopped before the search" in r.output
     assert seen == [False, True] and os.listdir(tmp_path) == []
+
+
+def test_refit_start_gives_its_states_only_to_its_own_model_and_logs():
+    """The sensor-timing fit's states warm-start the lag candidate's refit only where
+    the refit is of the same model on the logs the fit was fitted on."""
+    from types import SimpleNamespace
+
+    from driveline_id.diagnose.stages import RefitStart
+
+    t = np.arange(0.0, 2.0, 0.01)
+    states = np.outer(np.sin(t), [1.0, 2.0, 3.0, 4.0, 5.0])
+    start = RefitStart({"alpha": 0.1}, "model1+transmission_sensor_lag+cog_wheel_averaging",
+                       (t,), (states,))
+    same = [SimpleNamespace(t=t.copy())]
+    # the same model named in another order
+    got = start.states_for("model1+cog_wheel_averaging+transmission_sensor_lag", same)
+    assert got is not None and np.array_equal(got[0], states)
+    got[0][:] = 0.0                      # a copy: the start stays as it was
+    assert np.array_equal(start.states[0], states)
+    assert start.states_for("model1+transmission_sensor_lag", same) is None
+    assert start.states_for(start.model_name, [SimpleNamespace(t=t + 0.01)]) is None
+    assert start.states_for(start.model_name, [SimpleNamespace(t=t[:-1])]) is None
+    assert start.states_for(start.model_name, same * 2) is None

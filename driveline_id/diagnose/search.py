@@ -26,6 +26,7 @@ from .options import say as _say
 from .stages import (
     Fold,
     RefitLimit,
+    RefitStart,
     Stage,
     check_interrupt,
     distinct_curvatures,
@@ -101,11 +102,11 @@ class Diagnosis:
 
 def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: DiagnoseOptions,
                 init: dict, fix: dict, after_m, ratios, limit: RefitLimit,
-                errors: list[str], extra_start: dict | None = None) -> FitResult | None:
+                errors: list[str], extra_start: RefitStart | None = None) -> FitResult | None:
     """The best refit of the extended model on one fold's fitted parts, warm-started from
     the current model's fit there (values and state trajectories), over the effect's
-    starting values, ``extra_start`` (values of another fit of the extended model) and
-    the curvature settings."""
+    starting values, ``extra_start`` (another fit of the extended model: its values, and
+    its states where it was fitted on these parts) and the curvature settings."""
     best: FitResult | None = None
     ini_best: dict = {}
     res0 = fold.fit
@@ -113,7 +114,7 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
     # start whose timing has settled needs no second preparation
     fitted = res0.datasets if len(res0.datasets) == len(fold.fitted) else fold.fitted
     starts = list(opts.candidate_starts.get(effect, ({},)))
-    other = {k: v for k, v in extra_start.items() if k in after_m.param_names
+    other = {k: v for k, v in extra_start.values.items() if k in after_m.param_names
              and k not in fix} if extra_start else {}
     curvatures = distinct_curvatures(
         opts.candidate_curvature.get(effect, opts.state_curvature_tries), after_m)
@@ -133,7 +134,11 @@ def _refit_fold(name: str, effect: str, fold: Fold, vehicle: Vehicle, opts: Diag
             continue
         ini = {**init, **start}
         X0 = None
-        if opts.warm_states and start is not other:
+        if start is other:
+            # not the current model's states, which would lead back to its optimum, but
+            # the other fit's own (on a gear-1 lag log 38 iterations against 88 cold)
+            X0 = extra_start.states_for(name, fitted) if opts.warm_states else None
+        elif opts.warm_states:
             X0 = [warm_states(res0.models[d], res0.values[d], res0.states[d], res0.y_hat[d],
                               ds.u, ds.dt, after_m, {**ini, **fix})
                   for d, ds in enumerate(res0.datasets)]

@@ -36,6 +36,7 @@ from ..models import parse_model_name
 from ..models.library import COG_PARAMETERS
 from ..sensors import is_determined, sensor_timing
 from ..vehicle import Vehicle
+from .stages import RefitStart
 
 
 def start_model_for(model_name: str, sensors: str) -> str:
@@ -54,18 +55,17 @@ def start_model_for(model_name: str, sensors: str) -> str:
 
 def estimate_sensor_timing(est: Sequence[Dataset], model_name: str, vehicle: Vehicle,
                            fit_model, init: dict | None, opts, ratios, fix: dict
-                           ) -> tuple[dict[str, float], dict, dict[str, float]]:
+                           ) -> tuple[dict[str, float], dict, RefitStart]:
     """The cogs per revolution of the speed sensors that the estimation parts imply, from
     a fit of :func:`start_model_for` ``(model_name, "estimate")``, the report of
-    :func:`sensor_timing`, and every value of that fit (a start for the search's refit
-    of the same model: from the current model's fit a refit can stay where free cogs
-    imitate the lag)."""
+    :func:`sensor_timing`, and that fit as a start for the search's refit of the same
+    model (from the current model's fit a refit can stay where free cogs imitate the
+    lag): its values, and its states for the fold fitted on the same parts."""
     sensor_model = start_model_for(model_name, "estimate")
     res = fit_model(sensor_model, est, vehicle, init, opts, ratios, fix,
                     max_iter=opts.max_iter_start, cog_passes=SENSOR_FIT_PASSES)
     cogs = {out: float(res.values[0][name]) for out, name in COG_PARAMETERS.items()}
-    values = {k: float(v) for k, v in res.values[0].items() if k != "l"}
-    return cogs, sensor_timing(res, vehicle), values
+    return cogs, sensor_timing(res, vehicle), RefitStart.of_fit(res)
 
 
 #: passes of the data-preparation alternation in the sensor-timing fit

@@ -51,6 +51,36 @@ from .options import REFIT_IPOPT, STAGED_HOLD, VALIDATION_MAX_ITER, WARM_IPOPT, 
 FOLD_NAMES = ("estimation -> validation", "validation -> estimation")
 
 
+@dataclass(frozen=True)
+class RefitStart:
+    """A start for the refit of a model plus an effect from another fit of the extended
+    model: its values, and its state trajectories on the logs it was fitted on (their
+    time grids beside them)."""
+
+    values: dict[str, float]
+    model_name: str = ""
+    times: tuple[np.ndarray, ...] = ()
+    states: tuple[np.ndarray, ...] = ()
+
+    @classmethod
+    def of_fit(cls, res: FitResult) -> RefitStart:
+        """Every value of ``res`` but the loads, with its states."""
+        return cls({k: float(v) for k, v in res.values[0].items() if k != "l"},
+                   parse_model_name(res.model_name).canonical,
+                   tuple(d.t for d in res.datasets), tuple(res.states))
+
+    def states_for(self, model_name: str, datasets: Sequence[Dataset]
+                   ) -> list[np.ndarray] | None:
+        """The states as a warm start of ``model_name`` on ``datasets``: where the model is
+        the fit's and the logs are those it was fitted on (the same grids), else None."""
+        if parse_model_name(model_name).canonical != self.model_name or \
+                len(datasets) != len(self.times):
+            return None
+        if not all(np.array_equal(ds.t, t) for ds, t in zip(datasets, self.times, strict=True)):
+            return None
+        return [np.array(s) for s in self.states]
+
+
 @dataclass
 class Fold:
     """A model fitted on one part of each log and simulated on the other.
@@ -100,8 +130,8 @@ class Stage:
     folds: list[Fold]
     wall_s: float = 0.0
     fixed: dict[str, float] = field(default_factory=dict)   # held besides the defaults
-    #: further starting values for the refit of the model plus an effect, by effect
-    starts: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: further starts for the refit of the model plus an effect, by effect
+    starts: dict[str, RefitStart] = field(default_factory=dict)
 
     @property
     def fit(self) -> FitResult:

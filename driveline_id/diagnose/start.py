@@ -21,7 +21,7 @@ from ..sensors import sensor_lines
 from ..vehicle import Vehicle
 from .options import DiagnoseOptions, say
 from .sensors import estimate_sensor_timing, split_sensor_timing, start_model_for
-from .stages import Stage, check_interrupt, fit_stage, fit_start_model
+from .stages import RefitStart, Stage, check_interrupt, fit_stage, fit_start_model
 from .warmstart import physical_name
 
 
@@ -39,8 +39,8 @@ class StartPoint:
     opts: DiagnoseOptions
     #: the sensors' timing report (:func:`driveline_id.sensors.sensor_timing`)
     sensors: dict = field(default_factory=dict)
-    #: every value of the sensor-timing fit (a start for the sensor lag's refit)
-    sensor_values: dict = field(default_factory=dict)
+    #: the sensor-timing fit as a start for the sensor lag's refit
+    sensor_start: RefitStart | None = None
     #: parameters held because a fit did not converge with them free
     held: dict = field(default_factory=dict)
     #: the estimated cogs per revolution per speed (None: not estimated)
@@ -63,10 +63,10 @@ def estimate_timing(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: 
     say(opts, f"estimating the speed sensors' timing with "
               f"{start_model_for(sp.model_name, 'estimate')} ...")
     try:
-        (cogs, sensors, sensor_values), held = _flat_parameter_held_if_needed(
+        (cogs, sensors, sensor_start), held = _flat_parameter_held_if_needed(
             lambda fx: estimate_sensor_timing(sp.est, sp.model_name, vehicle, fit_start_model, init,
                                               opts, ratios, fx), m0, sp.fix, init, opts)
-        sp.cogs, sp.sensors, sp.sensor_values, sp.held = cogs, sensors, sensor_values, held
+        sp.cogs, sp.sensors, sp.sensor_start, sp.held = cogs, sensors, sensor_start, held
         sp.fix = {**sp.fix, **{k: v["value"] for k, v in held.items()}}
     except DrvidError as exc:
         # the search can still run with the config's timing; the account says so
@@ -111,9 +111,9 @@ def fit_start(sp: StartPoint, m0: DrivelineModel, vehicle: Vehicle, init: dict |
         current = _fit_with_timing_held(sp, exc, vehicle, init, ratios, pool)
     say(opts, f"  {sp.model_name}: validation gap {current.gap:.4g} per sample "
               f"({current.wall_s:.1f} s)")
-    if sp.sensor_values:
+    if sp.sensor_start is not None:
         # the sensor-timing fit is a fit of the start model with the sensor lag
-        current.starts["transmission_sensor_lag"] = sp.sensor_values
+        current.starts["transmission_sensor_lag"] = sp.sensor_start
     return current
 
 
