@@ -206,9 +206,11 @@ class _Progress(ca.Callback):
         n = ca.nlpsol_out(i)
         if n in ("f",):
             return ca.Sparsity.scalar()
-        if n in ("x", "lam_x"):
+        # only what eval reads: CasADi passes an input declared empty as nothing, where
+        # the multipliers would cost two more copies of the iterate's size per iteration
+        if n == "x":
             return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
+        if n == "g":
             return ca.Sparsity.dense(self.ng)
         return ca.Sparsity(0, 0)
 
