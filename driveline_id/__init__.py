@@ -33,10 +33,10 @@ def _keep_freed_memory() -> None:
     By default glibc maps each block above 128 kB (a threshold that grows to at most
     32 MB) afresh and returns freed memory at the heap's top above 128 kB, so every
     IPOPT iteration of a long log pays page faults for the same buffers again: a
-    600 s log's fit spent an eighth of its time in the kernel, and took 3.1-3.5 s with
-    these settings against 4.5 s without. The peak memory is that of the largest
-    working set either way. Not done where the user set any ``MALLOC_`` variable, nor
-    where the C library has no ``mallopt``.
+    600 s log's fit spent an eighth of its time in the kernel; repeated in one process,
+    it took 3.5-4.2 s with these settings against 4.4-4.7 s without (alternate rounds),
+    with a third of the page faults and the same peak memory. Not done where the user
+    set any ``MALLOC_`` variable, nor where the C library has no ``mallopt``.
     """
     if any(k.startswith("MALLOC_") for k in _os.environ):
         return
