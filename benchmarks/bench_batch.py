@@ -14,7 +14,8 @@ folder; each is fitted with ``--model model1`` (the data's own model) three ways
   threads on every core (what ``drvid fit-batch --jobs 1`` does);
 * processes: :func:`driveline_id.batch.run_batch` with ``--force`` (what ``drvid
   fit-batch --jobs N`` costs: the worker processes started and stopped inside the
-  timing);
+  timing), alternating with the serial batch in ``--rounds`` rounds so that both are
+  timed in the same minutes (their medians);
 * dask, cold: the same on a dask LocalCluster started and stopped inside the
   timing (what ``--scheduler`` costs with a scheduler started for the batch);
 * dask, warm: the same on a cluster that is already running.
@@ -56,6 +57,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="s per log")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--model", default="model1")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating rounds of the serial and the processes' batch")
     args = ap.parse_args()
 
     import numpy as np
@@ -73,26 +76,31 @@ def main() -> None:
         print(f"{args.logs} synthetic logs of {args.duration:g} s written in {t_make:.1f} s; "
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
 
-        # serial, in this process: one core (the baseline), then as `--jobs 1` runs, each
-        # fit's shooting intervals in threads on every core
+        # serial, in this process on one core (the baseline), alternating with worker
+        # processes started and stopped inside the timing (drvid fit-batch): the
+        # machine's speed drifts by up to a third within minutes, and a batch of a few
+        # seconds timed once, minutes after the other, measures that drift as well
         threads = interval_threads()
-        plan = plan_batch(paths, settings, tmp / "serial", force=True)
-        set_interval_threads(1)
-        t0 = time.perf_counter()
-        serial = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
-        t_serial = time.perf_counter() - t0
-        set_interval_threads(threads)
-        assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
+        t_serials, t_pools = [], []
+        for r in range(args.rounds):
+            plan = plan_batch(paths, settings, tmp / f"serial{r}", force=True)
+            set_interval_threads(1)
+            t0 = time.perf_counter()
+            serial = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
+            t_serials.append(time.perf_counter() - t0)
+            set_interval_threads(threads)
+            assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
+            t0 = time.perf_counter()
+            pool = run_batch(paths, settings, tmp / f"pool{r}", force=True, jobs=args.jobs)
+            t_pools.append(time.perf_counter() - t0)
+        t_serial, t_pool = float(np.median(t_serials)), float(np.median(t_pools))
+
+        # as `--jobs 1` runs: each fit's shooting intervals in threads on every core
         plan = plan_batch(paths, settings, tmp / "threaded", force=True)
         t0 = time.perf_counter()
         threaded = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
         t_threaded = time.perf_counter() - t0
         assert all(r["status"] == "ok" for r in threaded), [r["error"] for r in threaded]
-
-        # worker processes, started and stopped inside the timing (drvid fit-batch)
-        t0 = time.perf_counter()
-        pool = run_batch(paths, settings, tmp / "pool", force=True, jobs=args.jobs)
-        t_pool = time.perf_counter() - t0
 
         # dask, the cluster started and stopped inside the timing
         t0 = time.perf_counter()
@@ -153,6 +161,10 @@ def main() -> None:
           f"{warm.summary['cpu_s'].median():.2f} s (dask running); dask cluster start "
           f"{t_start:.1f} s; load average now "
           f"{os.getloadavg()[0]:.1f}")
+    print(f"serial and processes alternating in {args.rounds} rounds (medians above): "
+          f"serial {', '.join(f'{t:.1f}' for t in t_serials)} s, processes "
+          f"{', '.join(f'{t:.1f}' for t in t_pools)} s, each round's ratio "
+          f"{', '.join(f'{p / s:.2f}' for p, s in zip(t_pools, t_serials, strict=True))}")
     print(f"largest relative parameter difference, parallel vs serial: {worst:.1e}")
 
 

@@ -14,7 +14,8 @@ and from the same start, it fits with
   (scipy.linalg.expm), which exists only for linear models;
 
 and prints wall time, iterations (Jacobian evaluations), parameter errors and the
-ratios; then the 10x-samples case (600 s at 100 Hz, median of five), both lengths as
+ratios; then the 10x-samples case (600 s at 100 Hz, five fits alternating with five of
+the 60 s log, so that both are timed in the same minutes), both lengths as
 whole `drvid fit` processes with their peak memory, and model3 on a 60 s log.
 """
 
@@ -141,6 +142,24 @@ def drvid_fit_median(ds, truth, start):
     return float(np.median(walls)), res
 
 
+def alternate_fits(ds, truth, start, ds10, truth10):
+    """:data:`REPEATS` pairs of fits, the 60 s log's then the 600 s log's, after one 600 s
+    fit: the medians [s] (600 s, 60 s), each pair's ratio and the last 600 s result.
+
+    Alternating puts both lengths in the same minutes: the machine's speed drifts by up to
+    a third within minutes, so a 600 s median taken minutes after the 60 s one says as
+    much about the drift as about the 10x samples."""
+    start10 = start_values(truth10)
+    drvid_fit(ds10, truth10, start10)
+    w10, w60, res = [], [], None
+    for _ in range(REPEATS):
+        w60.append(drvid_fit(ds, truth, start)[0])
+        w, res = drvid_fit(ds10, truth10, start10)
+        w10.append(w)
+    ratios = [a / b for a, b in zip(w10, w60, strict=True)]
+    return float(np.median(w10)), float(np.median(w60)), ratios, res
+
+
 def drvid_fits(ds, truth, start) -> list[tuple[str, float, object]]:
     """The 60 s fit four ways: (row name, wall s, result); the rows after a process's or
     a cache's first fit are medians of :data:`REPEATS`."""
@@ -226,10 +245,11 @@ def main() -> None:
     if args.quick:
         return
     ds10, truth10 = make_dataset(600.0, seed=43)
-    # a median like the 60 s fit's: one fit of a few seconds varies by a fifth here
-    w10, r10 = drvid_fit_median(ds10, truth10, start_values(truth10))
-    print(f"600 s at 100 Hz ({len(ds10.t)} samples), median of {REPEATS}: {w10:.2f} s "
-          f"({w10 / w_d:.1f}x the 60 s fit), {r10.iterations} iterations")
+    w10, w60, ratios, r10 = alternate_fits(ds, truth, start, ds10, truth10)
+    print(f"600 s at 100 Hz ({len(ds10.t)} samples), {REPEATS} fits alternating with the "
+          f"60 s fit, medians: {w10:.2f} s against {w60:.2f} s, {w10 / w60:.1f}x "
+          f"(the pairs {min(ratios):.1f}-{max(ratios):.1f}x), {r10.iterations} iterations; "
+          f"numpy RK4 / that 60 s median: {w_rk / w60:.0f}x")
     for duration in (60.0, 600.0):
         wall, mb = whole_process_fit(duration, seed=43)
         print(f"  drvid fit as a process on {duration:g} s: {wall:.2f} s, peak RSS {mb:.0f} MB")
