@@ -360,3 +360,46 @@ def test_a_dying_worker_fails_its_log_and_the_batch_finishes(tmp_path, monkeypat
     assert again.fits_run >= 1
     assert str(logs / "trial_01.csv") in set(
         again.summary.loc[~again.summary["cached"].astype(bool), "file"])
+
+
+#: a stand-in fit's duration [s] in the interrupt test
+_STAND_IN_S = 0.3
+
+
+def _slow_marker(task, settings, sh):
+    """A stand-in fit of :data:`_STAND_IN_S` that leaves a marker file when it ends."""
+    import time as _time
+
+    from driveline_id.batch import task_failed
+
+    _time.sleep(_STAND_IN_S)
+    Path(task.files[0]).with_suffix(".done").write_text("", encoding="utf-8")
+    return task_failed(task, "not fitted in this test", settings, sh, error_type="InputError")
+
+
+def _interrupt_at_first_result(state):
+    if state.done >= 1:
+        raise KeyboardInterrupt
+
+
+def test_ctrl_c_ends_a_process_batch_without_running_its_queued_fits(tmp_path, monkeypatch):
+    """Before, the pool's own shutdown undid the cancelling of the queued fits, and the
+    command ran all of them before it could exit; now the workers stop at once."""
+    import time
+
+    import driveline_id.batch.run as batch_run
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    n = 12
+    for i in range(n):
+        (logs / f"trial_{i:02d}.csv").write_text("time,engine_speed\n0,1\n", encoding="utf-8")
+    monkeypatch.setattr(batch_run, "fit_task", _slow_marker)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch([str(logs)], Settings(model=MODEL, gear=1), tmp_path / "out", jobs=2,
+                  progress=_interrupt_at_first_result)
+    # long enough for two workers to have run every fit had they gone on
+    time.sleep(_STAND_IN_S * (n / 2 + 2))
+    done = sorted(logs.glob("*.done"))
+    assert 1 <= len(done) <= 4, [p.name for p in done]
+    assert not list((tmp_path / "out").glob("*.yaml"))

@@ -18,6 +18,7 @@ import pandas as pd
 
 from ..errors import InputError
 from ..pipeline import Settings
+from ..workers import terminate_workers
 from .inputs import GroupBy, expand_inputs
 from .plan import Plan, plan_batch
 from .summary import summary_frame, write_summary
@@ -248,7 +249,9 @@ def _run_on_processes(run: _TaskRun, tasks: list, workers: int) -> int:
                        for t in tasks]
             _collect(run, futures, tasks, workers)
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            # a Ctrl-C (or a failure here) ends the batch now, not once the workers
+            # have run every queued fit; the logs fitted so far keep their params files
+            terminate_workers(pool)
             raise
     return workers
 
@@ -288,7 +291,7 @@ def _collect(run: _TaskRun, futures: list, tasks: list, workers: int) -> None:
     while pending:
         done = [i for i in pending if futures[i].done()]
         if not done:
-            time.sleep(0.05)
+            _wait_for_any([futures[i] for i in pending], 0.05)
             run.tick()
             continue
         for i in done:
@@ -300,6 +303,17 @@ def _collect(run: _TaskRun, futures: list, tasks: list, workers: int) -> None:
                 futures[i].release()      # dask keeps results until released
             pending.remove(i)
             run.finished(tasks[i], res, [tasks[j] for j in pending[:max(1, workers)]])
+
+
+def _wait_for_any(futures: list, timeout: float) -> None:
+    """Until one of ``futures`` is done, at most ``timeout`` [s]: a worker process's
+    future wakes the wait as it finishes, so the batch ends with its last fit (not up to
+    a polling interval later); dask's futures are polled."""
+    if all(isinstance(f, concurrent.futures.Future) for f in futures):
+        concurrent.futures.wait(futures, timeout=timeout,
+                                return_when=concurrent.futures.FIRST_COMPLETED)
+    else:
+        time.sleep(timeout)
 
 
 def _size(path: str) -> int:

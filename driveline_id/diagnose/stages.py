@@ -45,6 +45,7 @@ from ..pipeline import Evaluation
 from ..preprocess import RawSamples
 from ..simulate import discrete_step, simulate, stable_substeps
 from ..vehicle import Vehicle
+from ..workers import terminate_workers
 from .options import REFIT_IPOPT, STAGED_HOLD, VALIDATION_MAX_ITER, WARM_IPOPT, DiagnoseOptions
 
 #: names of the two folds of a cross-validated stage
@@ -437,12 +438,7 @@ def pool_result(fut: Future, pool, fallback: Callable[[], object]):
     try:
         while not fut.done():
             if _INTERRUPT.is_set():
-                # the workers stopped, the pool breaks and fails every future; a future
-                # cancelled here instead could meet the pool's own failing of it
-                # (InvalidStateError in its manager thread, which then hung the exit: 1
-                # in 9 Ctrl-Cs on a loaded machine)
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
+                terminate_workers(pool)
                 raise KeyboardInterrupt
             wait([fut], timeout=0.2)
         return fut.result()
