@@ -82,8 +82,8 @@ def main() -> None:
         # seconds timed once, minutes after the other, measures that drift as well
         threads = interval_threads()
         t_serials, t_pools = [], []
-        for r in range(args.rounds):
-            plan = plan_batch(paths, settings, tmp / f"serial{r}", force=True)
+        for rnd in range(args.rounds):
+            plan = plan_batch(paths, settings, tmp / f"serial{rnd}", force=True)
             set_interval_threads(1)
             t0 = time.perf_counter()
             serial = [fit_task(t, settings, plan.settings_hash) for t in plan.tasks]
@@ -91,7 +91,7 @@ def main() -> None:
             set_interval_threads(threads)
             assert all(r["status"] == "ok" for r in serial), [r["error"] for r in serial]
             t0 = time.perf_counter()
-            pool = run_batch(paths, settings, tmp / f"pool{r}", force=True, jobs=args.jobs)
+            pool = run_batch(paths, settings, tmp / f"pool{rnd}", force=True, jobs=args.jobs)
             t_pools.append(time.perf_counter() - t0)
         t_serial, t_pool = float(np.median(t_serials)), float(np.median(t_pools))
 
